@@ -1,0 +1,99 @@
+//! Controller and estimator gains: the numbers the researchers tune from the terminal.
+
+use crate::validate::Checker;
+use serde::{Deserialize, Serialize};
+
+/// All tunable gains of the on-board program.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Gains {
+    /// Position controller (position cycles).
+    pub position: PositionGains,
+    /// Attitude controller (attitude cycles).
+    pub attitude: AttitudeGains,
+    /// State estimator tuning.
+    pub estimator: EstimatorGains,
+}
+
+/// PD plus integral on position, in the floor frame, per axis.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PositionGains {
+    /// Proportional gain, N/m.
+    pub kp_n_per_m: f64,
+    /// Integral gain, N/(m s).
+    pub ki_n_per_m_s: f64,
+    /// Derivative gain, N s/m.
+    pub kd_n_s_per_m: f64,
+    /// Integral term limit, N.
+    pub integral_limit_n: f64,
+    /// Force demand limit per axis, N.
+    pub max_force_n: f64,
+    /// Position error beyond which the integral is frozen, m.
+    pub integral_zone_m: f64,
+}
+
+/// PD plus integral on heading.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AttitudeGains {
+    /// Proportional gain, N m/rad.
+    pub kp_nm_per_rad: f64,
+    /// Integral gain, N m/(rad s).
+    pub ki_nm_per_rad_s: f64,
+    /// Derivative gain, N m s/rad.
+    pub kd_nm_s_per_rad: f64,
+    /// Integral term limit, N m.
+    pub integral_limit_nm: f64,
+    /// Torque demand limit, N m.
+    pub max_torque_nm: f64,
+    /// Heading error beyond which the integral is frozen, rad.
+    pub integral_zone_rad: f64,
+}
+
+/// Estimator tuning.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorGains {
+    /// White acceleration noise driving the constant-velocity position filter, m/s^2 per sqrt(Hz).
+    pub accel_noise_m_s2_per_sqrt_hz: f64,
+    /// Gyro rate noise used by the heading filter, rad/s per sqrt(Hz).
+    pub gyro_rate_noise_rad_s_per_sqrt_hz: f64,
+    /// Gyro bias random walk used by the heading filter, rad/s per sqrt(s).
+    pub gyro_bias_walk_rad_s_per_sqrt_s: f64,
+    /// Innovation gate: fixes further than this many sigmas from the prediction are rejected.
+    pub innovation_gate_sigma: f64,
+}
+
+impl Gains {
+    pub(crate) fn check(&self, c: &mut Checker) {
+        let p = &self.position;
+        c.non_negative("position.kp_n_per_m", p.kp_n_per_m);
+        c.non_negative("position.ki_n_per_m_s", p.ki_n_per_m_s);
+        c.non_negative("position.kd_n_s_per_m", p.kd_n_s_per_m);
+        c.non_negative("position.integral_limit_n", p.integral_limit_n);
+        c.positive("position.max_force_n", p.max_force_n);
+        c.positive("position.integral_zone_m", p.integral_zone_m);
+        let a = &self.attitude;
+        c.non_negative("attitude.kp_nm_per_rad", a.kp_nm_per_rad);
+        c.non_negative("attitude.ki_nm_per_rad_s", a.ki_nm_per_rad_s);
+        c.non_negative("attitude.kd_nm_s_per_rad", a.kd_nm_s_per_rad);
+        c.non_negative("attitude.integral_limit_nm", a.integral_limit_nm);
+        c.positive("attitude.max_torque_nm", a.max_torque_nm);
+        c.positive("attitude.integral_zone_rad", a.integral_zone_rad);
+        let e = &self.estimator;
+        c.positive(
+            "estimator.accel_noise_m_s2_per_sqrt_hz",
+            e.accel_noise_m_s2_per_sqrt_hz,
+        );
+        c.positive(
+            "estimator.gyro_rate_noise_rad_s_per_sqrt_hz",
+            e.gyro_rate_noise_rad_s_per_sqrt_hz,
+        );
+        c.positive(
+            "estimator.gyro_bias_walk_rad_s_per_sqrt_s",
+            e.gyro_bias_walk_rad_s_per_sqrt_s,
+        );
+        c.positive("estimator.innovation_gate_sigma", e.innovation_gate_sigma);
+    }
+}

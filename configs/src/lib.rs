@@ -1,0 +1,23 @@
+//! The testbed's configuration: the rig, the gains and the scenarios, in TOML.
+//!
+//! Every number that describes the rig lives in a file under `configs/`, never in code. Each
+//! file is parsed strictly (unknown keys and wrong types are errors) and then validated; an
+//! error names the file, the key and the reason, and lists every problem found, not just the
+//! first.
+#![warn(missing_docs)]
+
+mod error;
+mod gains;
+mod load;
+mod rig;
+mod scenario;
+mod validate;
+
+pub use error::{ConfigError, Problem};
+pub use gains::{AttitudeGains, EstimatorGains, Gains, PositionGains};
+pub use load::{LoadedScenario, SourceFile, load_gains, load_rig, load_scenario};
+pub use rig::{
+    AirSupply, Body, CameraFixModel, Floor, GyroModel, PlantModel, Rig, Safety, SimulatorRig,
+    Thruster, Timing, Valves,
+};
+pub use scenario::{Pose, Reference, Scenario, ScenarioSimulator, SlewReference, Tolerances};

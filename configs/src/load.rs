@@ -1,0 +1,142 @@
+//! Reading and validating files.
+
+use crate::error::{ConfigError, Problem};
+use crate::gains::Gains;
+use crate::rig::Rig;
+use crate::scenario::Scenario;
+use crate::validate::Checker;
+use serde::de::DeserializeOwned;
+use std::path::{Path, PathBuf};
+
+/// A configuration file as read, kept verbatim so every log can carry the exact inputs.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SourceFile {
+    /// Where it was read from.
+    pub path: PathBuf,
+    /// Its text.
+    pub text: String,
+}
+
+/// A scenario with the rig and gains it names, all validated together.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadedScenario {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// The rig it runs on.
+    pub rig: Rig,
+    /// The gains it flies with.
+    pub gains: Gains,
+    /// The three files as read: scenario, rig, gains.
+    pub sources: Vec<SourceFile>,
+}
+
+fn read(path: &Path) -> Result<SourceFile, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        file: path.to_path_buf(),
+        source,
+    })?;
+    Ok(SourceFile {
+        path: path.to_path_buf(),
+        text,
+    })
+}
+
+/// Parse TOML strictly, reporting the key path of a wrong type or an unknown key.
+fn parse<T: DeserializeOwned>(src: &SourceFile) -> Result<T, ConfigError> {
+    let parse_error = |key: String, reason: String| ConfigError::Parse {
+        file: src.path.clone(),
+        problem: Problem { key, reason },
+    };
+    let de = toml::Deserializer::parse(&src.text)
+        .map_err(|e| parse_error(String::new(), e.to_string().trim_end().to_string()))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().to_string();
+        let key = if key == "." { String::new() } else { key };
+        parse_error(key, e.into_inner().to_string().trim_end().to_string())
+    })
+}
+
+fn finish(file: &Path, checker: Checker) -> Result<(), ConfigError> {
+    if checker.problems.is_empty() {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            file: file.to_path_buf(),
+            problems: checker.problems,
+        })
+    }
+}
+
+/// Load and validate a rig file.
+pub fn load_rig(path: &Path) -> Result<(Rig, SourceFile), ConfigError> {
+    let src = read(path)?;
+    let rig: Rig = parse(&src)?;
+    let mut c = Checker::default();
+    rig.check(&mut c);
+    finish(path, c)?;
+    Ok((rig, src))
+}
+
+/// Load and validate a gains file.
+pub fn load_gains(path: &Path) -> Result<(Gains, SourceFile), ConfigError> {
+    let src = read(path)?;
+    let gains: Gains = parse(&src)?;
+    let mut c = Checker::default();
+    gains.check(&mut c);
+    finish(path, c)?;
+    Ok((gains, src))
+}
+
+/// Load a scenario, then the rig and gains it names, and check them against each other.
+pub fn load_scenario(path: &Path) -> Result<LoadedScenario, ConfigError> {
+    let src = read(path)?;
+    let scenario: Scenario = parse(&src)?;
+    let mut c = Checker::default();
+    scenario.check(&mut c);
+    finish(path, c)?;
+
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let (rig, rig_src) = load_rig(&dir.join(&scenario.rig))?;
+    let (gains, gains_src) = load_gains(&dir.join(&scenario.gains))?;
+
+    let mut c = Checker::default();
+    for (i, s) in scenario.simulators.iter().enumerate() {
+        if !rig.simulators.iter().any(|r| r.id == s.id) {
+            c.fail(
+                format!("simulators[{i}].id"),
+                format!(
+                    "simulator {} is not on the rig ({})",
+                    s.id,
+                    rig_src.path.display()
+                ),
+            );
+        }
+        let margin = rig.body.half_size_m;
+        for (what, pose) in [
+            ("initial", s.initial),
+            ("reference.target", s.reference.final_pose()),
+        ] {
+            let inside = pose.x_m >= margin
+                && pose.x_m <= rig.floor.length_x_m - margin
+                && pose.y_m >= margin
+                && pose.y_m <= rig.floor.width_y_m - margin;
+            if !inside {
+                c.fail(
+                    format!("simulators[{i}].{what}"),
+                    format!(
+                        "({}, {}) m puts the body off the {} m x {} m floor",
+                        pose.x_m, pose.y_m, rig.floor.length_x_m, rig.floor.width_y_m
+                    ),
+                );
+            }
+        }
+    }
+    finish(path, c)?;
+
+    Ok(LoadedScenario {
+        scenario,
+        rig,
+        gains,
+        sources: vec![src, rig_src, gains_src],
+    })
+}

@@ -1,0 +1,343 @@
+//! The rig: floor, simulator bodies, thrusters, sensors and the air supply (SPEC section 1).
+
+use crate::validate::Checker;
+use serde::{Deserialize, Serialize};
+
+/// Everything physical about the testbed that the software needs to know.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Rig {
+    /// The flat floor.
+    pub floor: Floor,
+    /// Control-loop timing.
+    pub timing: Timing,
+    /// Each simulator's rigid body (the three are built alike).
+    pub body: Body,
+    /// Valve behaviour common to every thruster.
+    pub valves: Valves,
+    /// The eight thrusters, in body frame. Index order is the valve output order.
+    pub thrusters: Vec<Thruster>,
+    /// The on-board air tank.
+    pub air: AirSupply,
+    /// The attitude sensor's error model.
+    pub gyro: GyroModel,
+    /// The camera position fixes' error model.
+    pub camera: CameraFixModel,
+    /// Disturbances of the floor and the air bearings, for the simulated plant.
+    pub plant: PlantModel,
+    /// Fault limits the on-board program acts on.
+    pub safety: Safety,
+    /// The simulators on the rig.
+    pub simulators: Vec<SimulatorRig>,
+}
+
+/// The floor: x along the long side, y along the short side, origin at a corner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Floor {
+    /// Extent along x, m.
+    pub length_x_m: f64,
+    /// Extent along y, m.
+    pub width_y_m: f64,
+}
+
+/// Control-loop timing.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Timing {
+    /// Control cycle, ms (the paper's rig: 60).
+    pub control_cycle_ms: u32,
+    /// PWM edge resolution inside a cycle, ms.
+    pub pwm_resolution_ms: u32,
+    /// Cycles without a fresh valve schedule after which the valve backend closes every valve.
+    pub valve_deadman_cycles: u32,
+}
+
+/// A simulator's rigid body on the air bearings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Body {
+    /// Mass, kg.
+    pub mass_kg: f64,
+    /// Moment of inertia about the vertical axis, kg m^2.
+    pub inertia_kg_m2: f64,
+    /// Half the side of the square footprint, m (contact with a floor edge).
+    pub half_size_m: f64,
+}
+
+/// Valve behaviour common to every thruster.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Valves {
+    /// Shortest pulse worth commanding, ms; shorter demands are dropped and carried over.
+    pub min_on_time_ms: u32,
+}
+
+/// One cold-gas thruster.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Thruster {
+    /// Name on the wiring diagram.
+    pub name: String,
+    /// Nozzle position in the body frame, m.
+    pub position_m: [f64; 2],
+    /// Direction of the force on the body, body frame (normalised on load).
+    pub direction: [f64; 2],
+    /// Thrust when open, N.
+    pub thrust_n: f64,
+    /// Delay from the command to open until thrust, ms.
+    pub open_delay_ms: f64,
+    /// Delay from the command to close until thrust stops, ms.
+    pub close_delay_ms: f64,
+}
+
+impl Thruster {
+    /// The unit force direction.
+    pub fn unit_direction(&self) -> [f64; 2] {
+        let n = self.direction[0].hypot(self.direction[1]);
+        [self.direction[0] / n, self.direction[1] / n]
+    }
+
+    /// Torque about the body centre for a unit force along the direction, m.
+    pub fn lever_m(&self) -> f64 {
+        let [dx, dy] = self.unit_direction();
+        self.position_m[0] * dy - self.position_m[1] * dx
+    }
+}
+
+/// The on-board air tank feeding thrusters and bearings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AirSupply {
+    /// Tank volume, litres.
+    pub tank_volume_l: f64,
+    /// Fill pressure, MPa.
+    pub tank_pressure_mpa: f64,
+    /// Gas temperature, K.
+    pub gas_temperature_k: f64,
+    /// Specific gas constant, J/(kg K) (air: 287).
+    pub gas_constant_j_per_kg_k: f64,
+    /// Thruster specific impulse, s (mass flow = thrust / (Isp g0)).
+    pub specific_impulse_s: f64,
+}
+
+impl AirSupply {
+    /// Mass of gas in a full tank, kg (ideal gas).
+    pub fn tank_gas_kg(&self) -> f64 {
+        self.tank_pressure_mpa * 1e6 * self.tank_volume_l * 1e-3
+            / (self.gas_constant_j_per_kg_k * self.gas_temperature_k)
+    }
+}
+
+/// Error model of the on-board fibre-optic gyro.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GyroModel {
+    /// Output rate, Hz.
+    pub sample_rate_hz: f64,
+    /// Angle random walk, deg/sqrt(h).
+    pub angle_random_walk_deg_per_sqrt_h: f64,
+    /// Bias instability (random-walk strength of the bias), deg/h per sqrt(h).
+    pub bias_walk_deg_per_h_per_sqrt_h: f64,
+    /// One-sigma turn-on bias, deg/h.
+    pub turn_on_bias_deg_per_h: f64,
+    /// Output quantisation of the rate, deg/s per count.
+    pub rate_quantum_deg_s: f64,
+}
+
+/// Error model of the camera position fixes as delivered on board.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraFixModel {
+    /// Fix rate, Hz.
+    pub rate_hz: f64,
+    /// Capture-to-arrival latency on board, ms.
+    pub latency_ms: f64,
+    /// One-sigma position noise per axis, m.
+    pub position_noise_m: f64,
+    /// One-sigma heading noise, deg.
+    pub heading_noise_deg: f64,
+    /// Probability that a fix is lost, 0..1.
+    pub dropout_probability: f64,
+}
+
+/// Disturbances the simulated plant applies.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantModel {
+    /// Integration step, ms (1 or finer).
+    pub integration_step_ms: f64,
+    /// Residual air-bearing drag, N per m/s.
+    pub linear_drag_n_per_m_s: f64,
+    /// Residual rotational drag, N m per rad/s.
+    pub angular_drag_nm_per_rad_s: f64,
+    /// Floor slope along x and y, mrad (down-slope acceleration = g * slope).
+    pub floor_tilt_mrad: [f64; 2],
+}
+
+/// Fault limits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Safety {
+    /// Oldest camera fix the controller may fly on, ms; older trips the safe mode.
+    pub fix_timeout_ms: f64,
+    /// Oldest gyro sample the controller may fly on, ms.
+    pub gyro_timeout_ms: f64,
+    /// Distance from a floor edge below which the safe mode trips, m.
+    pub edge_margin_m: f64,
+}
+
+/// One simulator on the rig.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimulatorRig {
+    /// Simulator id, 1-based.
+    pub id: u8,
+}
+
+impl Rig {
+    /// The control cycle, s.
+    pub fn cycle_s(&self) -> f64 {
+        f64::from(self.timing.control_cycle_ms) * 1e-3
+    }
+
+    pub(crate) fn check(&self, c: &mut Checker) {
+        c.positive("floor.length_x_m", self.floor.length_x_m);
+        c.positive("floor.width_y_m", self.floor.width_y_m);
+
+        let t = &self.timing;
+        if t.control_cycle_ms == 0 {
+            c.fail("timing.control_cycle_ms", "must be greater than 0");
+        }
+        if t.pwm_resolution_ms == 0 || t.pwm_resolution_ms > t.control_cycle_ms {
+            c.fail(
+                "timing.pwm_resolution_ms",
+                "must be between 1 and the control cycle",
+            );
+        } else if t.control_cycle_ms % t.pwm_resolution_ms != 0 {
+            c.fail(
+                "timing.pwm_resolution_ms",
+                "must divide the control cycle exactly",
+            );
+        }
+        if t.valve_deadman_cycles == 0 {
+            c.fail("timing.valve_deadman_cycles", "must be at least 1");
+        }
+
+        c.positive("body.mass_kg", self.body.mass_kg);
+        c.positive("body.inertia_kg_m2", self.body.inertia_kg_m2);
+        c.positive("body.half_size_m", self.body.half_size_m);
+
+        if self.valves.min_on_time_ms >= t.control_cycle_ms {
+            c.fail(
+                "valves.min_on_time_ms",
+                format!(
+                    "minimum on-time {} ms must be shorter than the control cycle ({} ms)",
+                    self.valves.min_on_time_ms, t.control_cycle_ms
+                ),
+            );
+        }
+
+        if self.thrusters.len() != rig_api::THRUSTER_COUNT {
+            c.fail(
+                "thrusters",
+                format!(
+                    "the valve bank drives exactly {} thrusters, found {}",
+                    rig_api::THRUSTER_COUNT,
+                    self.thrusters.len()
+                ),
+            );
+        }
+        for (i, th) in self.thrusters.iter().enumerate() {
+            let key = |f: &str| format!("thrusters[{i}].{f}");
+            for (axis, v) in th.position_m.iter().enumerate() {
+                c.finite(&format!("{}[{axis}]", key("position_m")), *v);
+            }
+            let n = th.direction[0].hypot(th.direction[1]);
+            if !n.is_finite() || n < 1e-9 {
+                c.fail(
+                    key("direction"),
+                    "must be a non-zero direction (got a zero or non-finite vector)",
+                );
+            }
+            c.positive(&key("thrust_n"), th.thrust_n);
+            c.non_negative(&key("open_delay_ms"), th.open_delay_ms);
+            c.non_negative(&key("close_delay_ms"), th.close_delay_ms);
+            let cycle = f64::from(t.control_cycle_ms);
+            if th.open_delay_ms >= cycle || th.close_delay_ms >= cycle {
+                c.fail(
+                    key("open_delay_ms"),
+                    "valve delays must be shorter than a cycle",
+                );
+            }
+        }
+
+        let a = &self.air;
+        c.positive("air.tank_volume_l", a.tank_volume_l);
+        c.positive("air.tank_pressure_mpa", a.tank_pressure_mpa);
+        c.positive("air.gas_temperature_k", a.gas_temperature_k);
+        c.positive("air.gas_constant_j_per_kg_k", a.gas_constant_j_per_kg_k);
+        c.positive("air.specific_impulse_s", a.specific_impulse_s);
+
+        let g = &self.gyro;
+        c.positive("gyro.sample_rate_hz", g.sample_rate_hz);
+        c.non_negative(
+            "gyro.angle_random_walk_deg_per_sqrt_h",
+            g.angle_random_walk_deg_per_sqrt_h,
+        );
+        c.non_negative(
+            "gyro.bias_walk_deg_per_h_per_sqrt_h",
+            g.bias_walk_deg_per_h_per_sqrt_h,
+        );
+        c.non_negative("gyro.turn_on_bias_deg_per_h", g.turn_on_bias_deg_per_h);
+        c.non_negative("gyro.rate_quantum_deg_s", g.rate_quantum_deg_s);
+
+        let cam = &self.camera;
+        c.positive("camera.rate_hz", cam.rate_hz);
+        c.non_negative("camera.latency_ms", cam.latency_ms);
+        c.non_negative("camera.position_noise_m", cam.position_noise_m);
+        c.non_negative("camera.heading_noise_deg", cam.heading_noise_deg);
+        c.in_range(
+            "camera.dropout_probability",
+            cam.dropout_probability,
+            0.0,
+            1.0,
+        );
+
+        let p = &self.plant;
+        c.in_range(
+            "plant.integration_step_ms",
+            p.integration_step_ms,
+            1e-3,
+            1.0,
+        );
+        c.non_negative("plant.linear_drag_n_per_m_s", p.linear_drag_n_per_m_s);
+        c.non_negative(
+            "plant.angular_drag_nm_per_rad_s",
+            p.angular_drag_nm_per_rad_s,
+        );
+        for (axis, v) in p.floor_tilt_mrad.iter().enumerate() {
+            c.in_range(&format!("plant.floor_tilt_mrad[{axis}]"), *v, -50.0, 50.0);
+        }
+
+        let s = &self.safety;
+        c.positive("safety.fix_timeout_ms", s.fix_timeout_ms);
+        c.positive("safety.gyro_timeout_ms", s.gyro_timeout_ms);
+        c.non_negative("safety.edge_margin_m", s.edge_margin_m);
+
+        if self.simulators.is_empty() {
+            c.fail("simulators", "at least one simulator is needed");
+        }
+        for (i, s) in self.simulators.iter().enumerate() {
+            if s.id == 0 {
+                c.fail(format!("simulators[{i}].id"), "ids start at 1");
+            }
+            if self.simulators[..i].iter().any(|o| o.id == s.id) {
+                c.fail(
+                    format!("simulators[{i}].id"),
+                    format!("id {} is used twice", s.id),
+                );
+            }
+        }
+    }
+}

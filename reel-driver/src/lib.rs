@@ -1,0 +1,1 @@
+//! The tether reel driver.

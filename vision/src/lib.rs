@@ -1,0 +1,1 @@
+//! Position determination from the overhead camera.
