@@ -1,1 +1,12 @@
 //! The simulated rig.
+//!
+//! - [`plant`]: rigid bodies on the floor, thrusters with valve delays, disturbances, gas use.
+//! - [`devices`]: simulated backends of every `rig-api` seam, driven by the plant.
+//! - [`noise`]: the seeded random processes behind every sensor model.
+//! - [`runner`]: the lockstep hardware-in-the-loop runner and what it writes.
+#![warn(missing_docs)]
+
+pub mod devices;
+pub mod noise;
+pub mod plant;
+pub mod runner;

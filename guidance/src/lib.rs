@@ -1,0 +1,1 @@
+//! Virtual-structure guidance and deployment profiles (SPEC sections 2-5).

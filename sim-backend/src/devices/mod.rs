@@ -1,0 +1,1 @@
+//! Simulated backends of the hardware seams.
