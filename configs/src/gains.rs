@@ -13,6 +13,9 @@ pub struct Gains {
     pub attitude: AttitudeGains,
     /// State estimator tuning.
     pub estimator: EstimatorGains,
+    /// Reel tension loop gains, where the rig has a reel.
+    #[serde(default)]
+    pub reel: Option<crate::reel::ReelGains>,
 }
 
 /// PD plus integral on position, in the floor frame, per axis.

@@ -6,12 +6,15 @@
 //! first.
 #![warn(missing_docs)]
 
+pub mod deployment;
 mod error;
 mod gains;
 mod load;
+pub mod reel;
 mod rig;
 mod scenario;
 mod validate;
+pub mod vision;
 
 pub use error::{ConfigError, Problem};
 pub use gains::{AttitudeGains, EstimatorGains, Gains, PositionGains};

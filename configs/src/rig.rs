@@ -29,6 +29,9 @@ pub struct Rig {
     pub safety: Safety,
     /// The simulators on the rig.
     pub simulators: Vec<SimulatorRig>,
+    /// The tether reel mechanism, where the rig has one.
+    #[serde(default)]
+    pub reel: Option<crate::reel::ReelRig>,
 }
 
 /// The floor: x along the long side, y along the short side, origin at a corner.

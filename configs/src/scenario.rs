@@ -27,6 +27,12 @@ pub struct Scenario {
     pub tolerances: Tolerances,
     /// What each simulator does.
     pub simulators: Vec<ScenarioSimulator>,
+    /// A reel bench run instead of free flight, where present.
+    #[serde(default)]
+    pub reel_bench: Option<crate::reel::ReelBench>,
+    /// A formation deployment, where present.
+    #[serde(default)]
+    pub deployment: Option<crate::deployment::Deployment>,
 }
 
 /// How close counts as "at the target".

@@ -1,0 +1,1 @@
+//! Position determination: camera, marker layout and tracking settings.

@@ -1,0 +1,1 @@
+//! The tether reel's simulated twin.
