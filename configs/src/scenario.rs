@@ -153,6 +153,8 @@ impl Scenario {
                 c.fail(key("id"), format!("simulator {} appears twice", s.id));
             }
         }
+        if let Some(d) = &self.deployment { d.check(c); }
+        if let Some(r) = &self.reel_bench { r.check(c); }
     }
 }
 
