@@ -23,4 +23,5 @@ pub use rig::{
     AirSupply, Body, CameraFixModel, Floor, GyroModel, PlantModel, Rig, Safety, SimulatorRig,
     Thruster, Timing, Valves,
 };
+pub use vision::{VisionConfig, load_vision};
 pub use scenario::{Pose, Reference, Scenario, ScenarioSimulator, SlewReference, Tolerances};
