@@ -23,5 +23,7 @@ pub use rig::{
     AirSupply, Body, CameraFixModel, Floor, GyroModel, PlantModel, Rig, Safety, SimulatorRig,
     Thruster, Timing, Valves,
 };
+pub use scenario::{
+    Fault, FaultKind, Pose, Reference, Scenario, ScenarioSimulator, SlewReference, Tolerances,
+};
 pub use vision::{VisionConfig, load_vision};
-pub use scenario::{Pose, Reference, Scenario, ScenarioSimulator, SlewReference, Tolerances};

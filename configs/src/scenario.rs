@@ -33,6 +33,36 @@ pub struct Scenario {
     /// A formation deployment, where present.
     #[serde(default)]
     pub deployment: Option<crate::deployment::Deployment>,
+    /// Faults injected into the simulated rig, to show how the flight software reacts.
+    #[serde(default)]
+    pub faults: Vec<Fault>,
+}
+
+/// A fault injected into a simulated run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Fault {
+    /// Which simulator it hits.
+    pub simulator: u8,
+    /// When it starts, s.
+    pub at_s: f64,
+    /// What fails.
+    pub kind: FaultKind,
+}
+
+/// What a fault breaks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultKind {
+    /// The position-determination service stops sending fixes.
+    CameraLoss,
+    /// The position-determination service keeps sending the last fix, re-stamped as new
+    /// (the frozen-pose failure of other testbeds).
+    FrozenPose,
+    /// The gyro stops sending.
+    GyroLoss,
+    /// The flight loop hangs and stops refreshing the valves.
+    LoopStall,
 }
 
 /// How close counts as "at the target".
@@ -153,8 +183,27 @@ impl Scenario {
                 c.fail(key("id"), format!("simulator {} appears twice", s.id));
             }
         }
-        if let Some(d) = &self.deployment { d.check(c); }
-        if let Some(r) = &self.reel_bench { r.check(c); }
+        for (i, f) in self.faults.iter().enumerate() {
+            f.check(c, &format!("faults[{i}]"), &self.simulators);
+        }
+        if let Some(d) = &self.deployment {
+            d.check(c);
+        }
+        if let Some(r) = &self.reel_bench {
+            r.check(c);
+        }
+    }
+}
+
+impl Fault {
+    pub(crate) fn check(&self, c: &mut Checker, key: &str, simulators: &[ScenarioSimulator]) {
+        c.non_negative(&format!("{key}.at_s"), self.at_s);
+        if !simulators.iter().any(|s| s.id == self.simulator) {
+            c.fail(
+                format!("{key}.simulator"),
+                format!("simulator {} is not in this scenario", self.simulator),
+            );
+        }
     }
 }
 
