@@ -1,0 +1,118 @@
+//! The camera-fix model: fixes captured at the frame rate, delivered on board a fixed latency
+//! later, with Gaussian position and heading noise and random dropouts.
+
+use crate::noise::NoiseStream;
+use rig_api::{PoseFix, Timestamp};
+use std::collections::VecDeque;
+use testbed_config::CameraFixModel;
+
+/// Arrived fixes kept when nobody takes them, beyond those in flight; the oldest go first.
+const UNTAKEN_FIXES_KEPT: usize = 64;
+
+#[derive(Clone, Copy, Debug)]
+struct InFlight {
+    arrival_ns: u64,
+    fix: PoseFix,
+}
+
+/// One simulator's stream of camera fixes.
+#[derive(Clone, Debug)]
+pub(crate) struct CameraFixSource {
+    rng: NoiseStream,
+    simulator: u8,
+    rate_hz: f64,
+    next_index: u64,
+    pub next_capture_ns: u64,
+    latency_ns: u64,
+    sigma_pos_m: f64,
+    sigma_heading_rad: f64,
+    dropout_probability: f64,
+    queue: VecDeque<InFlight>,
+    capacity: usize,
+    pub captured: u64,
+    pub dropped: u64,
+    pub overflowed: u64,
+}
+
+/// Wrap an angle to [-pi, pi), as a vision system reports heading.
+fn wrap_pi(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    (a + PI).rem_euclid(TAU) - PI
+}
+
+impl CameraFixSource {
+    pub fn new(model: &CameraFixModel, rng: NoiseStream, simulator: u8) -> Self {
+        let latency_ns = (model.latency_ms * 1e6).round() as u64;
+        // Every fix in flight plus a margin of arrived ones nobody has taken yet.
+        let in_flight = (model.latency_ms * 1e-3 * model.rate_hz).ceil() as usize + 1;
+        let capacity = in_flight + UNTAKEN_FIXES_KEPT;
+        CameraFixSource {
+            rng,
+            simulator,
+            rate_hz: model.rate_hz,
+            next_index: 0,
+            next_capture_ns: 0,
+            latency_ns,
+            sigma_pos_m: model.position_noise_m,
+            sigma_heading_rad: model.heading_noise_deg.to_radians(),
+            dropout_probability: model.dropout_probability,
+            queue: VecDeque::with_capacity(capacity),
+            capacity,
+            captured: 0,
+            dropped: 0,
+            overflowed: 0,
+        }
+    }
+
+    /// Capture the frame due now from the true pose at this instant.
+    pub fn capture(&mut self, now_ns: u64, x_m: f64, y_m: f64, heading_rad: f64) {
+        // Draw every number whether or not the fix is lost, so the stream advances identically.
+        let lost = self.rng.bernoulli(self.dropout_probability);
+        let nx = self.rng.normal(self.sigma_pos_m);
+        let ny = self.rng.normal(self.sigma_pos_m);
+        let nh = self.rng.normal(self.sigma_heading_rad);
+        self.captured += 1;
+        self.next_index += 1;
+        self.next_capture_ns = (self.next_index as f64 * 1e9 / self.rate_hz).round() as u64;
+        if lost {
+            self.dropped += 1;
+            return;
+        }
+        if self.queue.len() == self.capacity {
+            self.queue.pop_front();
+            self.overflowed += 1;
+        }
+        self.queue.push_back(InFlight {
+            arrival_ns: now_ns.saturating_add(self.latency_ns),
+            fix: PoseFix {
+                simulator: self.simulator,
+                capture_time: Timestamp(now_ns),
+                x_m: x_m + nx,
+                y_m: y_m + ny,
+                heading_rad: wrap_pi(heading_rad + nh),
+                sigma_pos_m: self.sigma_pos_m,
+                sigma_heading_rad: self.sigma_heading_rad,
+            },
+        });
+    }
+
+    /// The oldest fix that has arrived by `now`.
+    pub fn take(&mut self, now_ns: u64) -> Option<PoseFix> {
+        match self.queue.front() {
+            Some(f) if f.arrival_ns <= now_ns => self.queue.pop_front().map(|f| f.fix),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::wrap_pi;
+
+    #[test]
+    fn wraps_into_half_open_range() {
+        assert!((wrap_pi(3.0 * std::f64::consts::PI) + std::f64::consts::PI).abs() < 1e-12);
+        assert!((wrap_pi(0.5) - 0.5).abs() < 1e-15);
+        assert!((wrap_pi(-0.5 - std::f64::consts::TAU) + 0.5).abs() < 1e-12);
+    }
+}
