@@ -66,6 +66,10 @@ pub struct EstimatorGains {
     pub gyro_bias_walk_rad_s_per_sqrt_s: f64,
     /// Innovation gate: fixes further than this many sigmas from the prediction are rejected.
     pub innovation_gate_sigma: f64,
+    /// One-sigma velocity uncertainty when the position filter starts from its first fix, m/s.
+    pub initial_velocity_sigma_m_s: f64,
+    /// One-sigma gyro bias uncertainty when the heading filter starts, rad/s.
+    pub initial_gyro_bias_sigma_rad_s: f64,
 }
 
 impl Gains {
@@ -98,5 +102,16 @@ impl Gains {
             e.gyro_bias_walk_rad_s_per_sqrt_s,
         );
         c.positive("estimator.innovation_gate_sigma", e.innovation_gate_sigma);
+        c.positive(
+            "estimator.initial_velocity_sigma_m_s",
+            e.initial_velocity_sigma_m_s,
+        );
+        c.positive(
+            "estimator.initial_gyro_bias_sigma_rad_s",
+            e.initial_gyro_bias_sigma_rad_s,
+        );
+        if let Some(r) = &self.reel {
+            r.check(c);
+        }
     }
 }

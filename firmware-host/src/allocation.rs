@@ -1,0 +1,258 @@
+//! Thruster mapping and PWM: from a demanded wrench to one cycle's valve on-times.
+//!
+//! One pass per cycle, no allocation:
+//! 1. the active axes of the demand plus the impulse carried from the last cycle of the same
+//!    kind, divided by the cycle time;
+//! 2. the minimum-norm duty `u = B+ w` (the pseudo-inverse is computed once at start-up);
+//! 3. for each opposed pair (columns with `b_i = -b_j`) the smaller duty is subtracted from
+//!    both, a null-space move that keeps the wrench exact and makes the duties non-negative;
+//! 4. if the largest duty exceeds 1 every duty is scaled down, which keeps the direction;
+//! 5. on-time `u T` on the PWM grid, pulses shorter than the minimum on-time dropped;
+//! 6. what quantisation lost (in wrench space, active axes) is carried to the next cycle of
+//!    the same kind. Saturation losses are not carried: the controller sees them as error.
+
+use crate::telemetry::{CycleKind, Wrench};
+use core::time::Duration;
+use nalgebra::{SMatrix, Vector3};
+use rig_api::THRUSTER_COUNT;
+use testbed_config::Rig;
+
+/// The 3 x 8 effectiveness matrix: column i is thruster i's [Fx, Fy, torque] at full thrust.
+pub type Effectiveness = SMatrix<f64, 3, THRUSTER_COUNT>;
+
+/// Why the thruster layout cannot be used.
+#[derive(Debug, thiserror::Error, PartialEq)]
+#[non_exhaustive]
+pub enum AllocationError {
+    /// The rig file lists the wrong number of thrusters.
+    #[error("the rig has {found} thrusters, the valve bank drives {THRUSTER_COUNT}")]
+    ThrusterCount {
+        /// Thrusters in the rig file.
+        found: usize,
+    },
+    /// The thrusters cannot produce every planar wrench.
+    #[error("the thruster layout cannot produce every planar force and torque")]
+    RankDeficient,
+    /// Timing values that make PWM impossible.
+    #[error("invalid PWM timing: {0}")]
+    Timing(&'static str),
+}
+
+/// One cycle's allocation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Allocation {
+    /// Valve on-times, by thruster.
+    pub on_time: [Duration; THRUSTER_COUNT],
+    /// The wrench solved for: demand plus carried impulse, active axes, body frame.
+    pub requested: Wrench,
+    /// The wrench the quantised on-times deliver (average over the cycle).
+    pub delivered: Wrench,
+    /// True if the demand exceeded what the valves can give and was scaled down.
+    pub saturated: bool,
+}
+
+/// The thruster allocator of one simulator.
+#[derive(Clone, Debug)]
+pub struct Allocator {
+    effectiveness: Effectiveness,
+    pseudo_inverse: SMatrix<f64, THRUSTER_COUNT, 3>,
+    partner: [Option<usize>; THRUSTER_COUNT],
+    cycle_ns: u64,
+    resolution_ns: u64,
+    min_on_ns: u64,
+    carried_impulse: [Vector3<f64>; 2],
+}
+
+fn to_vector(w: &Wrench) -> Vector3<f64> {
+    Vector3::new(w.fx_n, w.fy_n, w.torque_nm)
+}
+
+fn to_wrench(v: &Vector3<f64>) -> Wrench {
+    Wrench {
+        fx_n: v[0],
+        fy_n: v[1],
+        torque_nm: v[2],
+    }
+}
+
+/// The axes a cycle kind may act on: force on position cycles, torque on attitude cycles.
+fn active_axes(kind: CycleKind) -> Vector3<f64> {
+    match kind {
+        CycleKind::Position => Vector3::new(1.0, 1.0, 0.0),
+        CycleKind::Attitude => Vector3::new(0.0, 0.0, 1.0),
+    }
+}
+
+impl Allocator {
+    /// Build B, its pseudo-inverse and the opposed pairs from the rig's thrusters and timing.
+    pub fn new(rig: &Rig) -> Result<Self, AllocationError> {
+        if rig.thrusters.len() != THRUSTER_COUNT {
+            return Err(AllocationError::ThrusterCount {
+                found: rig.thrusters.len(),
+            });
+        }
+        let mut effectiveness = Effectiveness::zeros();
+        for (i, t) in rig.thrusters.iter().enumerate() {
+            let [dx, dy] = t.unit_direction();
+            effectiveness[(0, i)] = t.thrust_n * dx;
+            effectiveness[(1, i)] = t.thrust_n * dy;
+            effectiveness[(2, i)] = t.thrust_n * t.lever_m();
+        }
+        let cycle_ns = u64::from(rig.timing.control_cycle_ms) * 1_000_000;
+        let resolution_ns = u64::from(rig.timing.pwm_resolution_ms) * 1_000_000;
+        let min_on_ns = u64::from(rig.valves.min_on_time_ms) * 1_000_000;
+        Self::from_parts(effectiveness, cycle_ns, resolution_ns, min_on_ns)
+    }
+
+    /// Build from an effectiveness matrix and timing in nanoseconds.
+    pub fn from_parts(
+        effectiveness: Effectiveness,
+        cycle_ns: u64,
+        resolution_ns: u64,
+        min_on_ns: u64,
+    ) -> Result<Self, AllocationError> {
+        if cycle_ns == 0 {
+            return Err(AllocationError::Timing("the control cycle is zero"));
+        }
+        if resolution_ns == 0 || resolution_ns > cycle_ns {
+            return Err(AllocationError::Timing(
+                "the PWM resolution must be between zero and one cycle",
+            ));
+        }
+        if min_on_ns > cycle_ns {
+            return Err(AllocationError::Timing(
+                "the minimum on-time is longer than a cycle",
+            ));
+        }
+        if !effectiveness.iter().all(|v| v.is_finite()) {
+            return Err(AllocationError::RankDeficient);
+        }
+        let pseudo_inverse = effectiveness
+            .pseudo_inverse(1e-12)
+            .map_err(|_| AllocationError::RankDeficient)?;
+        // Full row rank means B B+ = I: every planar wrench is reachable.
+        let identity = effectiveness * pseudo_inverse;
+        if (identity - nalgebra::Matrix3::identity()).amax() > 1e-9 {
+            return Err(AllocationError::RankDeficient);
+        }
+        let scale = effectiveness.amax().max(f64::MIN_POSITIVE);
+        let mut partner = [None; THRUSTER_COUNT];
+        for i in 0..THRUSTER_COUNT {
+            for j in (i + 1)..THRUSTER_COUNT {
+                let opposed =
+                    (effectiveness.column(i) + effectiveness.column(j)).amax() <= 1e-9 * scale;
+                if opposed && partner[i].is_none() && partner[j].is_none() {
+                    partner[i] = Some(j);
+                    partner[j] = Some(i);
+                }
+            }
+        }
+        Ok(Allocator {
+            effectiveness,
+            pseudo_inverse,
+            partner,
+            cycle_ns,
+            resolution_ns,
+            min_on_ns,
+            carried_impulse: [Vector3::zeros(); 2],
+        })
+    }
+
+    /// The effectiveness matrix B.
+    pub fn effectiveness(&self) -> &Effectiveness {
+        &self.effectiveness
+    }
+
+    /// The opposed pairs found in B, each once, lower index first.
+    pub fn opposed_pairs(&self) -> impl Iterator<Item = (usize, usize)> + '_ {
+        self.partner
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| p.filter(|&j| j > i).map(|j| (i, j)))
+    }
+
+    /// The control cycle.
+    pub fn cycle(&self) -> Duration {
+        Duration::from_nanos(self.cycle_ns)
+    }
+
+    /// Duties in [0, 1] for a wrench: minimum-norm solution, pair shift, saturation scaling.
+    /// Returns the duties and whether they were scaled down.
+    pub fn solve_duty(&self, wrench: &Vector3<f64>) -> ([f64; THRUSTER_COUNT], bool) {
+        let solution = self.pseudo_inverse * wrench;
+        let mut duty = [0.0; THRUSTER_COUNT];
+        for (d, s) in duty.iter_mut().zip(solution.iter()) {
+            *d = *s;
+        }
+        for i in 0..THRUSTER_COUNT {
+            if let Some(j) = self.partner[i].filter(|&j| j > i) {
+                let smaller = duty[i].min(duty[j]);
+                duty[i] -= smaller;
+                duty[j] -= smaller;
+            }
+        }
+        // A thruster without an opposite cannot pull: clamp (the wrench is then inexact, which
+        // only happens for layouts without full pairs).
+        for d in duty.iter_mut() {
+            *d = d.max(0.0);
+        }
+        let largest = duty.iter().fold(0.0_f64, |m, d| m.max(*d));
+        let saturated = largest > 1.0;
+        if saturated {
+            for d in duty.iter_mut() {
+                *d /= largest;
+            }
+        }
+        (duty, saturated)
+    }
+
+    /// The average wrench a set of on-times gives over one cycle.
+    pub fn wrench_of(&self, on_time: &[Duration; THRUSTER_COUNT]) -> Wrench {
+        let mut duty = SMatrix::<f64, THRUSTER_COUNT, 1>::zeros();
+        for (i, t) in on_time.iter().enumerate() {
+            duty[i] = t.as_nanos() as f64 / self.cycle_ns as f64;
+        }
+        to_wrench(&(self.effectiveness * duty))
+    }
+
+    /// Allocate one cycle's demand (only the axes of `kind` are used).
+    pub fn allocate(&mut self, kind: CycleKind, demand: &Wrench) -> Allocation {
+        let axes = active_axes(kind);
+        let cycle_s = self.cycle_ns as f64 * 1e-9;
+        let requested =
+            to_vector(demand).component_mul(&axes) + self.carried_impulse[kind.index()] / cycle_s;
+        let (duty, saturated) = self.solve_duty(&requested);
+
+        let mut on_time = [Duration::ZERO; THRUSTER_COUNT];
+        let mut delivered_duty = SMatrix::<f64, THRUSTER_COUNT, 1>::zeros();
+        let mut solved_duty = SMatrix::<f64, THRUSTER_COUNT, 1>::zeros();
+        for i in 0..THRUSTER_COUNT {
+            solved_duty[i] = duty[i];
+            let steps = (duty[i] * self.cycle_ns as f64 / self.resolution_ns as f64).round();
+            let on_ns = ((steps.max(0.0) as u64) * self.resolution_ns).min(self.cycle_ns);
+            let on_ns = if on_ns < self.min_on_ns { 0 } else { on_ns };
+            on_time[i] = Duration::from_nanos(on_ns);
+            delivered_duty[i] = on_ns as f64 / self.cycle_ns as f64;
+        }
+        let delivered = self.effectiveness * delivered_duty;
+        let achievable = self.effectiveness * solved_duty;
+        self.carried_impulse[kind.index()] =
+            (achievable - delivered).component_mul(&axes) * cycle_s;
+        Allocation {
+            on_time,
+            requested: to_wrench(&requested),
+            delivered: to_wrench(&delivered),
+            saturated,
+        }
+    }
+
+    /// Forget the carried impulse (after a stop, so old demands are not flown later).
+    pub fn reset_carry(&mut self) {
+        self.carried_impulse = [Vector3::zeros(); 2];
+    }
+
+    /// The impulse carried into the next cycle of `kind`, N s / N m s.
+    pub fn carried_impulse(&self, kind: CycleKind) -> Wrench {
+        to_wrench(&self.carried_impulse[kind.index()])
+    }
+}

@@ -1,0 +1,178 @@
+//! The cycle clock on CLOCK_MONOTONIC with absolute-deadline sleeps.
+
+use nix::sys::time::TimeSpec;
+use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
+use rig_api::{CycleClock, Timestamp, Wake};
+
+/// A point on CLOCK_MONOTONIC that defines the run's epoch, shared by the loop's clock and
+/// the PWM executor so both speak the same [`Timestamp`]s.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MonotonicEpoch {
+    origin_ns: u64,
+}
+
+fn monotonic_ns() -> u64 {
+    // CLOCK_MONOTONIC cannot fail on Linux with a valid pointer; a zero reading would only
+    // make the epoch earlier, never move time backwards.
+    match clock_gettime(ClockId::CLOCK_MONOTONIC) {
+        Ok(ts) => (ts.tv_sec() as u64)
+            .saturating_mul(1_000_000_000)
+            .saturating_add(ts.tv_nsec() as u64),
+        Err(_) => 0,
+    }
+}
+
+impl MonotonicEpoch {
+    /// The epoch is now.
+    pub fn now_epoch() -> Self {
+        MonotonicEpoch {
+            origin_ns: monotonic_ns(),
+        }
+    }
+
+    /// Time since the epoch.
+    pub fn now(&self) -> Timestamp {
+        Timestamp(monotonic_ns().saturating_sub(self.origin_ns))
+    }
+
+    /// The absolute CLOCK_MONOTONIC time of `t`.
+    pub fn absolute(&self, t: Timestamp) -> TimeSpec {
+        let ns = self.origin_ns.saturating_add(t.as_nanos());
+        TimeSpec::new(
+            (ns / 1_000_000_000) as libc::time_t,
+            (ns % 1_000_000_000) as libc::c_long,
+        )
+    }
+
+    /// Sleep until `t` on an absolute deadline (retrying after signals).
+    pub fn sleep_until(&self, t: Timestamp) {
+        let target = self.absolute(t);
+        loop {
+            match clock_nanosleep(
+                ClockId::CLOCK_MONOTONIC,
+                ClockNanosleepFlags::TIMER_ABSTIME,
+                &target,
+            ) {
+                Err(nix::errno::Errno::EINTR) => continue,
+                _ => break,
+            }
+        }
+    }
+}
+
+/// The real cycle clock: CLOCK_MONOTONIC, epoch at creation.
+#[derive(Clone, Debug)]
+pub struct MonotonicClock {
+    epoch: MonotonicEpoch,
+    overruns: u64,
+}
+
+impl MonotonicClock {
+    /// A clock whose epoch is now.
+    pub fn new() -> Self {
+        Self::with_epoch(MonotonicEpoch::now_epoch())
+    }
+
+    /// A clock on an existing epoch (shared with the PWM executor).
+    pub fn with_epoch(epoch: MonotonicEpoch) -> Self {
+        MonotonicClock { epoch, overruns: 0 }
+    }
+
+    /// The epoch.
+    pub fn epoch(&self) -> MonotonicEpoch {
+        self.epoch
+    }
+
+    /// Deadlines that had already passed when the loop asked to sleep.
+    pub fn overruns(&self) -> u64 {
+        self.overruns
+    }
+}
+
+impl Default for MonotonicClock {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl CycleClock for MonotonicClock {
+    fn now(&self) -> Timestamp {
+        self.epoch.now()
+    }
+
+    fn sleep_until(&mut self, deadline: Timestamp) -> Wake {
+        if self.epoch.now() >= deadline {
+            self.overruns += 1;
+            return Wake {
+                at: self.epoch.now(),
+                overrun: true,
+            };
+        }
+        self.epoch.sleep_until(deadline);
+        Wake {
+            at: self.epoch.now(),
+            overrun: false,
+        }
+    }
+}
+
+/// What [`try_realtime`] obtained.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RealtimeStatus {
+    /// The calling thread runs SCHED_FIFO.
+    pub fifo: bool,
+    /// All current and future pages are locked in memory.
+    pub memory_locked: bool,
+}
+
+/// Try SCHED_FIFO at `priority` for the calling thread and lock memory; where the system
+/// does not permit it, log a warning and carry on with the normal scheduler.
+pub fn try_realtime(priority: i32) -> RealtimeStatus {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: sched_setscheduler reads the parameter struct we pass by reference and changes
+    // only the scheduling policy of the calling thread (pid 0).
+    let fifo = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
+    if !fifo {
+        tracing::warn!(
+            error = %std::io::Error::last_os_error(),
+            "SCHED_FIFO not permitted; the loop runs on the normal scheduler"
+        );
+    }
+    use nix::sys::mman::{MlockAllFlags, mlockall};
+    let memory_locked = match mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::warn!(error = %e, "mlockall not permitted; pages may be swapped out");
+            false
+        }
+    };
+    RealtimeStatus {
+        fifo,
+        memory_locked,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sleeps_to_absolute_deadlines_and_counts_overruns() {
+        let mut clock = MonotonicClock::new();
+        let start = clock.now();
+        let deadline = Timestamp(start.0 + 20_000_000);
+        let wake = clock.sleep_until(deadline);
+        assert!(!wake.overrun);
+        assert!(wake.at >= deadline);
+        assert!(
+            wake.at.0 - deadline.0 < 10_000_000,
+            "woke {} ns late",
+            wake.at.0 - deadline.0
+        );
+        let late = clock.sleep_until(start);
+        assert!(late.overrun);
+        assert_eq!(clock.overruns(), 1);
+    }
+}

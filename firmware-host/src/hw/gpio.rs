@@ -1,0 +1,89 @@
+//! The thruster valves on the Linux GPIO character device.
+
+use crate::hw::clock::MonotonicEpoch;
+use crate::hw::pwm::{OutputLines, PwmExecutor, PwmStatus, PwmTiming};
+use crate::onboard::ValveOutputs;
+use gpiocdev::line::{Value, Values};
+use rig_api::{THRUSTER_COUNT, ValveBank, ValveCommand, ValveError};
+
+/// Eight GPIO output lines, requested as outputs driven inactive (valves closed).
+#[derive(Debug)]
+pub struct GpioLines {
+    request: gpiocdev::Request,
+    offsets: [u32; THRUSTER_COUNT],
+    values: Values,
+}
+
+impl GpioLines {
+    /// Request the configured lines as outputs, initially inactive.
+    pub fn open(config: &ValveOutputs) -> Result<Self, ValveError> {
+        let mut builder = gpiocdev::Request::builder();
+        builder
+            .on_chip(&config.chip_path)
+            .with_consumer("firmware-host valves")
+            .with_lines(&config.line_offsets);
+        if config.active_low {
+            builder.as_active_low();
+        }
+        builder.as_output(Value::Inactive);
+        let request = builder
+            .request()
+            .map_err(|e| ValveError::Device(format!("{}: {e}", config.chip_path.display())))?;
+        let mut values = Values::default();
+        for offset in config.line_offsets {
+            values.set(offset, Value::Inactive);
+        }
+        Ok(GpioLines {
+            request,
+            offsets: config.line_offsets,
+            values,
+        })
+    }
+}
+
+impl OutputLines for GpioLines {
+    fn set(&mut self, levels: [bool; THRUSTER_COUNT]) -> Result<(), ValveError> {
+        for (offset, open) in self.offsets.iter().zip(levels) {
+            self.values
+                .set(*offset, if open { Value::Active } else { Value::Inactive });
+        }
+        self.request
+            .set_values(&self.values)
+            .map_err(|e| ValveError::Write(e.to_string()))
+    }
+}
+
+/// The valve bank of the rig: GPIO outputs driven by the PWM executor and its deadman.
+#[derive(Debug)]
+pub struct GpioValveBank {
+    executor: PwmExecutor<GpioLines>,
+}
+
+impl GpioValveBank {
+    /// Open the lines and start the executor.
+    pub fn open(
+        config: &ValveOutputs,
+        epoch: MonotonicEpoch,
+        timing: PwmTiming,
+    ) -> Result<Self, ValveError> {
+        let lines = GpioLines::open(config)?;
+        Ok(GpioValveBank {
+            executor: PwmExecutor::start(lines, epoch, timing)?,
+        })
+    }
+
+    /// Edge timing and counters of the executor.
+    pub fn status(&self) -> PwmStatus {
+        self.executor.status()
+    }
+}
+
+impl ValveBank for GpioValveBank {
+    fn apply(&mut self, command: &ValveCommand) -> Result<(), ValveError> {
+        self.executor.apply(command)
+    }
+
+    fn close_all(&mut self, reason: &str) -> Result<(), ValveError> {
+        self.executor.close_all(reason)
+    }
+}

@@ -1,0 +1,5 @@
+//! Real backends of the hardware seams on the on-board Linux PC.
+
+pub mod clock;
+pub mod gpio;
+pub mod pwm;

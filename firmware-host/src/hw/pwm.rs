@@ -1,0 +1,386 @@
+//! The PWM executor: a dedicated thread that turns each cycle's valve schedule into output
+//! edges with about 1 ms resolution, and the deadman that closes every valve when the
+//! schedules stop coming.
+
+use crate::hw::clock::MonotonicEpoch;
+use core::time::Duration;
+use rig_api::{THRUSTER_COUNT, Timestamp, ValveBank, ValveCommand, ValveError};
+use serde::Serialize;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+
+/// Eight digital outputs, one per thruster valve, true = open.
+pub trait OutputLines: Send {
+    /// Drive every line to the given level.
+    fn set(&mut self, levels: [bool; THRUSTER_COUNT]) -> Result<(), ValveError>;
+}
+
+/// Why the executor closed every valve by itself or on request.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum CloseCause {
+    /// No schedule arrived for the deadman time.
+    Deadman,
+    /// Writing the outputs failed.
+    WriteFailed,
+    /// `close_all` was called.
+    Requested,
+    /// The executor was dropped.
+    Dropped,
+}
+
+/// Counters and edge timing, for telemetry and benchmarks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PwmStatus {
+    /// Schedules received.
+    pub schedules: u64,
+    /// Output edges executed on schedule.
+    pub edges: u64,
+    /// Latest edge after its scheduled time, ns.
+    pub max_edge_lateness_ns: u64,
+    /// Sum of edge lateness, ns (mean = sum / edges).
+    pub sum_edge_lateness_ns: u64,
+    /// Times the deadman closed the valves.
+    pub deadman_trips: u64,
+    /// Failed output writes.
+    pub write_failures: u64,
+    /// The most recent close and why.
+    pub last_close: Option<CloseCause>,
+    /// When the most recent close happened.
+    pub last_close_at: Option<Timestamp>,
+}
+
+impl PwmStatus {
+    /// Mean edge lateness, ns.
+    pub fn mean_edge_lateness_ns(&self) -> f64 {
+        if self.edges == 0 {
+            0.0
+        } else {
+            self.sum_edge_lateness_ns as f64 / self.edges as f64
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct Shared {
+    pending: Option<ValveCommand>,
+    close_requests: u64,
+    closes_done: u64,
+    shutdown: bool,
+    failure: Option<String>,
+    status: PwmStatus,
+}
+
+#[derive(Debug)]
+struct Channel {
+    state: Mutex<Shared>,
+    wake: Condvar,
+}
+
+impl Channel {
+    fn lock(&self) -> MutexGuard<'_, Shared> {
+        // A poisoned lock only means the other side panicked; the data is still usable and
+        // the valves must still be closable.
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// The executor's timing configuration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PwmTiming {
+    /// The control cycle (the longest on-time a schedule may ask for).
+    pub cycle: Duration,
+    /// Close everything when no schedule has arrived for this long.
+    pub deadman: Duration,
+}
+
+impl PwmTiming {
+    /// From the rig's timing section.
+    pub fn from_rig(timing: &testbed_config::Timing) -> Self {
+        let cycle = Duration::from_millis(u64::from(timing.control_cycle_ms));
+        PwmTiming {
+            cycle,
+            deadman: cycle * timing.valve_deadman_cycles,
+        }
+    }
+}
+
+/// Runs valve schedules on a set of output lines from its own thread.
+#[derive(Debug)]
+pub struct PwmExecutor<L: OutputLines + 'static> {
+    channel: Arc<Channel>,
+    thread: Option<JoinHandle<()>>,
+    timing: PwmTiming,
+    _lines: core::marker::PhantomData<fn() -> L>,
+}
+
+/// The lines, closed whenever this guard goes away (thread exit or panic).
+struct LineGuard<L: OutputLines> {
+    lines: L,
+    levels: [bool; THRUSTER_COUNT],
+}
+
+impl<L: OutputLines> Drop for LineGuard<L> {
+    fn drop(&mut self) {
+        if let Err(e) = self.lines.set([false; THRUSTER_COUNT]) {
+            tracing::error!(%e, "closing the valves on executor exit failed");
+        }
+    }
+}
+
+impl<L: OutputLines + 'static> PwmExecutor<L> {
+    /// Drive every line low, then start the executor thread.
+    pub fn start(
+        mut lines: L,
+        epoch: MonotonicEpoch,
+        timing: PwmTiming,
+    ) -> Result<Self, ValveError> {
+        lines.set([false; THRUSTER_COUNT])?;
+        let channel = Arc::new(Channel {
+            state: Mutex::new(Shared::default()),
+            wake: Condvar::new(),
+        });
+        let worker = Arc::clone(&channel);
+        let guard = LineGuard {
+            lines,
+            levels: [false; THRUSTER_COUNT],
+        };
+        let thread = std::thread::Builder::new()
+            .name("valve-pwm".into())
+            .spawn(move || run(guard, &worker, epoch, timing))
+            .map_err(|e| ValveError::Device(format!("cannot start the PWM thread: {e}")))?;
+        Ok(PwmExecutor {
+            channel,
+            thread: Some(thread),
+            timing,
+            _lines: core::marker::PhantomData,
+        })
+    }
+
+    /// Counters and edge timing so far.
+    pub fn status(&self) -> PwmStatus {
+        self.channel.lock().status
+    }
+
+    /// The timing it runs with.
+    pub fn timing(&self) -> PwmTiming {
+        self.timing
+    }
+}
+
+impl<L: OutputLines + 'static> ValveBank for PwmExecutor<L> {
+    fn apply(&mut self, command: &ValveCommand) -> Result<(), ValveError> {
+        if let Some(i) = command.on_time.iter().position(|t| *t > self.timing.cycle) {
+            return Err(ValveError::InvalidSchedule(format!(
+                "valve {i} on-time {:?} is longer than the {:?} cycle",
+                command.on_time[i], self.timing.cycle
+            )));
+        }
+        let mut shared = self.channel.lock();
+        if let Some(failure) = &shared.failure {
+            return Err(ValveError::Write(failure.clone()));
+        }
+        shared.pending = Some(*command);
+        drop(shared);
+        self.channel.wake.notify_all();
+        Ok(())
+    }
+
+    fn close_all(&mut self, reason: &str) -> Result<(), ValveError> {
+        tracing::warn!(reason, "closing every valve");
+        let mut shared = self.channel.lock();
+        shared.close_requests += 1;
+        let wanted = shared.close_requests;
+        self.channel.wake.notify_all();
+        // Wait briefly for the thread to confirm, so "closed" means closed.
+        let (shared, _) = self
+            .channel
+            .wake
+            .wait_timeout_while(shared, self.timing.cycle, |s| {
+                s.closes_done < wanted && s.failure.is_none()
+            })
+            .unwrap_or_else(|p| p.into_inner());
+        match &shared.failure {
+            Some(f) => Err(ValveError::Write(f.clone())),
+            None if shared.closes_done < wanted => Err(ValveError::Write(
+                "the PWM thread did not confirm closing".into(),
+            )),
+            None => Ok(()),
+        }
+    }
+}
+
+impl<L: OutputLines + 'static> Drop for PwmExecutor<L> {
+    fn drop(&mut self) {
+        self.channel.lock().shutdown = true;
+        self.channel.wake.notify_all();
+        if let Some(thread) = self.thread.take() {
+            if thread.join().is_err() {
+                tracing::error!("the PWM thread panicked; its line guard closed the valves");
+            }
+        }
+    }
+}
+
+fn levels_at(command: &ValveCommand, t: Timestamp) -> [bool; THRUSTER_COUNT] {
+    core::array::from_fn(|i| command.is_open(i, t))
+}
+
+/// The first edge of `command` after `t`.
+fn next_edge(command: &ValveCommand, t: Timestamp) -> Option<Timestamp> {
+    let mut next: Option<Timestamp> = None;
+    for on in command.on_time.iter().filter(|d| !d.is_zero()) {
+        let close = command.start.saturating_add(*on);
+        let edge = if t < command.start {
+            command.start
+        } else if t < close {
+            close
+        } else {
+            continue;
+        };
+        next = Some(next.map_or(edge, |n| n.min(edge)));
+    }
+    next
+}
+
+fn close<L: OutputLines>(
+    guard: &mut LineGuard<L>,
+    channel: &Channel,
+    cause: CloseCause,
+    at: Timestamp,
+) {
+    let result = guard.lines.set([false; THRUSTER_COUNT]);
+    guard.levels = [false; THRUSTER_COUNT];
+    let mut shared = channel.lock();
+    shared.status.last_close = Some(cause);
+    shared.status.last_close_at = Some(at);
+    if let Err(e) = result {
+        shared.status.write_failures += 1;
+        shared.failure = Some(format!("closing the valves failed: {e}"));
+        tracing::error!(%e, ?cause, "closing the valves failed");
+    }
+}
+
+fn run<L: OutputLines>(
+    mut guard: LineGuard<L>,
+    channel: &Channel,
+    epoch: MonotonicEpoch,
+    timing: PwmTiming,
+) {
+    let deadman_ns = timing.deadman.as_nanos() as u64;
+    let mut current: Option<ValveCommand> = None;
+    let mut last_schedule_at: Option<Timestamp> = None;
+    loop {
+        let mut shared = channel.lock();
+        if shared.shutdown {
+            drop(shared);
+            close(&mut guard, channel, CloseCause::Dropped, epoch.now());
+            return;
+        }
+        if shared.closes_done < shared.close_requests {
+            let wanted = shared.close_requests;
+            drop(shared);
+            current = None;
+            last_schedule_at = None;
+            close(&mut guard, channel, CloseCause::Requested, epoch.now());
+            channel.lock().closes_done = wanted;
+            channel.wake.notify_all();
+            continue;
+        }
+        if let Some(command) = shared.pending.take() {
+            if shared.failure.is_none() {
+                current = Some(command);
+                last_schedule_at = Some(epoch.now());
+                shared.status.schedules += 1;
+            }
+        }
+        drop(shared);
+
+        let now = epoch.now();
+        if let Some(received) = last_schedule_at {
+            if now.as_nanos() >= received.as_nanos().saturating_add(deadman_ns) {
+                current = None;
+                last_schedule_at = None;
+                close(&mut guard, channel, CloseCause::Deadman, now);
+                channel.lock().status.deadman_trips += 1;
+                tracing::warn!(
+                    deadman_ms = timing.deadman.as_millis() as u64,
+                    "valve deadman: no schedule within the deadman time, every valve closed"
+                );
+                continue;
+            }
+        }
+
+        let desired = current.map_or([false; THRUSTER_COUNT], |c| levels_at(&c, now));
+        if desired != guard.levels {
+            match guard.lines.set(desired) {
+                Ok(()) => {
+                    let mut shared = channel.lock();
+                    if let Some(c) = &current {
+                        for i in 0..THRUSTER_COUNT {
+                            if desired[i] == guard.levels[i] {
+                                continue;
+                            }
+                            let scheduled = if desired[i] {
+                                c.start
+                            } else {
+                                c.start.saturating_add(c.on_time[i])
+                            };
+                            let late = now.as_nanos().saturating_sub(scheduled.as_nanos());
+                            let s = &mut shared.status;
+                            s.edges += 1;
+                            s.sum_edge_lateness_ns = s.sum_edge_lateness_ns.saturating_add(late);
+                            s.max_edge_lateness_ns = s.max_edge_lateness_ns.max(late);
+                        }
+                    }
+                    drop(shared);
+                    guard.levels = desired;
+                }
+                Err(e) => {
+                    tracing::error!(%e, "valve output write failed; closing every valve");
+                    {
+                        let mut shared = channel.lock();
+                        shared.status.write_failures += 1;
+                        shared.failure = Some(e.to_string());
+                    }
+                    current = None;
+                    last_schedule_at = None;
+                    close(&mut guard, channel, CloseCause::WriteFailed, now);
+                    continue;
+                }
+            }
+        }
+
+        // Sleep until the next edge or the deadman, whichever comes first, unless woken by a
+        // new schedule, a close request or shutdown.
+        let mut wake_at = current.and_then(|c| next_edge(&c, now));
+        if let Some(received) = last_schedule_at {
+            let deadman_at = Timestamp(received.as_nanos().saturating_add(deadman_ns));
+            wake_at = Some(wake_at.map_or(deadman_at, |w| w.min(deadman_at)));
+        }
+        let shared = channel.lock();
+        let idle = |s: &mut Shared| {
+            s.pending.is_none() && !s.shutdown && s.closes_done >= s.close_requests
+        };
+        match wake_at {
+            Some(at) => {
+                let wait = at.saturating_since(epoch.now());
+                if !wait.is_zero() {
+                    drop(
+                        channel
+                            .wake
+                            .wait_timeout_while(shared, wait, idle)
+                            .unwrap_or_else(|p| p.into_inner()),
+                    );
+                }
+            }
+            None => {
+                drop(
+                    channel
+                        .wake
+                        .wait_while(shared, idle)
+                        .unwrap_or_else(|p| p.into_inner()),
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,199 @@
+//! `firmware-host`: the on-board program of one air-bearing simulator.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use core::time::Duration;
+use firmware_host::hw::clock::{MonotonicClock, MonotonicEpoch};
+use firmware_host::hw::gpio::GpioValveBank;
+use firmware_host::hw::pwm::PwmTiming;
+use firmware_host::onboard::OnboardConfig;
+use firmware_host::{FlightSoftware, ReferenceTrajectory};
+use rig_api::{CycleClock, THRUSTER_COUNT, ValveBank, ValveCommand};
+use std::path::PathBuf;
+
+/// The on-board flight software of one air-bearing simulator of the formation-flying testbed.
+///
+/// The full on-rig run (gyro on RS-232C, position fixes over MAVLink, the reel on RS-485)
+/// needs the serial and MAVLink drivers, which are not part of this program yet; until then
+/// the loop runs against the simulated rig (sim-backend) and this program offers the
+/// configuration check and the valve bring-up test.
+#[derive(Debug, Parser)]
+#[command(name = "firmware-host", version, about, long_about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Validate a scenario with its rig and gains files, and print the thruster effectiveness
+    /// table (each thruster's force and torque) and the opposed pairs the allocation uses.
+    Check {
+        /// The scenario file (it names its rig and gains files).
+        scenario: PathBuf,
+    },
+    /// Rig bring-up: open each valve alone for a while through the GPIO valve bank, in
+    /// thruster order, so the wiring and the sign of each thruster can be checked by eye.
+    ValveTest {
+        /// GPIO character device (overrides the one in the on-board file).
+        #[arg(long)]
+        chip: Option<PathBuf>,
+        /// The on-board file with the valve output lines.
+        #[arg(long, default_value = "configs/onboard.toml")]
+        onboard: PathBuf,
+        /// The rig file (control cycle, PWM deadman).
+        #[arg(long, default_value = "configs/rig.toml")]
+        rig: PathBuf,
+        /// How long each valve stays open, ms.
+        #[arg(long, default_value_t = 500)]
+        pulse_ms: u64,
+        /// Pause between valves, ms.
+        #[arg(long, default_value_t = 1000)]
+        pause_ms: u64,
+    },
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Check { scenario } => check(&scenario),
+        Command::ValveTest {
+            chip,
+            onboard,
+            rig,
+            pulse_ms,
+            pause_ms,
+        } => valve_test(chip, &onboard, &rig, pulse_ms, pause_ms),
+    }
+}
+
+fn check(path: &std::path::Path) -> Result<()> {
+    let loaded = testbed_config::load_scenario(path)?;
+    let rig = &loaded.rig;
+    println!("scenario `{}`: configuration valid", loaded.scenario.name);
+    for source in &loaded.sources {
+        println!("  {}", source.path.display());
+    }
+    for sim in &loaded.scenario.simulators {
+        let reference = ReferenceTrajectory::from_config(&sim.reference, &sim.initial);
+        FlightSoftware::new(rig, &loaded.gains, sim.id, reference)
+            .with_context(|| format!("simulator {}", sim.id))?;
+    }
+    let first = loaded
+        .scenario
+        .simulators
+        .first()
+        .map(|s| s.id)
+        .context("the scenario has no simulator")?;
+    let fsw = FlightSoftware::new(
+        rig,
+        &loaded.gains,
+        first,
+        ReferenceTrajectory::hold(0.0, 0.0, 0.0),
+    )?;
+    let b = fsw.allocator().effectiveness();
+    println!("\nthruster effectiveness (body frame, full thrust):");
+    println!(
+        "  {:<6} {:>9} {:>9} {:>11}   signs",
+        "valve", "Fx [N]", "Fy [N]", "tau [N m]"
+    );
+    let sign = |v: f64| {
+        if v > 1e-9 {
+            '+'
+        } else if v < -1e-9 {
+            '-'
+        } else {
+            '0'
+        }
+    };
+    for (i, t) in rig.thrusters.iter().enumerate() {
+        let (fx, fy, tau) = (b[(0, i)], b[(1, i)], b[(2, i)]);
+        println!(
+            "  {:<6} {:>9.3} {:>9.3} {:>11.3}   Fx{} Fy{} tau{}",
+            t.name,
+            fx,
+            fy,
+            tau,
+            sign(fx),
+            sign(fy),
+            sign(tau)
+        );
+    }
+    println!("\nopposed pairs (b_i = -b_j, used for the null-space shift):");
+    let mut pairs = 0;
+    for (i, j) in fsw.allocator().opposed_pairs() {
+        println!("  {} / {}", rig.thrusters[i].name, rig.thrusters[j].name);
+        pairs += 1;
+    }
+    if pairs * 2 < THRUSTER_COUNT {
+        println!(
+            "  warning: {} thrusters have no opposite; their duty is clamped at 0",
+            THRUSTER_COUNT - 2 * pairs
+        );
+    }
+    Ok(())
+}
+
+fn valve_test(
+    chip: Option<PathBuf>,
+    onboard: &std::path::Path,
+    rig_path: &std::path::Path,
+    pulse_ms: u64,
+    pause_ms: u64,
+) -> Result<()> {
+    let (rig, _) = testbed_config::load_rig(rig_path)?;
+    let mut config = OnboardConfig::load(onboard)?;
+    if let Some(chip) = chip {
+        config.valve_outputs.chip_path = chip;
+    }
+    if rig.thrusters.len() != THRUSTER_COUNT {
+        bail!(
+            "the rig file lists {} thrusters, expected {THRUSTER_COUNT}",
+            rig.thrusters.len()
+        );
+    }
+    let epoch = MonotonicEpoch::now_epoch();
+    let timing = PwmTiming::from_rig(&rig.timing);
+    let mut clock = MonotonicClock::with_epoch(epoch);
+    let mut bank = GpioValveBank::open(&config.valve_outputs, epoch, timing)?;
+    let cycle = timing.cycle;
+    let pulse = Duration::from_millis(pulse_ms);
+    let pause = Duration::from_millis(pause_ms);
+    let mut cycle_number = 0;
+    for (i, thruster) in rig.thrusters.iter().enumerate() {
+        println!(
+            "{}: open {} ms (line {} on {})",
+            thruster.name,
+            pulse_ms,
+            config.valve_outputs.line_offsets[i],
+            config.valve_outputs.chip_path.display()
+        );
+        // One full-cycle schedule per cycle keeps the deadman fed while the valve is open.
+        let end = clock.now().saturating_add(pulse);
+        let mut start = clock.now();
+        while start < end {
+            let mut command = ValveCommand::all_closed(cycle_number, start);
+            command.on_time[i] = cycle.min(end.saturating_since(start));
+            bank.apply(&command)?;
+            cycle_number += 1;
+            start = start.saturating_add(cycle);
+            clock.sleep_until(start);
+        }
+        bank.close_all("valve test: next valve")?;
+        std::thread::sleep(pause);
+    }
+    let status = bank.status();
+    println!(
+        "done: {} edges, edge lateness mean {:.0} us, max {:.0} us",
+        status.edges,
+        status.mean_edge_lateness_ns() / 1e3,
+        status.max_edge_lateness_ns as f64 / 1e3
+    );
+    Ok(())
+}
