@@ -342,5 +342,8 @@ impl Rig {
                 );
             }
         }
+        if let Some(r) = &self.reel {
+            r.check(c);
+        }
     }
 }
