@@ -104,7 +104,9 @@ fn opposed_pairs_give_pure_forces_and_pure_torques() {
             let (db, lb) = expected(&l, b, 0.0);
             let same_dir = (da[0] - db[0]).abs() < 1e-12 && (da[1] - db[1]).abs() < 1e-12;
             let opposite = (da[0] + db[0]).abs() < 1e-12 && (da[1] + db[1]).abs() < 1e-12;
-            if !(same_dir && (la + lb).abs() < 1e-12) && !(opposite && (la - lb).abs() < 1e-12) {
+            let force_pair = same_dir && (la + lb).abs() < 1e-12;
+            let torque_pair = opposite && (la - lb).abs() < 1e-12;
+            if !force_pair && !torque_pair {
                 continue;
             }
             let mut world = SimWorld::new(&l).expect("world builds");

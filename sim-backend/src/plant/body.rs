@@ -40,7 +40,7 @@ pub(crate) struct BodyWrench {
 }
 
 impl BodyWrench {
-    fn is_zero(&self) -> bool {
+    pub(crate) fn is_zero(&self) -> bool {
         self.force_body_n == [0.0, 0.0] && self.torque_nm == 0.0
     }
 }
@@ -48,17 +48,22 @@ impl BodyWrench {
 type Derivative = [f64; 6];
 
 impl BodyParams {
-    /// Time derivative of the state under a body-fixed thrust wrench.
+    /// Time derivative of the state under a body-fixed thrust wrench, given the sine and
+    /// cosine of the state's heading (only used while thrusting).
     #[inline]
-    fn derivative(&self, s: &BodyState, wrench: &BodyWrench, thrusting: bool) -> Derivative {
+    fn derivative(
+        &self,
+        s: &BodyState,
+        wrench: &BodyWrench,
+        rotation: Option<(f64, f64)>,
+    ) -> Derivative {
         let (mut ax, mut ay) = (
             self.tilt_accel_m_s2[0] - self.linear_drag_per_s * s.vx_m_s,
             self.tilt_accel_m_s2[1] - self.linear_drag_per_s * s.vy_m_s,
         );
         let mut alpha = -self.angular_drag_per_s * s.rate_rad_s;
-        if thrusting {
+        if let Some((sin, cos)) = rotation {
             // Thrusters are fixed to the body: rotate their force into the floor frame.
-            let (sin, cos) = s.heading_rad.sin_cos();
             let [fx, fy] = wrench.force_body_n;
             ax += (cos * fx - sin * fy) * self.inv_mass_per_kg;
             ay += (sin * fx + cos * fy) * self.inv_mass_per_kg;
@@ -69,11 +74,23 @@ impl BodyParams {
 
     /// One classical fourth-order Runge-Kutta step of `h_s` seconds.
     pub fn rk4_step(&self, s: &BodyState, wrench: &BodyWrench, h_s: f64) -> BodyState {
-        let thrusting = !wrench.is_zero();
-        let k1 = self.derivative(s, wrench, thrusting);
-        let k2 = self.derivative(&offset(s, &k1, 0.5 * h_s), wrench, thrusting);
-        let k3 = self.derivative(&offset(s, &k2, 0.5 * h_s), wrench, thrusting);
-        let k4 = self.derivative(&offset(s, &k3, h_s), wrench, thrusting);
+        // While thrusting, every stage needs the heading's sine and cosine. One sin_cos per
+        // step plus a short series for each stage's small heading offset is exact to
+        // rounding and keeps the 1 ms step cheap.
+        let base = (!wrench.is_zero()).then(|| s.heading_rad.sin_cos());
+        let rotation = |stage: &BodyState| {
+            base.map(|(sin0, cos0)| {
+                let (sin_d, cos_d) = small_angle_sin_cos(stage.heading_rad - s.heading_rad);
+                (sin0 * cos_d + cos0 * sin_d, cos0 * cos_d - sin0 * sin_d)
+            })
+        };
+        let k1 = self.derivative(s, wrench, base);
+        let s2 = offset(s, &k1, 0.5 * h_s);
+        let k2 = self.derivative(&s2, wrench, rotation(&s2));
+        let s3 = offset(s, &k2, 0.5 * h_s);
+        let k3 = self.derivative(&s3, wrench, rotation(&s3));
+        let s4 = offset(s, &k3, h_s);
+        let k4 = self.derivative(&s4, wrench, rotation(&s4));
         let mut d = [0.0; 6];
         for i in 0..6 {
             d[i] = (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) * (h_s / 6.0);
@@ -93,6 +110,21 @@ impl BodyParams {
         ];
         let torque = wrench.torque_nm - self.angular_drag_nm_per_rad_s * s.rate_rad_s;
         (force, torque)
+    }
+}
+
+/// sin and cos of an angle, by series when it is small enough for the series to be exact to
+/// rounding (|a| < 0.01 rad: the first omitted term is below 1e-18).
+#[inline]
+fn small_angle_sin_cos(a: f64) -> (f64, f64) {
+    if a.abs() < 0.01 {
+        let a2 = a * a;
+        (
+            a * (1.0 - a2 / 6.0 * (1.0 - a2 / 20.0)),
+            1.0 - a2 / 2.0 * (1.0 - a2 / 12.0),
+        )
+    } else {
+        a.sin_cos()
     }
 }
 
