@@ -485,7 +485,7 @@ impl Profile {
         let (Some(first), Some(last)) = (self.samples.first(), self.samples.last()) else {
             return ProfileSample::default();
         };
-        if !(t_s > first.t_s) {
+        if t_s.is_nan() || t_s <= first.t_s {
             return *first;
         }
         if t_s >= last.t_s {

@@ -26,7 +26,10 @@ fn bounds(lines: &[Line<'_>]) -> (f64, f64, f64, f64) {
             b = (b.0.min(x), b.1.max(x), b.2.min(y), b.3.max(y));
         }
     }
-    if !(b.0 < b.1) {
+    if !(b.0.is_finite() && b.1.is_finite() && b.2.is_finite() && b.3.is_finite()) {
+        b = (0.0, 1.0, 0.0, 1.0);
+    }
+    if b.0 >= b.1 {
         b.1 = b.0 + 1.0;
     }
     let pad = ((b.3 - b.2) * 0.05).max(1e-9);
@@ -85,6 +88,14 @@ const SLOTS: [RGBColor; 3] = [
     RGBColor(40, 90, 200),
 ];
 
+/// File, title, axis label and the value plotted against time.
+type Quantity = (
+    &'static str,
+    &'static str,
+    &'static str,
+    fn(&TracePoint) -> f64,
+);
+
 fn series(plan: &Plan, f: fn(&TracePoint) -> f64) -> Vec<(f64, f64)> {
     plan.trace.iter().map(|p| (p.t_s, f(p))).collect()
 }
@@ -94,7 +105,7 @@ fn series(plan: &Plan, f: fn(&TracePoint) -> f64) -> Vec<(f64, f64)> {
 pub fn write_all(dir: &Path, plan: &Plan, other: &Plan) -> Result<Vec<String>> {
     let name = |p: &Plan| format!("Deployment {}", p.formation.kind.label());
     let mut written = Vec::new();
-    let quantities: [(&str, &str, &str, fn(&TracePoint) -> f64); 5] = [
+    let quantities: [Quantity; 5] = [
         ("radius.png", "Spin radius d", "d [m]", |p| p.radius_m),
         ("spin.png", "Spin rate omega", "omega [rad/s]", |p| {
             p.spin_rad_s
