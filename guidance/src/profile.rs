@@ -411,9 +411,10 @@ fn same(a: f64, b: f64) -> bool {
 
 impl Profile {
     /// Check the profile against the simulator and rig it is to fly on: the id, the control
-    /// cycle (the step must not exceed it), the body and floor the plan assumed, and that
-    /// every desired position keeps the body on the floor.
-    pub fn check_for(&self, simulator_id: u8, rig: &PlannedRig) -> Result<(), ProfileError> {
+    /// cycle (the step must not exceed it), the body and floor the plan assumed, that every
+    /// desired position keeps the body on the floor outside the safety edge margin, and,
+    /// where the rig has a reel, that tension, tether length and rate stay inside its limits.
+    pub fn check_for(&self, simulator_id: u8, rig: &Rig) -> Result<(), ProfileError> {
         let h = &self.header;
         if h.simulator_id != simulator_id {
             return Err(ProfileError::WrongSimulator {
@@ -421,49 +422,97 @@ impl Profile {
                 found: h.simulator_id,
             });
         }
-        let p = &h.rig;
+        let (p, here) = (&h.rig, PlannedRig::from_rig(rig));
         let mismatch = |what: &str, planned: f64, here: f64| {
             Err(ProfileError::RigMismatch(format!(
                 "{what}: planned for {planned}, this rig has {here}"
             )))
         };
-        if p.control_cycle_ms != rig.control_cycle_ms {
+        if p.control_cycle_ms != here.control_cycle_ms {
             return mismatch(
                 "control_cycle_ms",
                 f64::from(p.control_cycle_ms),
-                f64::from(rig.control_cycle_ms),
+                f64::from(here.control_cycle_ms),
             );
         }
-        if h.step_ms > rig.control_cycle_ms {
+        if h.step_ms > here.control_cycle_ms {
             return mismatch(
                 "step_ms (at most the cycle)",
                 f64::from(h.step_ms),
-                f64::from(rig.control_cycle_ms),
+                f64::from(here.control_cycle_ms),
             );
         }
         for (what, planned, here) in [
-            ("body_mass_kg", p.body_mass_kg, rig.body_mass_kg),
+            ("body_mass_kg", p.body_mass_kg, here.body_mass_kg),
             (
                 "body_inertia_kg_m2",
                 p.body_inertia_kg_m2,
-                rig.body_inertia_kg_m2,
+                here.body_inertia_kg_m2,
             ),
-            ("floor_length_x_m", p.floor_length_x_m, rig.floor_length_x_m),
-            ("floor_width_y_m", p.floor_width_y_m, rig.floor_width_y_m),
-            ("body_half_size_m", p.body_half_size_m, rig.body_half_size_m),
+            (
+                "floor_length_x_m",
+                p.floor_length_x_m,
+                here.floor_length_x_m,
+            ),
+            ("floor_width_y_m", p.floor_width_y_m, here.floor_width_y_m),
+            (
+                "body_half_size_m",
+                p.body_half_size_m,
+                here.body_half_size_m,
+            ),
         ] {
             if !same(planned, here) {
                 return mismatch(what, planned, here);
             }
         }
-        let m = rig.body_half_size_m;
+        let refuse = |t_s: f64, what: String| {
+            Err(ProfileError::RigMismatch(format!("at t = {t_s} s {what}")))
+        };
+        let m = here.body_half_size_m + rig.safety.edge_margin_m;
+        let (lx, ly) = (here.floor_length_x_m, here.floor_width_y_m);
         for s in &self.samples {
             let [x, y] = s.position_m;
-            if x < m || x > rig.floor_length_x_m - m || y < m || y > rig.floor_width_y_m - m {
-                return Err(ProfileError::RigMismatch(format!(
-                    "at t = {} s the desired position ({x:.3}, {y:.3}) m puts the body off the {} m x {} m floor",
-                    s.t_s, rig.floor_length_x_m, rig.floor_width_y_m
-                )));
+            if x < m || x > lx - m || y < m || y > ly - m {
+                return refuse(
+                    s.t_s,
+                    format!(
+                        "the desired position ({x:.3}, {y:.3}) m puts the body off the {lx} m x {ly} m floor \
+                         (or within the {} m safety margin of an edge)",
+                        rig.safety.edge_margin_m
+                    ),
+                );
+            }
+        }
+        if let Some(reel) = &rig.reel {
+            let l = &reel.limits;
+            for s in &self.samples {
+                if s.tension_n < l.tension_min_n || s.tension_n > l.tension_max_n {
+                    return refuse(
+                        s.t_s,
+                        format!(
+                            "the tension command {:.4} N is outside the reel's {} .. {} N",
+                            s.tension_n, l.tension_min_n, l.tension_max_n
+                        ),
+                    );
+                }
+                if s.tether_rate_m_s.abs() > l.max_speed_m_s {
+                    return refuse(
+                        s.t_s,
+                        format!(
+                            "the tether rate {:.4} m/s is faster than the reel's {} m/s",
+                            s.tether_rate_m_s, l.max_speed_m_s
+                        ),
+                    );
+                }
+                if s.tether_length_m > reel.tether_total_length_m {
+                    return refuse(
+                        s.t_s,
+                        format!(
+                            "the tether length {:.3} m is more than the reel holds ({} m)",
+                            s.tether_length_m, reel.tether_total_length_m
+                        ),
+                    );
+                }
             }
         }
         Ok(())
@@ -500,11 +549,7 @@ impl Profile {
 
 /// Read, parse and check the profile file at `path` for simulator `simulator_id` on `rig`.
 /// This is what the on-board program calls before it can arm.
-pub fn load_profile(
-    path: &Path,
-    simulator_id: u8,
-    rig: &PlannedRig,
-) -> Result<Profile, ProfileError> {
+pub fn load_profile(path: &Path, simulator_id: u8, rig: &Rig) -> Result<Profile, ProfileError> {
     let text = std::fs::read_to_string(path).map_err(|source| ProfileError::Read {
         file: path.to_path_buf(),
         source,

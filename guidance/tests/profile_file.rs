@@ -2,7 +2,7 @@
 //! error when it does not fit the simulator or the rig.
 
 use guidance::plan::plan;
-use guidance::profile::{PlannedRig, ProfileError, load_profile, parse_profile, write_profile};
+use guidance::profile::{ProfileError, load_profile, parse_profile, write_profile};
 use std::path::{Path, PathBuf};
 
 fn configs() -> PathBuf {
@@ -42,9 +42,10 @@ fn floor_scenario(dir: &Path) -> PathBuf {
     path
 }
 
-fn floor_rig() -> PlannedRig {
-    let (rig, _) = testbed_config::load_rig(&configs().join("rig.toml")).expect("rig");
-    PlannedRig::from_rig(&rig)
+fn floor_rig() -> testbed_config::Rig {
+    testbed_config::load_rig(&configs().join("rig.toml"))
+        .expect("rig")
+        .0
 }
 
 fn floor_profile_text(dir: &Path, slot: usize) -> String {
@@ -167,6 +168,19 @@ fn a_bad_profile_is_refused_with_a_reason() {
     r[11] = "-0.5".to_string();
     let e = refused(&with_row(&good, 9, &r.join(",")), 1);
     assert!(e.to_string().contains("negative"), "{e}");
+
+    // A tension command above the reel's limit (4 N in rig.toml).
+    let mut r = row(&good, 9);
+    r[11] = "4.5".to_string();
+    let e = refused(&with_row(&good, 9, &r.join(",")), 1);
+    assert!(e.to_string().contains("outside the reel's"), "{e}");
+
+    // A desired position inside the safety margin of the x = 0 edge (half size 0.3 m plus
+    // 0.05 m margin).
+    let mut r = row(&good, 9);
+    r[1] = "0.32".to_string();
+    let e = refused(&with_row(&good, 9, &r.join(",")), 1);
+    assert!(e.to_string().contains("off the 5 m x 3 m floor"), "{e}");
 
     // Planned for a heavier body.
     let e = refused(
