@@ -150,6 +150,18 @@ mod tests {
     }
 
     #[test]
+    fn xoshiro256plusplus_matches_reference_values() {
+        // The reference implementation's outputs from state {1, 2, 3, 4}.
+        let mut rng = NoiseStream {
+            s: [1, 2, 3, 4],
+            spare_gaussian: None,
+        };
+        assert_eq!(rng.next_u64(), 41_943_041);
+        assert_eq!(rng.next_u64(), 58_720_359);
+        assert_eq!(rng.next_u64(), 3_588_806_011_781_223);
+    }
+
+    #[test]
     fn streams_differ_by_simulator_and_kind_and_repeat_by_seed() {
         let first = |sim, kind| NoiseStream::for_stream(7, sim, kind).next_u64();
         assert_eq!(first(1, StreamKind::Gyro), first(1, StreamKind::Gyro));

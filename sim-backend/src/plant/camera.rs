@@ -8,6 +8,9 @@ use testbed_config::CameraFixModel;
 
 /// Arrived fixes kept when nobody takes them, beyond those in flight; the oldest go first.
 const UNTAKEN_FIXES_KEPT: usize = 64;
+/// Bound on the fixes in flight kept, whatever latency and rate say, so memory stays bounded
+/// (about two minutes of latency at 30 Hz).
+const IN_FLIGHT_KEPT_MAX: usize = 4096;
 
 #[derive(Clone, Copy, Debug)]
 struct InFlight {
@@ -44,7 +47,8 @@ impl CameraFixSource {
     pub fn new(model: &CameraFixModel, rng: NoiseStream, simulator: u8) -> Self {
         let latency_ns = (model.latency_ms * 1e6).round() as u64;
         // Every fix in flight plus a margin of arrived ones nobody has taken yet.
-        let in_flight = (model.latency_ms * 1e-3 * model.rate_hz).ceil() as usize + 1;
+        let in_flight =
+            ((model.latency_ms * 1e-3 * model.rate_hz).ceil() as usize + 1).min(IN_FLIGHT_KEPT_MAX);
         let capacity = in_flight + UNTAKEN_FIXES_KEPT;
         CameraFixSource {
             rng,

@@ -153,6 +153,10 @@ pub struct SimWorld {
     sims: Vec<SimulatorPlant>,
 }
 
+/// Fastest sensor the plant will sample: one sample per microsecond keeps every sample time
+/// distinct on the nanosecond clock with room to spare.
+const MAX_SENSOR_RATE_HZ: f64 = 1e6;
+
 fn ms_to_ns(ms: f64) -> u64 {
     (ms * 1e6).round() as u64
 }
@@ -193,6 +197,18 @@ impl SimWorld {
             return Err(invalid("timing.valve_deadman_cycles", "must be at least 1"));
         }
         let body = &rig.body;
+        // Sensors sample at most once per nanosecond tick of the clock.
+        for (key, rate_hz) in [
+            ("gyro.sample_rate_hz", rig.gyro.sample_rate_hz),
+            ("camera.rate_hz", rig.camera.rate_hz),
+        ] {
+            if rate_hz > MAX_SENSOR_RATE_HZ {
+                return Err(invalid(
+                    key,
+                    format!("{rate_hz} Hz is beyond what the simulated clock resolves"),
+                ));
+            }
+        }
         for (key, v) in [
             ("body.mass_kg", body.mass_kg),
             ("body.inertia_kg_m2", body.inertia_kg_m2),
@@ -348,6 +364,9 @@ impl SimWorld {
             for sim in &self.sims {
                 next_ns = next_ns.min(sim.next_event_ns());
             }
+            // Events are always in the future once handled; the guard keeps time moving even
+            // if one were not.
+            let next_ns = next_ns.max(self.now_ns + 1);
             let h_s = (next_ns - self.now_ns) as f64 * 1e-9;
             for sim in &mut self.sims {
                 sim.state = sim.params.rk4_step(&sim.state, &sim.valves.wrench, h_s);
