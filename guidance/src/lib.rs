@@ -5,6 +5,7 @@
 //! - [`structure`]: the structure's inertia and the equilibrium tension (Eq. 27, 40, 53);
 //! - [`virtual_structure`]: the structure's dynamics as a stepping function (Eq. 32, 34-35);
 //! - [`desired`]: each simulator's desired motion and tether length (Eq. 36);
+//! - [`tracking`]: the angle theta and tangent of the thruster law (Eq. 37);
 //! - [`profile`]: the profile file the planner writes and the on-board program loads;
 //! - [`plan`]: the offline planner.
 //!
@@ -19,6 +20,7 @@ pub mod plan;
 pub mod profile;
 pub mod radius;
 pub mod structure;
+pub mod tracking;
 pub mod virtual_structure;
 
 pub use error::GuidanceError;

@@ -46,7 +46,8 @@ pub struct ProfileSample {
     pub tether_rate_m_s: f64,
     /// Equilibrium tension command f_j^d (Eq. 40), N.
     pub tension_n: f64,
-    /// Feed-forward tangential thrust, N (positive along the spin direction).
+    /// Feed-forward tangential thrust, N, positive counter-clockwise about the centre (the
+    /// sense of positive spin).
     pub ff_tangential_n: f64,
 }
 

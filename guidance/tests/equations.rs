@@ -266,3 +266,51 @@ fn desired_velocity_and_tether_rate_are_the_derivatives_of_position_and_length()
     let m = point.desired(&state, 2);
     assert!((m.tether_length_m - 3.0_f64.sqrt() * state.scale * 0.6).abs() < 1e-12);
 }
+
+#[test]
+fn theta_of_eq_37_is_signed_and_its_rate_is_its_derivative() {
+    use guidance::tracking::tangential_error;
+    let centre = [2.5, 1.5];
+    // Actual on +x at 1 m, desired 0.1 rad counter-clockwise of it at 1.2 m.
+    let desired = [2.5 + 1.2 * 0.1_f64.cos(), 1.5 + 1.2 * 0.1_f64.sin()];
+    let e = tangential_error(centre, [3.5, 1.5], [0.0, 0.0], desired, [0.0, 0.0]).expect("defined");
+    assert!((e.theta_rad - 0.1).abs() < 1e-12);
+    assert!((e.tangent[0]).abs() < 1e-12 && (e.tangent[1] - 1.0).abs() < 1e-12);
+    assert!((e.radius_m - 1.0).abs() < 1e-12);
+    // Desired clockwise of actual: negative.
+    let below = [2.5 + 0.1_f64.cos(), 1.5 - 0.1_f64.sin()];
+    let e = tangential_error(centre, [3.5, 1.5], [0.0, 0.0], below, [0.0, 0.0]).expect("defined");
+    assert!((e.theta_rad + 0.1).abs() < 1e-12);
+    // theta' against a finite difference, with both points moving.
+    let state = |t: f64| {
+        let a = [
+            2.5 + (1.0 + 0.1 * t) * (0.3 * t).cos(),
+            1.5 + (1.0 + 0.1 * t) * (0.3 * t).sin(),
+        ];
+        let d = [
+            2.5 + 0.9 * (0.35 * t + 0.05).cos(),
+            1.5 + 0.9 * (0.35 * t + 0.05).sin(),
+        ];
+        (a, d)
+    };
+    let vel = |f: &dyn Fn(f64) -> [f64; 2], t: f64| {
+        let h = 1e-6;
+        let (p, m) = (f(t + h), f(t - h));
+        [(p[0] - m[0]) / (2.0 * h), (p[1] - m[1]) / (2.0 * h)]
+    };
+    let t = 2.0;
+    let (a, d) = state(t);
+    let va = vel(&|s| state(s).0, t);
+    let vd = vel(&|s| state(s).1, t);
+    let e = tangential_error(centre, a, va, d, vd).expect("defined");
+    let theta = |s: f64| {
+        let (a, d) = state(s);
+        tangential_error(centre, a, [0.0; 2], d, [0.0; 2])
+            .expect("defined")
+            .theta_rad
+    };
+    assert!((e.theta_rate_rad_s - diff(theta, t)).abs() < 1e-6);
+    assert!((e.theta_rate_rad_s - 0.05).abs() < 1e-6);
+    // No angle at the centre.
+    assert!(tangential_error(centre, centre, [0.0; 2], desired, [0.0; 2]).is_none());
+}
