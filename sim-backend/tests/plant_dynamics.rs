@@ -99,3 +99,29 @@ fn angular_drag_decays_spin_with_time_constant_inertia_over_drag() {
         "no translation"
     );
 }
+
+#[test]
+fn an_external_wrench_accelerates_the_body_as_newton_says() {
+    let l = quiet(2.5, 1.5, 30.0);
+    let mut world = SimWorld::new(&l).expect("world builds");
+    assert!(world.set_external_wrench(1, 0.42, -0.21, 0.023));
+    assert!(!world.set_external_wrench(1, f64::NAN, 0.0, 0.0));
+    assert!(!world.set_external_wrench(7, 1.0, 0.0, 0.0));
+    let t = 2.0;
+    world.advance_to(Timestamp::from_secs_f64(t));
+    let s = world.truth(1).expect("sim");
+    let (m, i) = (l.rig.body.mass_kg, l.rig.body.inertia_kg_m2);
+    assert!((s.vx_m_s - 0.42 / m * t).abs() < 1e-12);
+    assert!((s.vy_m_s + 0.21 / m * t).abs() < 1e-12);
+    assert!((s.rate_rad_s - 0.023 / i * t).abs() < 1e-12);
+    assert!((s.x_m - 2.5 - 0.5 * 0.42 / m * t * t).abs() < 1e-12);
+    assert_eq!(
+        (s.force_x_n, s.force_y_n, s.torque_nm),
+        (0.42, -0.21, 0.023)
+    );
+    // Removing it leaves the body coasting.
+    assert!(world.set_external_wrench(1, 0.0, 0.0, 0.0));
+    let v = world.truth(1).expect("sim").vx_m_s;
+    world.advance_to(Timestamp::from_secs_f64(3.0));
+    assert_eq!(world.truth(1).expect("sim").vx_m_s, v);
+}

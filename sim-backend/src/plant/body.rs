@@ -39,6 +39,13 @@ pub(crate) struct BodyWrench {
     pub torque_nm: f64,
 }
 
+/// A force and torque applied from outside (a tether, a push), floor frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(crate) struct ExternalWrench {
+    pub force_n: [f64; 2],
+    pub torque_nm: f64,
+}
+
 impl BodyWrench {
     pub(crate) fn is_zero(&self) -> bool {
         self.force_body_n == [0.0, 0.0] && self.torque_nm == 0.0
@@ -56,12 +63,13 @@ impl BodyParams {
         s: &BodyState,
         wrench: &BodyWrench,
         rotation: Option<(f64, f64)>,
+        constant_accel: &[f64; 3],
     ) -> Derivative {
         let (mut ax, mut ay) = (
-            self.tilt_accel_m_s2[0] - self.linear_drag_per_s * s.vx_m_s,
-            self.tilt_accel_m_s2[1] - self.linear_drag_per_s * s.vy_m_s,
+            constant_accel[0] - self.linear_drag_per_s * s.vx_m_s,
+            constant_accel[1] - self.linear_drag_per_s * s.vy_m_s,
         );
-        let mut alpha = -self.angular_drag_per_s * s.rate_rad_s;
+        let mut alpha = constant_accel[2] - self.angular_drag_per_s * s.rate_rad_s;
         if let Some((sin, cos)) = rotation {
             // Thrusters are fixed to the body: rotate their force into the floor frame.
             let [fx, fy] = wrench.force_body_n;
@@ -73,7 +81,19 @@ impl BodyParams {
     }
 
     /// One classical fourth-order Runge-Kutta step of `h_s` seconds.
-    pub fn rk4_step(&self, s: &BodyState, wrench: &BodyWrench, h_s: f64) -> BodyState {
+    pub fn rk4_step(
+        &self,
+        s: &BodyState,
+        wrench: &BodyWrench,
+        external: &ExternalWrench,
+        h_s: f64,
+    ) -> BodyState {
+        // Tilt and the external wrench do not change within a step.
+        let constant_accel = [
+            self.tilt_accel_m_s2[0] + external.force_n[0] * self.inv_mass_per_kg,
+            self.tilt_accel_m_s2[1] + external.force_n[1] * self.inv_mass_per_kg,
+            external.torque_nm * self.inv_inertia_per_kg_m2,
+        ];
         // While thrusting, every stage needs the heading's sine and cosine. One sin_cos per
         // step plus a short series for each stage's small heading offset is exact to
         // rounding and keeps the 1 ms step cheap.
@@ -84,13 +104,13 @@ impl BodyParams {
                 (sin0 * cos_d + cos0 * sin_d, cos0 * cos_d - sin0 * sin_d)
             })
         };
-        let k1 = self.derivative(s, wrench, base);
+        let k1 = self.derivative(s, wrench, base, &constant_accel);
         let s2 = offset(s, &k1, 0.5 * h_s);
-        let k2 = self.derivative(&s2, wrench, rotation(&s2));
+        let k2 = self.derivative(&s2, wrench, rotation(&s2), &constant_accel);
         let s3 = offset(s, &k2, 0.5 * h_s);
-        let k3 = self.derivative(&s3, wrench, rotation(&s3));
+        let k3 = self.derivative(&s3, wrench, rotation(&s3), &constant_accel);
         let s4 = offset(s, &k3, h_s);
-        let k4 = self.derivative(&s4, wrench, rotation(&s4));
+        let k4 = self.derivative(&s4, wrench, rotation(&s4), &constant_accel);
         let mut d = [0.0; 6];
         for i in 0..6 {
             d[i] = (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) * (h_s / 6.0);
@@ -99,16 +119,22 @@ impl BodyParams {
     }
 
     /// The true net force (floor frame, N) and torque (N m) acting now.
-    pub fn net_wrench(&self, s: &BodyState, wrench: &BodyWrench) -> ([f64; 2], f64) {
+    pub fn net_wrench(
+        &self,
+        s: &BodyState,
+        wrench: &BodyWrench,
+        external: &ExternalWrench,
+    ) -> ([f64; 2], f64) {
         let (sin, cos) = s.heading_rad.sin_cos();
         let [fx, fy] = wrench.force_body_n;
         let force = [
-            cos * fx - sin * fy + self.mass_kg * self.tilt_accel_m_s2[0]
+            cos * fx - sin * fy + external.force_n[0] + self.mass_kg * self.tilt_accel_m_s2[0]
                 - self.linear_drag_n_per_m_s * s.vx_m_s,
-            sin * fx + cos * fy + self.mass_kg * self.tilt_accel_m_s2[1]
+            sin * fx + cos * fy + external.force_n[1] + self.mass_kg * self.tilt_accel_m_s2[1]
                 - self.linear_drag_n_per_m_s * s.vy_m_s,
         ];
-        let torque = wrench.torque_nm - self.angular_drag_nm_per_rad_s * s.rate_rad_s;
+        let torque =
+            wrench.torque_nm + external.torque_nm - self.angular_drag_nm_per_rad_s * s.rate_rad_s;
         (force, torque)
     }
 }

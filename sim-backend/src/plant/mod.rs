@@ -17,7 +17,7 @@ pub use body::STANDARD_GRAVITY_M_S2;
 pub use floor::Wall;
 
 use crate::noise::{NoiseStream, StreamKind};
-use body::{BodyParams, BodyState};
+use body::{BodyParams, BodyState, ExternalWrench};
 use camera::CameraFixSource;
 use floor::FloorBounds;
 use gyro::GyroSensor;
@@ -124,6 +124,7 @@ struct SimulatorPlant {
     gyro: GyroSensor,
     camera: CameraFixSource,
     stats: GasStats,
+    external: ExternalWrench,
     in_contact: bool,
     /// When the deadman closes the bank unless a schedule arrives first, ns.
     deadman_at_ns: Option<u64>,
@@ -315,6 +316,7 @@ impl SimWorld {
                     sim.id,
                 ),
                 stats: GasStats::default(),
+                external: ExternalWrench::default(),
                 in_contact: false,
                 deadman_at_ns: None,
             });
@@ -369,7 +371,9 @@ impl SimWorld {
             let next_ns = next_ns.max(self.now_ns + 1);
             let h_s = (next_ns - self.now_ns) as f64 * 1e-9;
             for sim in &mut self.sims {
-                sim.state = sim.params.rk4_step(&sim.state, &sim.valves.wrench, h_s);
+                sim.state = sim
+                    .params
+                    .rk4_step(&sim.state, &sim.valves.wrench, &sim.external, h_s);
                 sim.stats.valve_open_s += f64::from(sim.valves.commanded_count) * h_s;
                 sim.stats.impulse_ns += sim.valves.thrust_sum_n * h_s;
                 sim.stats.gas_kg = sim.stats.impulse_ns * self.gas_per_impulse_kg_per_ns;
@@ -496,7 +500,7 @@ impl SimWorld {
     pub fn truth(&self, simulator: u8) -> Option<BodyTruth> {
         let sim = self.sim(simulator)?;
         let s = &sim.state;
-        let (force, torque_nm) = sim.params.net_wrench(s, &sim.valves.wrench);
+        let (force, torque_nm) = sim.params.net_wrench(s, &sim.valves.wrench, &sim.external);
         Some(BodyTruth {
             x_m: s.x_m,
             y_m: s.y_m,
@@ -509,6 +513,38 @@ impl SimWorld {
             torque_nm,
             in_contact: sim.in_contact,
         })
+    }
+
+    /// Apply an outside force (floor frame, N) and torque (N m) to a simulator, such as a
+    /// tether's pull, from now until it is changed. Whoever models the tether updates it as
+    /// often as the world advances. Non-finite values are refused (false), as are unknown ids.
+    pub fn set_external_wrench(
+        &mut self,
+        simulator: u8,
+        force_x_n: f64,
+        force_y_n: f64,
+        torque_nm: f64,
+    ) -> bool {
+        if !(force_x_n.is_finite() && force_y_n.is_finite() && torque_nm.is_finite()) {
+            tracing::error!(
+                simulator,
+                force_x_n,
+                force_y_n,
+                torque_nm,
+                "non-finite external wrench refused"
+            );
+            return false;
+        }
+        match self.sim_mut(simulator) {
+            Some(sim) => {
+                sim.external = ExternalWrench {
+                    force_n: [force_x_n, force_y_n],
+                    torque_nm,
+                };
+                true
+            }
+            None => false,
+        }
     }
 
     /// The newest gyro sample since the last call.
