@@ -206,3 +206,48 @@ fn the_plan_is_bit_for_bit_repeatable() {
     };
     assert_eq!(text(&a), text(&b));
 }
+
+/// The paper's case with the momentum share X and gamma changed.
+fn paper_with(x: f64, gamma: f64) -> Plan {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/paper-orbit.toml");
+    let mut loaded = testbed_config::load_scenario(&path).expect("paper-orbit.toml loads");
+    let d = loaded.scenario.deployment.as_mut().expect("deployment");
+    d.momentum_share_x = x;
+    d.gamma = gamma;
+    plan(&loaded, Some(DeploymentKind::MomentumProfile)).expect("plans")
+}
+
+#[test]
+fn deployment_one_behaves_as_the_paper_reports_across_x_and_gamma() {
+    // X = 0: no torque during deployment, so w = H_s / I_vs(d) collapses as d grows and the
+    // tension of Eq. 40 is near zero over the constant-rate part (75 s .. 555 s): below a
+    // tenth of T_s from 90 s on (at 90 s, d = 2.58 m, w = 31.25 / 1006 = 0.031 rad/s and
+    // f = 50 * 0.031^2 * 2.58 / sqrt(3) = 0.072 N).
+    let none = paper_with(0.0, 0.8);
+    let hold: Vec<f64> = none
+        .trace
+        .iter()
+        .filter(|p| (90.0..=540.0).contains(&p.t_s))
+        .map(|p| p.tension_n.abs())
+        .collect();
+    let worst = hold.iter().cloned().fold(0.0, f64::max);
+    assert!(
+        worst < 0.1 * 2.0 / SQRT_3,
+        "X = 0 tension reaches {worst} N during deployment"
+    );
+    // X = 2: twice the momentum during deployment, taken back after: F2 = -H_all / (d_e *
+    // (50/2 + 100 + 50/2)) = -2369.00016 / 3000 N, a reverse thrust.
+    let twice = paper_with(2.0, 0.8);
+    assert!((twice.summary.f2_n + 2369.00016 / 3000.0).abs() < 1e-9);
+    assert!(at(&twice, 825.0).ff_per_body_n < 0.0);
+    // Tension varies widely across X = 0 .. 2 (the paper: about 0 to 4 N).
+    assert!(
+        twice.summary.tension_max_n > 3.0,
+        "{}",
+        twice.summary.tension_max_n
+    );
+    // Smaller gamma: shorter ramps, sharper tension rise at the start.
+    let sharp = paper_with(1.0, 0.2);
+    let smooth = paper_with(1.0, 0.8);
+    assert!(sharp.summary.tension_max_n > smooth.summary.tension_max_n);
+}
