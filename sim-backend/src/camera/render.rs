@@ -1,0 +1,524 @@
+//! Drawing frames: ray-cast each sub-pixel sample onto the floor, the simulators' top plates
+//! and any occluder, then blur and add sensor noise.
+
+use super::lens::CameraModel;
+use super::rng::SplitMix64;
+use super::tag36h11;
+use testbed_config::vision::{Marker, TAG36H11_CELLS, VisionConfig};
+
+/// Grey levels of the scene's surfaces.
+const FLOOR_GREY: f32 = 70.0;
+const PLATE_GREY: f32 = 200.0;
+const WHITE_GREY: f32 = 235.0;
+const BLACK_GREY: f32 = 20.0;
+const OCCLUDER_GREY: f32 = 40.0;
+/// White margin around a floor marker, in marker cells.
+const FLOOR_PAD_CELLS: f64 = 1.5;
+
+/// How frames are degraded.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderSettings {
+    /// One-sigma sensor noise, grey levels.
+    pub noise_sigma_grey: f64,
+    /// One-sigma optical blur, px (0 for none).
+    pub blur_sigma_px: f64,
+    /// Sub-pixel samples per pixel side (anti-aliasing).
+    pub supersampling: u32,
+    /// Time samples across the exposure (motion blur); 1 freezes the scene at mid-exposure.
+    pub exposure_samples: u32,
+    /// Exposure time, s.
+    pub exposure_s: f64,
+    /// Seed of the sensor noise.
+    pub seed: u64,
+}
+
+/// One simulator at mid-exposure, in the floor frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SimulatorView {
+    /// Simulator id, as in the vision config.
+    pub id: u8,
+    /// Position, m.
+    pub x_m: f64,
+    /// Position, m.
+    pub y_m: f64,
+    /// Heading, rad.
+    pub heading_rad: f64,
+    /// Velocity, m/s (motion blur).
+    pub vx_m_s: f64,
+    /// Velocity, m/s.
+    pub vy_m_s: f64,
+    /// Yaw rate, rad/s.
+    pub yaw_rate_rad_s: f64,
+}
+
+impl SimulatorView {
+    /// A simulator at rest.
+    pub fn at_rest(id: u8, x_m: f64, y_m: f64, heading_rad: f64) -> Self {
+        SimulatorView {
+            id,
+            x_m,
+            y_m,
+            heading_rad,
+            vx_m_s: 0.0,
+            vy_m_s: 0.0,
+            yaw_rate_rad_s: 0.0,
+        }
+    }
+}
+
+/// A dark disc between the camera and the floor (a person's arm, a hose).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Occluder {
+    /// Centre, floor frame, m.
+    pub centre_m: [f64; 2],
+    /// Radius, m.
+    pub radius_m: f64,
+    /// Height above the floor, m.
+    pub height_m: f64,
+}
+
+/// A rendered 8-bit grey frame, row-major.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GreyFrame {
+    /// Width, px.
+    pub width: u32,
+    /// Height, px.
+    pub height: u32,
+    /// `width * height` grey levels.
+    pub pixels: Vec<u8>,
+}
+
+/// Why a renderer cannot be built.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RenderError {
+    /// A setting is out of range.
+    #[error("render setting {0} is out of range")]
+    BadSetting(&'static str),
+    /// A marker id is beyond the carried 36h11 table.
+    #[error("marker id {0} is not in the 36h11 table this renderer carries")]
+    UnknownTag(u32),
+    /// Part of the image does not look at anything (a ray cannot be traced).
+    #[error("pixel ({0}, {1}) cannot be undistorted with this lens")]
+    LensOutOfRange(u32, u32),
+}
+
+/// A marker ready to draw: its cells and its placement.
+#[derive(Clone, Debug)]
+struct DrawnMarker {
+    cells: [[bool; tag36h11::CELLS]; tag36h11::CELLS],
+    centre: [f64; 2],
+    cos: f64,
+    sin: f64,
+    size: f64,
+}
+
+impl DrawnMarker {
+    fn new(m: &Marker) -> Result<Self, RenderError> {
+        let (sin, cos) = m.rotation_deg.to_radians().sin_cos();
+        Ok(DrawnMarker {
+            cells: tag36h11::cells(m.id).ok_or(RenderError::UnknownTag(m.id))?,
+            centre: m.position_m,
+            cos,
+            sin,
+            size: m.size_m,
+        })
+    }
+
+    /// Grey level at a point of the marker's parent frame, or `None` off the marker and pad.
+    fn shade(&self, p: [f64; 2], pad_cells: f64) -> Option<f32> {
+        let d = [p[0] - self.centre[0], p[1] - self.centre[1]];
+        let a = self.cos * d[0] + self.sin * d[1];
+        let b = -self.sin * d[0] + self.cos * d[1];
+        let cell = self.size / f64::from(TAG36H11_CELLS);
+        let half = self.size / 2.0;
+        let col = ((a + half) / cell).floor();
+        let row = ((half - b) / cell).floor();
+        let n = f64::from(TAG36H11_CELLS);
+        if (0.0..n).contains(&col) && (0.0..n).contains(&row) {
+            let white = self.cells[row as usize][col as usize];
+            return Some(if white { WHITE_GREY } else { BLACK_GREY });
+        }
+        let pad = half + pad_cells * cell;
+        (pad_cells > 0.0 && a.abs() <= pad && b.abs() <= pad).then_some(WHITE_GREY)
+    }
+}
+
+#[derive(Clone, Debug)]
+struct DrawnSimulator {
+    id: u8,
+    height: f64,
+    plate_half: f64,
+    markers: Vec<DrawnMarker>,
+}
+
+/// A simulator's placement at one instant.
+#[derive(Clone, Copy, Debug)]
+struct Placement {
+    x: f64,
+    y: f64,
+    cos: f64,
+    sin: f64,
+}
+
+/// The overhead camera renderer.
+#[derive(Debug)]
+pub struct CameraRenderer {
+    camera: CameraModel,
+    settings: RenderSettings,
+    /// Ideal normalised image point at every pixel corner, `(width + 1) x (height + 1)`.
+    corner_rays: Vec<[f64; 2]>,
+    floor_markers: Vec<DrawnMarker>,
+    simulators: Vec<DrawnSimulator>,
+    /// The empty floor with its markers, already anti-aliased.
+    background: Vec<f32>,
+    rng: SplitMix64,
+    scratch: Vec<f32>,
+}
+
+impl CameraRenderer {
+    /// A renderer for the camera and markers of `config`, seen through `camera`.
+    pub fn new(
+        config: &VisionConfig,
+        camera: CameraModel,
+        settings: RenderSettings,
+    ) -> Result<Self, RenderError> {
+        if settings.supersampling == 0 || settings.supersampling > 16 {
+            return Err(RenderError::BadSetting("supersampling"));
+        }
+        if settings.exposure_samples == 0 || settings.exposure_samples > 64 {
+            return Err(RenderError::BadSetting("exposure_samples"));
+        }
+        if !(settings.noise_sigma_grey >= 0.0 && settings.noise_sigma_grey.is_finite()) {
+            return Err(RenderError::BadSetting("noise_sigma_grey"));
+        }
+        if !(settings.blur_sigma_px >= 0.0 && settings.blur_sigma_px <= 10.0) {
+            return Err(RenderError::BadSetting("blur_sigma_px"));
+        }
+        if !(settings.exposure_s >= 0.0 && settings.exposure_s.is_finite()) {
+            return Err(RenderError::BadSetting("exposure_s"));
+        }
+        let (w, h) = (camera.lens.width_px, camera.lens.height_px);
+        let mut corner_rays = Vec::with_capacity(((w + 1) * (h + 1)) as usize);
+        for j in 0..=h {
+            for i in 0..=w {
+                let px = [f64::from(i) - 0.5, f64::from(j) - 0.5];
+                let ideal = camera
+                    .lens
+                    .undistort(camera.lens.from_pixel(px))
+                    .ok_or(RenderError::LensOutOfRange(i, j))?;
+                corner_rays.push(ideal);
+            }
+        }
+        let floor_markers = config
+            .floor_markers
+            .iter()
+            .map(DrawnMarker::new)
+            .collect::<Result<Vec<_>, _>>()?;
+        let simulators = config
+            .simulators
+            .iter()
+            .map(|s| {
+                Ok(DrawnSimulator {
+                    id: s.id,
+                    height: s.marker_height_m,
+                    plate_half: s.plate_half_size_m,
+                    markers: s
+                        .markers
+                        .iter()
+                        .map(DrawnMarker::new)
+                        .collect::<Result<Vec<_>, _>>()?,
+                })
+            })
+            .collect::<Result<Vec<_>, RenderError>>()?;
+        let rng = SplitMix64::new(settings.seed);
+        let mut renderer = CameraRenderer {
+            camera,
+            settings,
+            corner_rays,
+            floor_markers,
+            simulators,
+            background: Vec::new(),
+            rng,
+            scratch: Vec::new(),
+        };
+        renderer.background = renderer.draw_background();
+        Ok(renderer)
+    }
+
+    /// The camera the frames are drawn through (the ground truth).
+    pub fn camera(&self) -> &CameraModel {
+        &self.camera
+    }
+
+    /// Render one frame of the simulators (ids not in the config are ignored) with the given
+    /// occluders.
+    pub fn render(&mut self, views: &[SimulatorView], occluders: &[Occluder]) -> GreyFrame {
+        let mut image = self.background.clone();
+        let times = self.exposure_offsets();
+        let placed: Vec<(usize, Vec<Placement>)> = views
+            .iter()
+            .filter_map(|v| {
+                let k = self.simulators.iter().position(|s| s.id == v.id)?;
+                let at = times
+                    .iter()
+                    .map(|&t| {
+                        let heading = v.heading_rad + v.yaw_rate_rad_s * t;
+                        Placement {
+                            x: v.x_m + v.vx_m_s * t,
+                            y: v.y_m + v.vy_m_s * t,
+                            cos: heading.cos(),
+                            sin: heading.sin(),
+                        }
+                    })
+                    .collect();
+                Some((k, at))
+            })
+            .collect();
+
+        let mut regions = Vec::new();
+        for (k, at) in &placed {
+            let s = &self.simulators[*k];
+            let r = s.plate_half * std::f64::consts::SQRT_2;
+            for p in at {
+                regions.push(self.pixel_box([p.x, p.y, s.height], r));
+            }
+        }
+        for o in occluders {
+            regions.push(self.pixel_box([o.centre_m[0], o.centre_m[1], o.height_m], o.radius_m));
+        }
+        for region in regions.into_iter().flatten() {
+            self.shade_region(&mut image, region, &placed, occluders, &times);
+        }
+        self.blur(&mut image);
+        let w = self.camera.lens.width_px;
+        let h = self.camera.lens.height_px;
+        let sigma = self.settings.noise_sigma_grey;
+        let pixels = image
+            .iter()
+            .map(|&g| {
+                let noisy = f64::from(g) + sigma * self.rng.gaussian();
+                noisy.round().clamp(0.0, 255.0) as u8
+            })
+            .collect();
+        GreyFrame {
+            width: w,
+            height: h,
+            pixels,
+        }
+    }
+
+    fn exposure_offsets(&self) -> Vec<f64> {
+        let n = self.settings.exposure_samples;
+        (0..n)
+            .map(|k| (f64::from(k) + 0.5) / f64::from(n) - 0.5)
+            .map(|f| f * self.settings.exposure_s)
+            .collect()
+    }
+
+    /// Pixel bounds `[u0, v0, u1, v1)` of a horizontal disc, or `None` if fully off-image.
+    fn pixel_box(&self, centre: [f64; 3], radius: f64) -> Option<[u32; 4]> {
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        for k in 0..16 {
+            let a = f64::from(k) * std::f64::consts::TAU / 16.0;
+            // The polygon's edges run inside the circle; enlarge to cover it.
+            let r = radius / (std::f64::consts::PI / 16.0).cos();
+            let p = [centre[0] + r * a.cos(), centre[1] + r * a.sin(), centre[2]];
+            let px = self.camera.project(p)?;
+            for i in 0..2 {
+                lo[i] = lo[i].min(px[i]);
+                hi[i] = hi[i].max(px[i]);
+            }
+        }
+        let w = f64::from(self.camera.lens.width_px);
+        let h = f64::from(self.camera.lens.height_px);
+        let u0 = (lo[0] - 2.0).floor().max(0.0);
+        let v0 = (lo[1] - 2.0).floor().max(0.0);
+        let u1 = (hi[0] + 3.0).ceil().min(w);
+        let v1 = (hi[1] + 3.0).ceil().min(h);
+        (u0 < u1 && v0 < v1).then_some([u0 as u32, v0 as u32, u1 as u32, v1 as u32])
+    }
+
+    fn shade_region(
+        &self,
+        image: &mut [f32],
+        [u0, v0, u1, v1]: [u32; 4],
+        placed: &[(usize, Vec<Placement>)],
+        occluders: &[Occluder],
+        times: &[f64],
+    ) {
+        let w = self.camera.lens.width_px as usize;
+        let n = self.settings.supersampling;
+        let samples = f64::from(n * n) * times.len() as f64;
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let mut sum = 0.0f64;
+                for (ti, _) in times.iter().enumerate() {
+                    for sy in 0..n {
+                        for sx in 0..n {
+                            let fx = (f64::from(sx) + 0.5) / f64::from(n);
+                            let fy = (f64::from(sy) + 0.5) / f64::from(n);
+                            let ray = self.ray(u, v, fx, fy);
+                            sum += f64::from(self.shade(ray, placed, ti, occluders));
+                        }
+                    }
+                }
+                image[v as usize * w + u as usize] = (sum / samples) as f32;
+            }
+        }
+    }
+
+    /// Floor-frame direction of the ray through a point inside pixel `(u, v)`, by bilinear
+    /// interpolation of the ideal image points at the pixel's corners.
+    fn ray(&self, u: u32, v: u32, fx: f64, fy: f64) -> [f64; 3] {
+        let stride = self.camera.lens.width_px as usize + 1;
+        let i = v as usize * stride + u as usize;
+        let (a, b) = (self.corner_rays[i], self.corner_rays[i + 1]);
+        let (c, d) = (
+            self.corner_rays[i + stride],
+            self.corner_rays[i + stride + 1],
+        );
+        let lerp = |k: usize| {
+            let top = a[k] + (b[k] - a[k]) * fx;
+            let bottom = c[k] + (d[k] - c[k]) * fx;
+            top + (bottom - top) * fy
+        };
+        self.camera
+            .mount
+            .to_floor_direction([lerp(0), lerp(1), 1.0])
+    }
+
+    /// Where a ray meets the horizontal plane at height `z`, if in front of the camera.
+    fn hit(&self, ray: [f64; 3], z: f64) -> Option<[f64; 2]> {
+        let c = self.camera.mount.centre_m;
+        if ray[2].abs() < 1e-12 {
+            return None;
+        }
+        let s = (z - c[2]) / ray[2];
+        (s > 0.0).then_some([c[0] + s * ray[0], c[1] + s * ray[1]])
+    }
+
+    fn shade(
+        &self,
+        ray: [f64; 3],
+        placed: &[(usize, Vec<Placement>)],
+        time_index: usize,
+        occluders: &[Occluder],
+    ) -> f32 {
+        // The highest surface the ray meets wins.
+        let mut best: Option<(f64, f32)> = None;
+        for o in occluders {
+            if let Some(p) = self.hit(ray, o.height_m) {
+                let inside = (p[0] - o.centre_m[0]).hypot(p[1] - o.centre_m[1]) <= o.radius_m;
+                if inside && best.is_none_or(|(z, _)| o.height_m > z) {
+                    best = Some((o.height_m, OCCLUDER_GREY));
+                }
+            }
+        }
+        for (k, at) in placed {
+            let s = &self.simulators[*k];
+            if best.is_some_and(|(z, _)| z >= s.height) {
+                continue;
+            }
+            let (Some(pl), Some(p)) = (at.get(time_index), self.hit(ray, s.height)) else {
+                continue;
+            };
+            let d = [p[0] - pl.x, p[1] - pl.y];
+            let body = [
+                pl.cos * d[0] + pl.sin * d[1],
+                -pl.sin * d[0] + pl.cos * d[1],
+            ];
+            if body[0].abs() > s.plate_half || body[1].abs() > s.plate_half {
+                continue;
+            }
+            let grey = s
+                .markers
+                .iter()
+                .find_map(|m| m.shade(body, 0.0))
+                .unwrap_or(PLATE_GREY);
+            best = Some((s.height, grey));
+        }
+        if let Some((_, grey)) = best {
+            return grey;
+        }
+        self.shade_floor(ray)
+    }
+
+    fn shade_floor(&self, ray: [f64; 3]) -> f32 {
+        let Some(p) = self.hit(ray, 0.0) else {
+            return FLOOR_GREY;
+        };
+        self.floor_markers
+            .iter()
+            .find_map(|m| m.shade(p, FLOOR_PAD_CELLS))
+            .unwrap_or(FLOOR_GREY)
+    }
+
+    fn draw_background(&self) -> Vec<f32> {
+        let (w, h) = (self.camera.lens.width_px, self.camera.lens.height_px);
+        let mut image = vec![FLOOR_GREY; (w * h) as usize];
+        for m in &self.floor_markers {
+            let r = m.size
+                * (0.5 + FLOOR_PAD_CELLS / f64::from(TAG36H11_CELLS))
+                * std::f64::consts::SQRT_2;
+            let Some([u0, v0, u1, v1]) = self.pixel_box([m.centre[0], m.centre[1], 0.0], r) else {
+                continue;
+            };
+            let n = self.settings.supersampling;
+            for v in v0..v1 {
+                for u in u0..u1 {
+                    let mut sum = 0.0f64;
+                    for sy in 0..n {
+                        for sx in 0..n {
+                            let fx = (f64::from(sx) + 0.5) / f64::from(n);
+                            let fy = (f64::from(sy) + 0.5) / f64::from(n);
+                            sum += f64::from(self.shade_floor(self.ray(u, v, fx, fy)));
+                        }
+                    }
+                    image[(v * w + u) as usize] = (sum / f64::from(n * n)) as f32;
+                }
+            }
+        }
+        image
+    }
+
+    /// Separable Gaussian blur in place.
+    fn blur(&mut self, image: &mut [f32]) {
+        let sigma = self.settings.blur_sigma_px;
+        if sigma <= 0.0 {
+            return;
+        }
+        let radius = (3.0 * sigma).ceil() as isize;
+        let kernel: Vec<f32> = (-radius..=radius)
+            .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
+            .map(|x| x as f32)
+            .collect();
+        let total: f32 = kernel.iter().sum();
+        let kernel: Vec<f32> = kernel.iter().map(|k| k / total).collect();
+        let w = self.camera.lens.width_px as isize;
+        let h = self.camera.lens.height_px as isize;
+        self.scratch.resize(image.len(), 0.0);
+        let tmp = &mut self.scratch;
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for (k, kv) in kernel.iter().enumerate() {
+                    let xx = (x + k as isize - radius).clamp(0, w - 1);
+                    acc += kv * image[(y * w + xx) as usize];
+                }
+                tmp[(y * w + x) as usize] = acc;
+            }
+        }
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0;
+                for (k, kv) in kernel.iter().enumerate() {
+                    let yy = (y + k as isize - radius).clamp(0, h - 1);
+                    acc += kv * tmp[(yy * w + x) as usize];
+                }
+                image[(y * w + x) as usize] = acc;
+            }
+        }
+    }
+}
