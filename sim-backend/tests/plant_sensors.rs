@@ -213,3 +213,31 @@ fn camera_noise_and_dropouts_match_the_configuration() {
         n * p
     );
 }
+
+#[test]
+fn gyro_heading_drifts_as_bias_times_time_plus_the_angle_random_walk() {
+    let mut l = quiet(2.5, 1.5, 10.0);
+    l.rig.gyro.rate_quantum_deg_s = 0.0;
+    let arw = l.rig.gyro.angle_random_walk_deg_per_sqrt_h.to_radians() / 60.0;
+    let t_s = 100.0;
+    // Remove each run's own bias ramp (known from the truth) and look at what is left.
+    let residuals: Vec<f64> = (0..300_u64)
+        .map(|seed| {
+            l.scenario.seed = seed;
+            let mut world = SimWorld::new(&l).expect("world builds");
+            let bias0 = world.gyro_bias_rad_s(1).expect("sim");
+            world.advance_to(Timestamp::from_secs_f64(t_s));
+            let g = world.take_gyro(1).expect("sample");
+            let truth = world.truth(1).expect("sim").heading_rad;
+            g.heading_rad - truth - bias0 * t_s
+        })
+        .collect();
+    let (mean, std) = mean_std(&residuals);
+    // The bias walk adds far less than the ARW over 100 s, so the spread is ARW * sqrt(t).
+    let want = arw * t_s.sqrt();
+    assert!(
+        (std / want - 1.0).abs() < 0.15,
+        "heading walk {std} rad vs {want}"
+    );
+    assert!(mean.abs() < 4.0 * want / (residuals.len() as f64).sqrt());
+}
