@@ -1,1 +1,159 @@
-fn main() {}
+//! `sim-backend`: the simulated rig on the command line.
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use sim_backend::runner::{run_scenario, summary::Summary};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// The simulated formation-flying testbed.
+///
+/// Runs the unmodified on-board flight software against a simulated rig: rigid bodies on the
+/// 3 m x 5 m air-bearing floor, eight thrusters per simulator with their valve delays, a fibre-
+/// optic gyro and the overhead camera's position fixes, each with its noise model from the rig
+/// file. In lockstep the simulation drives the flight software's clock, so runs are much faster
+/// than real time and repeat bit for bit for the same seed.
+#[derive(Debug, Parser)]
+#[command(version, about, long_about)]
+struct Cli {
+    /// Log filter for diagnostics on stderr (e.g. `info`, `sim_backend=debug`).
+    #[arg(long, global = true, default_value = "warn", env = "TESTBED_LOG")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run a scenario in lockstep with the flight software in-process.
+    ///
+    /// Writes into the output directory: summary.json (the figures the run is judged by),
+    /// log.mcap (truth, estimates, commands and valve edges, with the full configuration
+    /// attached; opens in Foxglove Studio or PlotJuggler) and PNG plots of tracking error,
+    /// thruster activity and the path on the floor.
+    Run {
+        /// The scenario file, e.g. configs/scenarios/station-keep.toml.
+        scenario: PathBuf,
+        /// Output directory (created if missing; existing files are overwritten).
+        #[arg(long, short)]
+        out: PathBuf,
+        /// Override the scenario's seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Validate a scenario with its rig and gains files and say what it would run.
+    Check {
+        /// The scenario file.
+        scenario: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_new(&cli.log)
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match execute(cli.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn execute(command: Command) -> Result<()> {
+    match command {
+        Command::Check { scenario } => {
+            let loaded = testbed_config::load_scenario(&scenario)?;
+            let s = &loaded.scenario;
+            println!(
+                "{}: valid. {} simulator(s), {} s at a {} ms cycle, seed {}.",
+                scenario.display(),
+                s.simulators.len(),
+                s.duration_s,
+                loaded.rig.timing.control_cycle_ms,
+                s.seed
+            );
+            for src in &loaded.sources {
+                println!("  read {}", src.path.display());
+            }
+            Ok(())
+        }
+        Command::Run {
+            scenario,
+            out,
+            seed,
+            quiet,
+        } => {
+            let mut loaded = testbed_config::load_scenario(&scenario)?;
+            if let Some(seed) = seed {
+                loaded.scenario.seed = seed;
+            }
+            let bar = if quiet {
+                ProgressBar::hidden()
+            } else {
+                ProgressBar::new(1000)
+            };
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{msg} [{bar:40}] {percent:>3}% sim time, {elapsed} elapsed",
+                )
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            bar.set_message(format!("{} (lockstep)", loaded.scenario.name));
+            let output = run_scenario(&loaded, &out, &mut |f| {
+                bar.set_position((f * 1000.0) as u64)
+            })
+            .with_context(|| format!("running {}", scenario.display()))?;
+            bar.finish_and_clear();
+            print_summary(&output.summary);
+            for f in &output.files {
+                println!("  wrote {}", f.display());
+            }
+            Ok(())
+        }
+    }
+}
+
+fn print_summary(s: &Summary) {
+    println!(
+        "{}: {:.1} s simulated in {:.3} s ({:.0}x real time), {} cycles, {} overruns",
+        s.scenario, s.sim_time_s, s.wall_time_s, s.speedup, s.cycles, s.overruns
+    );
+    for sim in &s.simulators {
+        println!(
+            "  simulator {}: position error rms {:.2} mm, max {:.2} mm; heading error rms {:.3} deg, max {:.3} deg",
+            sim.id,
+            sim.pos_err_rms_m * 1e3,
+            sim.pos_err_max_m * 1e3,
+            sim.heading_err_rms_rad.to_degrees(),
+            sim.heading_err_max_rad.to_degrees()
+        );
+        println!(
+            "               final {:.2} mm / {:.3} deg; at target from {}; valves open {:.1} s, impulse {:.1} N s, {:.2} % of the tank; {} floor contacts{}",
+            sim.final_pos_err_m * 1e3,
+            sim.final_heading_err_rad.to_degrees(),
+            sim.target_reached_s
+                .map(|t| format!("{t:.1} s"))
+                .unwrap_or_else(|| "never".into()),
+            sim.valve_open_s,
+            sim.impulse_ns,
+            sim.air_used_fraction * 100.0,
+            sim.floor_contacts,
+            sim.safe_mode
+                .as_ref()
+                .map(|r| format!("; SAFE MODE: {r}"))
+                .unwrap_or_default()
+        );
+    }
+}
