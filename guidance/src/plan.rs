@@ -16,6 +16,9 @@ use testbed_config::deployment::{Deployment, DeploymentKind};
 /// Longest integration step of the structure dynamics, s; profile steps are split to it.
 const MAX_INTEGRATION_STEP_S: f64 = 0.01;
 
+/// Most samples in one profile: 24 h at 10 ms, about 1 GB of rows per simulator.
+const MAX_SAMPLES: usize = 8_640_000;
+
 /// Everything needed to evaluate a deployment, built from its configuration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Formation {
@@ -216,7 +219,15 @@ pub fn plan(loaded: &LoadedScenario, kind: Option<DeploymentKind>) -> Result<Pla
         });
     }
     let step_s = f64::from(step_ms) / 1000.0;
-    let count = (scenario.duration_s / step_s).floor() as usize + 1;
+    let steps = (scenario.duration_s / step_s).floor();
+    if !(steps.is_finite() && steps < MAX_SAMPLES as f64) {
+        return Err(GuidanceError::BadParameter {
+            name: "duration_s",
+            value: scenario.duration_s,
+            reason: "gives more profile samples than a simulator can hold",
+        });
+    }
+    let count = steps as usize + 1;
     let substeps = (step_s / MAX_INTEGRATION_STEP_S).ceil().max(1.0) as usize;
     let dt = step_s / substeps as f64;
 

@@ -330,7 +330,8 @@ pub fn parse_profile(text: &str) -> Result<Profile, ProfileError> {
         return Err(header_err(end_line, "step_ms must be greater than 0"));
     }
     let step_s = f64::from(header.step_ms) / 1000.0;
-    let mut samples = Vec::with_capacity(header.samples.min(10_000_000));
+    // The header is not trusted with a huge allocation; the vector grows past this if needed.
+    let mut samples = Vec::with_capacity(header.samples.min(1 << 20));
     for (n, line) in lines {
         if line.trim().is_empty() {
             continue;
