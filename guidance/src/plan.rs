@@ -278,9 +278,7 @@ pub fn plan(loaded: &LoadedScenario, kind: Option<DeploymentKind>) -> Result<Pla
         }
     }
 
-    let body = vs.body;
-    let (r, dd) = (&formation.radius, d);
-    let summary = summarise(&formation, &trace, step_s, dd, r, body);
+    let summary = summarise(&formation, &trace, step_s, d);
     let simulators = rows
         .into_iter()
         .enumerate()
@@ -311,9 +309,8 @@ fn summarise(
     trace: &[TracePoint],
     step_s: f64,
     d: &Deployment,
-    radius: &RadiusProfile,
-    body: BodyMass,
 ) -> PlanSummary {
+    let (radius, body) = (&formation.radius, formation.structure.body);
     let (f1, f2) = match formation.kind {
         DeploymentKind::MomentumProfile => (
             formation.momentum.during_force_n(),
