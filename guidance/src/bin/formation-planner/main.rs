@@ -9,22 +9,27 @@ use guidance::profile::write_profile;
 use std::path::{Path, PathBuf};
 use testbed_config::deployment::DeploymentKind;
 
-/// Plan a spinning-formation deployment and write what the simulators fly.
-///
-/// Reads the scenario's [deployment] section (with the rig and gains it names), integrates
-/// the virtual structure along the Deployment I or II command, and writes into OUT:
-///
-///   profile-sim<ID>.csv   one per simulator: desired position, velocity, heading, rate,
-///                         tether length and rate, tension command and feed-forward thrust
-///                         at a fixed step (the format is in guidance/README.md);
-///   plan.json             H_all, F1, F2, T_s, T_e, peak feed-forward thrust, tension range;
-///   *.png                 d, omega, H, tension command and feed-forward thrust against time,
-///                         with the other deployment kind for comparison, and the
-///                         desired trajectories.
+const ABOUT: &str = "Plan a spinning-formation deployment and write what the simulators fly.";
+
+const LONG_ABOUT: &str = "\
+Plan a spinning-formation deployment and write what the simulators fly.
+
+Reads the scenario's [deployment] section (with the rig and gains it names), integrates
+the virtual structure along the Deployment I or II command, and writes into OUT:
+
+  profile-sim<ID>.csv   one per simulator: desired position, velocity, heading, rate,
+                        tether length and rate, tension command and feed-forward thrust
+                        at a fixed step (the format is in guidance/README.md);
+  plan.json             H_all, F1, F2, T_s, T_e, peak feed-forward thrust, tension range;
+  *.png                 d, omega, H, tension command and feed-forward thrust against time,
+                        with the other deployment kind for comparison, and the
+                        desired trajectories.";
+
+/// The command line.
 #[derive(Debug, Parser)]
-#[command(name = "formation-planner", version, verbatim_doc_comment)]
+#[command(name = "formation-planner", version, about = ABOUT, long_about = LONG_ABOUT)]
 struct Args {
-    /// The scenario file (TOML) with a [deployment] section.
+    /// The scenario file (TOML) with a `[deployment]` section.
     scenario: PathBuf,
     /// Output directory (created if missing).
     #[arg(long)]
