@@ -114,7 +114,7 @@ pub struct FrameReport {
     pub fixes: Vec<SimulatorFix>,
     /// Whether this frame needed a full-frame search.
     pub full_frame_search: bool,
-    /// Detections of ids on no simulator.
+    /// Detections of ids neither on a simulator nor on the floor.
     pub unknown_ids: u32,
 }
 
@@ -139,6 +139,8 @@ pub struct Tracker {
     geometry: CameraGeometry,
     detector: MarkerDetector,
     layouts: Vec<SimulatorLayout>,
+    /// Surveyed floor markers: known, but on no simulator.
+    floor_ids: Vec<u32>,
     tracks: Vec<Track>,
     min_markers: u32,
     max_residual_m: f64,
@@ -197,6 +199,7 @@ impl Tracker {
             geometry,
             detector,
             tracks,
+            floor_ids: config.floor_markers.iter().map(|m| m.id).collect(),
             min_markers: t.min_markers,
             max_residual_m: t.max_fit_residual_m,
             max_innovation_m: t.max_innovation_m,
@@ -410,13 +413,15 @@ impl Tracker {
             }
         }
         let layouts = &self.layouts;
+        let floor_ids = &self.floor_ids;
         let unknown = self
             .detections
             .iter()
             .filter(|d| {
-                !layouts
-                    .iter()
-                    .any(|l| l.markers.iter().any(|(id, _)| *id == d.id))
+                !floor_ids.contains(&d.id)
+                    && !layouts
+                        .iter()
+                        .any(|l| l.markers.iter().any(|(id, _)| *id == d.id))
             })
             .count();
         if unknown > 0 {
