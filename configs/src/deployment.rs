@@ -53,7 +53,8 @@ pub struct Deployment {
     pub spin_end_rad_s: f64,
     /// Fraction of the deployment time at constant radius rate (Eq. 43), in [0, 1).
     pub gamma: f64,
-    /// Share X of the angular-momentum change given during deployment (Eq. 45); Deployment I.
+    /// Share X of the angular-momentum change given during deployment (Eq. 45), -1 to 3;
+    /// Deployment I.
     pub momentum_share_x: f64,
     /// Heading of each body's x axis relative to its outward radial line, deg.
     pub body_heading_offset_deg: f64,

@@ -251,3 +251,24 @@ fn deployment_one_behaves_as_the_paper_reports_across_x_and_gamma() {
     let smooth = paper_with(1.0, 0.8);
     assert!(sharp.summary.tension_max_n > smooth.summary.tension_max_n);
 }
+
+#[test]
+fn a_deployment_naming_a_simulator_the_scenario_lacks_is_refused() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/paper-orbit.toml");
+    let mut loaded = testbed_config::load_scenario(&path).expect("paper-orbit.toml loads");
+    let d = loaded.scenario.deployment.as_mut().expect("deployment");
+    d.simulator_ids = [1, 2, 4];
+    let e = plan(&loaded, None).expect_err("refused");
+    assert_eq!(e, guidance::GuidanceError::UnknownSimulator { id: 4 });
+    // A step longer than the 60 ms control cycle is refused too.
+    let d = loaded.scenario.deployment.as_mut().expect("deployment");
+    d.simulator_ids = [1, 2, 3];
+    d.profile_step_ms = 100;
+    assert!(matches!(
+        plan(&loaded, None),
+        Err(guidance::GuidanceError::BadParameter {
+            name: "profile_step_ms",
+            ..
+        })
+    ));
+}
