@@ -194,6 +194,9 @@ pub struct InnerTensionGains {
     /// Gain from the measured spool rate to extra motor A torque, N m per m/s (helps it follow
     /// the drum while reeling).
     pub rate_feedforward_nm_s_per_m: f64,
+    /// Share (0..1) of the drum's commanded acceleration fed forward to the spool, so the
+    /// path between them stays taut while the drum speeds up.
+    pub drum_acceleration_feedforward_ratio: f64,
 }
 
 /// Speed loop (pay out / reel in) and length hold, on motor B.
@@ -426,6 +429,12 @@ impl ReelGains {
         c.non_negative(
             "reel.inner.rate_feedforward_nm_s_per_m",
             i.rate_feedforward_nm_s_per_m,
+        );
+        c.in_range(
+            "reel.inner.drum_acceleration_feedforward_ratio",
+            i.drum_acceleration_feedforward_ratio,
+            0.0,
+            1.0,
         );
         let s = &self.speed;
         c.non_negative("reel.speed.kp_nm_s_per_m", s.kp_nm_s_per_m);

@@ -317,25 +317,10 @@ impl ReelController {
         let max_torque_b = rig.motor_b.max_current_a * rig.motor_b.torque_constant_nm_per_a;
         let reel_in_speed = -m.rate_m_s;
 
-        // Motor A: inner tension, never below the rig's minimum.
+        // Motor A's set-point is needed by motor B's feed-forward; motor A runs after B so it
+        // can follow the drum's acceleration.
         let inner_sp = g.inner.setpoint_n.max(lim.inner_tension_min_n);
-        let inner_ff =
-            inner_sp * m.spool_radius_m + g.inner.rate_feedforward_nm_s_per_m * reel_in_speed;
-        if self.active == Loop::Off {
-            self.inner
-                .preload(inner_ff, inner_ff, inner_sp, m.inner_tension_n);
-        }
-        let torque_a = self.inner.update(
-            inner_sp,
-            m.inner_tension_n,
-            inner_ff,
-            dt_s,
-            OutputLimits {
-                min: -max_torque_a,
-                max: max_torque_a,
-                rate_per_s: f64::INFINITY,
-            },
-        );
+        let was_off = self.active == Loop::Off;
 
         // Motor B: the mode's loop. A reaction overrides the commanded mode.
         let load_ff = (m.outer_tension_n - inner_sp) * rig.drum_radius_m;
@@ -431,6 +416,31 @@ impl ReelController {
                 (u, sp)
             }
         };
+
+        // Motor A: inner tension, never below the rig's minimum. Besides holding the tension
+        // it must give the spool the tether acceleration the drum is about to give, or the
+        // path between them loosens: the drum's accelerating torque (its command less the
+        // tension load) scaled by the spool-to-drum inertia ratio.
+        let drum_accel_m_s2 = (torque_b - load_ff) * rig.drum_radius_m / rig.motor_b.inertia_kg_m2;
+        let spool_accel_nm = rig.motor_a.inertia_kg_m2 / m.spool_radius_m * drum_accel_m_s2;
+        let inner_ff = inner_sp * m.spool_radius_m
+            + g.inner.rate_feedforward_nm_s_per_m * reel_in_speed
+            + g.inner.drum_acceleration_feedforward_ratio * spool_accel_nm;
+        if was_off {
+            self.inner
+                .preload(inner_ff, inner_ff, inner_sp, m.inner_tension_n);
+        }
+        let torque_a = self.inner.update(
+            inner_sp,
+            m.inner_tension_n,
+            inner_ff,
+            dt_s,
+            OutputLimits {
+                min: -max_torque_a,
+                max: max_torque_a,
+                rate_per_s: f64::INFINITY,
+            },
+        );
 
         let current_a = torque_a / rig.motor_a.torque_constant_nm_per_a;
         let current_b = torque_b / rig.motor_b.torque_constant_nm_per_a;

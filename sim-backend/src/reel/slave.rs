@@ -1,0 +1,390 @@
+//! The twin served as a Modbus RTU slave on a pseudo-terminal pair, in real time.
+//!
+//! A thread owns the pty's master side. It advances the twin with the wall clock, frames
+//! requests (resynchronising on a bad CRC by dropping a byte, and discarding a partial frame
+//! after a silent gap, as RTU's 3.5-character rule does), and answers functions 0x03, 0x04,
+//! 0x06 and 0x10 from the register map. Faults can be injected for tests: corrupted bytes, a
+//! wrong CRC, an exception response, a dropped reply, or a slave that goes silent.
+
+use crate::reel::twin::{ReelTwin, TwinRefusal};
+use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+use nix::pty::openpty;
+use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
+use reel_driver::registers;
+use std::os::fd::{AsFd, OwnedFd};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Why the slave could not start.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SlaveError {
+    /// The pty pair could not be made or set up.
+    #[error("pseudo-terminal: {0}")]
+    Pty(String),
+    /// The serving thread could not start.
+    #[error("cannot start the slave thread: {0}")]
+    Thread(String),
+}
+
+/// A fault to inject into the next replies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InjectedFault {
+    /// Flip bits in one byte of the reply (the CRC then fails).
+    CorruptByte,
+    /// Send the reply with a wrong CRC.
+    WrongCrc,
+    /// Answer with exception 0x04 (server device failure).
+    Exception,
+    /// Say nothing (the request is still heard, as with a reply lost on the line).
+    NoReply,
+}
+
+/// What the slave has seen and done.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SlaveStats {
+    /// Requests answered normally.
+    pub answered: u64,
+    /// Requests dropped because their CRC failed.
+    pub bad_requests: u64,
+    /// Faults injected.
+    pub injected: u64,
+    /// Requests ignored while silent.
+    pub ignored_while_silent: u64,
+}
+
+#[derive(Debug, Default)]
+struct Control {
+    faults: std::collections::VecDeque<InjectedFault>,
+    silent: bool,
+    stats: SlaveStats,
+}
+
+/// The Modbus CRC-16 (polynomial 0xA001 reflected, initial 0xFFFF), sent low byte first.
+pub fn crc16(data: &[u8]) -> u16 {
+    let mut crc: u16 = 0xFFFF;
+    for &b in data {
+        crc ^= u16::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xA001
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    crc
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The served twin. Dropping it stops the thread.
+#[derive(Debug)]
+pub struct ServedTwin {
+    twin: Arc<Mutex<ReelTwin>>,
+    control: Arc<Mutex<Control>>,
+    stop: Arc<AtomicBool>,
+    path: PathBuf,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl ServedTwin {
+    /// Serve `twin` as slave `slave_id`. The twin's clock runs with the wall clock from now.
+    pub fn start(twin: ReelTwin, slave_id: u8) -> Result<Self, SlaveError> {
+        let pty = openpty(None, None).map_err(|e| SlaveError::Pty(e.to_string()))?;
+        for fd in [&pty.master, &pty.slave] {
+            let mut t = tcgetattr(fd).map_err(|e| SlaveError::Pty(e.to_string()))?;
+            cfmakeraw(&mut t);
+            tcsetattr(fd, SetArg::TCSANOW, &t).map_err(|e| SlaveError::Pty(e.to_string()))?;
+        }
+        let path = nix::unistd::ttyname(&pty.slave).map_err(|e| SlaveError::Pty(e.to_string()))?;
+        let twin = Arc::new(Mutex::new(twin));
+        let control = Arc::new(Mutex::new(Control::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let server = Server {
+            master: pty.master,
+            // Held open so the pty never hangs up while the driver reopens its side.
+            _slave: pty.slave,
+            twin: Arc::clone(&twin),
+            control: Arc::clone(&control),
+            stop: Arc::clone(&stop),
+            slave_id,
+        };
+        let thread = std::thread::Builder::new()
+            .name("reel-twin-slave".into())
+            .spawn(move || server.run())
+            .map_err(|e| SlaveError::Thread(e.to_string()))?;
+        Ok(Self {
+            twin,
+            control,
+            stop,
+            path,
+            thread: Some(thread),
+        })
+    }
+
+    /// The device the driver opens.
+    pub fn port_path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The twin, for truth and for the test's own checks (hold the lock briefly).
+    pub fn twin(&self) -> MutexGuard<'_, ReelTwin> {
+        lock(&self.twin)
+    }
+
+    /// Inject `fault` into the next `count` replies.
+    pub fn inject(&self, fault: InjectedFault, count: usize) {
+        let mut c = lock(&self.control);
+        for _ in 0..count {
+            c.faults.push_back(fault);
+        }
+    }
+
+    /// Go silent (the slave vanishes) or come back.
+    pub fn set_silent(&self, silent: bool) {
+        lock(&self.control).silent = silent;
+    }
+
+    /// What the slave has seen.
+    pub fn stats(&self) -> SlaveStats {
+        lock(&self.control).stats
+    }
+
+    /// Stop serving and hand the twin back.
+    pub fn stop(mut self) -> Arc<Mutex<ReelTwin>> {
+        self.halt();
+        Arc::clone(&self.twin)
+    }
+
+    fn halt(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            if t.join().is_err() {
+                tracing::error!("reel twin slave thread panicked");
+            }
+        }
+    }
+}
+
+impl Drop for ServedTwin {
+    fn drop(&mut self) {
+        self.halt();
+    }
+}
+
+struct Server {
+    master: OwnedFd,
+    _slave: OwnedFd,
+    twin: Arc<Mutex<ReelTwin>>,
+    control: Arc<Mutex<Control>>,
+    stop: Arc<AtomicBool>,
+    slave_id: u8,
+}
+
+/// Bytes a request of this function needs in all, if the header says enough to tell.
+fn request_len(buf: &[u8]) -> Option<usize> {
+    match buf.get(1)? {
+        0x03 | 0x04 | 0x06 => Some(8),
+        0x10 => buf.get(6).map(|&n| 9 + usize::from(n)),
+        _ => Some(4), // unknown function: address, function and CRC only
+    }
+}
+
+fn exception(id: u8, function: u8, code: u8) -> Vec<u8> {
+    vec![id, function | 0x80, code]
+}
+
+impl Server {
+    fn run(self) {
+        let mut buf: Vec<u8> = Vec::with_capacity(512);
+        let mut last_byte = Instant::now();
+        let mut last_advance = Instant::now();
+        let gap = Duration::from_millis(3);
+        while !self.stop.load(Ordering::Acquire) {
+            let readable = {
+                let mut fds = [PollFd::new(self.master.as_fd(), PollFlags::POLLIN)];
+                match poll(&mut fds, PollTimeout::from(1u16)) {
+                    Ok(n) if n > 0 => fds[0]
+                        .revents()
+                        .is_some_and(|r| r.contains(PollFlags::POLLIN)),
+                    Ok(_) => false,
+                    Err(nix::errno::Errno::EINTR) => false,
+                    Err(e) => {
+                        tracing::error!(error = %e, "reel twin slave: poll failed; stopping");
+                        break;
+                    }
+                }
+            };
+            let now = Instant::now();
+            lock(&self.twin).advance(now.duration_since(last_advance).as_secs_f64());
+            last_advance = now;
+            if readable {
+                let mut chunk = [0u8; 256];
+                match nix::unistd::read(&self.master, &mut chunk) {
+                    Ok(n) => {
+                        if now.duration_since(last_byte) > gap {
+                            buf.clear();
+                        }
+                        buf.extend_from_slice(&chunk[..n]);
+                        last_byte = now;
+                    }
+                    Err(nix::errno::Errno::EAGAIN | nix::errno::Errno::EINTR) => {}
+                    Err(e) => {
+                        tracing::debug!(error = %e, "reel twin slave: read failed");
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
+                }
+            } else if !buf.is_empty() && now.duration_since(last_byte) > gap {
+                buf.clear();
+            }
+            self.drain_frames(&mut buf);
+        }
+    }
+
+    fn drain_frames(&self, buf: &mut Vec<u8>) {
+        while buf.len() >= 4 {
+            let Some(len) = request_len(buf) else { return };
+            if buf.len() < len {
+                return;
+            }
+            let frame: Vec<u8> = buf.drain(..len).collect();
+            let body = &frame[..len - 2];
+            let crc = u16::from_le_bytes([frame[len - 2], frame[len - 1]]);
+            if crc16(body) != crc {
+                lock(&self.control).stats.bad_requests += 1;
+                // Resynchronise: the frame may have started one byte later.
+                let mut rest = frame[1..].to_vec();
+                rest.append(buf);
+                *buf = rest;
+                continue;
+            }
+            if body[0] != self.slave_id {
+                continue;
+            }
+            self.answer(body);
+        }
+    }
+
+    fn answer(&self, request: &[u8]) {
+        let id = request[0];
+        let function = request[1];
+        let word = |i: usize| u16::from_be_bytes([request[i], request[i + 1]]);
+        let fault = {
+            let mut c = lock(&self.control);
+            if c.silent {
+                c.stats.ignored_while_silent += 1;
+                return;
+            }
+            let f = c.faults.pop_front();
+            if f.is_some() {
+                c.stats.injected += 1;
+            } else {
+                c.stats.answered += 1;
+            }
+            f
+        };
+        let mut reply = {
+            let mut twin = lock(&self.twin);
+            // Any well-formed request addressed to us feeds the watchdog.
+            twin.heard_master();
+            match function {
+                0x04 => {
+                    let (addr, count) = (word(2), word(4));
+                    let end = usize::from(addr) + usize::from(count);
+                    if count == 0 || end > usize::from(registers::INPUT_COUNT) {
+                        exception(id, function, 0x02)
+                    } else {
+                        let words = twin.read_inputs().encode();
+                        let mut r = vec![id, function, (count * 2) as u8];
+                        for w in &words[usize::from(addr)..end] {
+                            r.extend_from_slice(&w.to_be_bytes());
+                        }
+                        r
+                    }
+                }
+                0x03 => match twin.read_holding(word(2), word(4)) {
+                    Ok(words) => {
+                        let mut r = vec![id, function, (words.len() * 2) as u8];
+                        for w in words {
+                            r.extend_from_slice(&w.to_be_bytes());
+                        }
+                        r
+                    }
+                    Err(e) => exception(id, function, refusal_code(e)),
+                },
+                0x06 => match twin.write_holding(word(2), &[word(4)]) {
+                    Ok(()) => request.to_vec(),
+                    Err(e) => exception(id, function, refusal_code(e)),
+                },
+                0x10 => {
+                    let (addr, count) = (word(2), word(4));
+                    let n = usize::from(request[6]);
+                    if n != usize::from(count) * 2 || request.len() != 7 + n {
+                        exception(id, function, 0x03)
+                    } else {
+                        let words: Vec<u16> =
+                            (0..usize::from(count)).map(|k| word(7 + 2 * k)).collect();
+                        match twin.write_holding(addr, &words) {
+                            Ok(()) => request[..6].to_vec(),
+                            Err(e) => exception(id, function, refusal_code(e)),
+                        }
+                    }
+                }
+                _ => exception(id, function, 0x01),
+            }
+        };
+        match fault {
+            Some(InjectedFault::NoReply) => return,
+            Some(InjectedFault::Exception) => reply = exception(id, function, 0x04),
+            _ => {}
+        }
+        let crc = crc16(&reply);
+        let crc = if fault == Some(InjectedFault::WrongCrc) {
+            crc ^ 0x5A5A
+        } else {
+            crc
+        };
+        reply.extend_from_slice(&crc.to_le_bytes());
+        if fault == Some(InjectedFault::CorruptByte) {
+            let mid = reply.len() / 2;
+            reply[mid] ^= 0xA5;
+        }
+        let mut sent = 0;
+        while sent < reply.len() {
+            match nix::unistd::write(&self.master, &reply[sent..]) {
+                Ok(n) => sent += n,
+                Err(nix::errno::Errno::EAGAIN | nix::errno::Errno::EINTR) => {
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+                Err(e) => {
+                    tracing::debug!(error = %e, "reel twin slave: write failed");
+                    return;
+                }
+            }
+        }
+    }
+}
+
+fn refusal_code(r: TwinRefusal) -> u8 {
+    match r {
+        TwinRefusal::IllegalAddress => 0x02,
+        TwinRefusal::IllegalValue => 0x03,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::crc16;
+
+    #[test]
+    fn crc_matches_the_modbus_reference() {
+        // Read holding registers, slave 1, address 0, count 1: CRC 0x0A84, sent 84 0A.
+        assert_eq!(crc16(&[0x01, 0x03, 0x00, 0x00, 0x00, 0x01]), 0x0A84);
+    }
+}
