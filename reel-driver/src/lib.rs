@@ -13,6 +13,7 @@
 //!   result back into the rig file with its comments kept.
 #![warn(missing_docs)]
 
+pub mod calibration;
 pub mod controller;
 pub mod driver;
 pub mod geometry;
