@@ -48,6 +48,9 @@ pub enum RunError {
     /// The flight log could not be written.
     #[error("flight log: {0}")]
     Log(#[from] flight_log::LogError),
+    /// The scenario asks for something this runner does not fly.
+    #[error("{0}")]
+    Unsupported(String),
     /// A plot could not be drawn.
     #[error("plot {path}: {reason}")]
     Plot {
@@ -97,9 +100,16 @@ pub fn run_scenario(
         let path = path.to_path_buf();
         move |source| RunError::Output { path, source }
     };
+    let scenario = &loaded.scenario;
+    if scenario.deployment.is_some() {
+        return Err(RunError::Unsupported(format!(
+            "scenario `{}` is a formation deployment; the lockstep runner flies single \
+             simulators on position references so far. Plan it with `formation-planner`.",
+            scenario.name
+        )));
+    }
     std::fs::create_dir_all(out_dir).map_err(output_error(out_dir))?;
 
-    let scenario = &loaded.scenario;
     let rig = &loaded.rig;
     let lockstep = Lockstep::new(SimWorld::new(loaded)?);
 
