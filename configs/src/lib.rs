@@ -13,6 +13,7 @@ mod load;
 pub mod reel;
 mod rig;
 mod scenario;
+pub mod tether;
 mod validate;
 pub mod vision;
 

@@ -32,6 +32,9 @@ pub struct Rig {
     /// The tether reel mechanism, where the rig has one.
     #[serde(default)]
     pub reel: Option<crate::reel::ReelRig>,
+    /// The tethers between the simulators, for the simulated plant, where the rig has them.
+    #[serde(default)]
+    pub tether: Option<crate::tether::TetherModel>,
 }
 
 /// The floor: x along the long side, y along the short side, origin at a corner.
@@ -344,6 +347,9 @@ impl Rig {
         }
         if let Some(r) = &self.reel {
             r.check(c);
+        }
+        if let Some(t) = &self.tether {
+            t.check(c);
         }
     }
 }
