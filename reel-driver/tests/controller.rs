@@ -1,0 +1,234 @@
+//! The tension loop's modes and fault reactions, on synthetic register inputs.
+
+use reel_driver::controller::{Reaction, ReelController, ReelEvent, flags};
+use reel_driver::registers::{ENABLE_A, ENABLE_B, Inputs};
+use rig_api::{ReelMode, ReelSetpoint};
+use std::path::Path;
+use testbed_config::reel::{ReelGains, ReelRig};
+
+fn config() -> (ReelRig, ReelGains) {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let (rig, _) = testbed_config::load_rig(&dir.join("rig.toml")).expect("rig");
+    let (gains, _) = testbed_config::load_gains(&dir.join("gains.toml")).expect("gains");
+    (rig.reel.expect("reel"), gains.reel.expect("reel gains"))
+}
+
+/// Inputs that read `inner` and `outer` newtons through the configured calibration.
+fn inputs(rig: &ReelRig, inner: f64, outer: f64, encoder: i32) -> Inputs {
+    let counts = |c: &testbed_config::reel::GaugeCalibration, t: f64| {
+        (c.offset_counts + c.scale_counts_per_n * t).round() as u16
+    };
+    Inputs {
+        gauge_counts: [
+            counts(&rig.gauge_a, inner),
+            counts(&rig.gauge_b, outer),
+            counts(&rig.gauge_c, outer),
+        ],
+        encoder_count: encoder,
+        ..Inputs::default()
+    }
+}
+
+fn tension(t: f64) -> ReelSetpoint {
+    ReelSetpoint {
+        mode: ReelMode::Tension,
+        tension_n: t,
+        speed_m_s: 0.0,
+    }
+}
+
+const DT: f64 = 0.01;
+
+#[test]
+fn stop_and_brake_turn_the_motors_off() {
+    let (rig, gains) = config();
+    let mut c = ReelController::new(&rig, &gains);
+    let sp = ReelSetpoint {
+        mode: ReelMode::Brake,
+        ..tension(1.0)
+    };
+    let r = c.step(&inputs(&rig, 1.0, 1.0, 0), &sp, DT);
+    assert_eq!(r.outputs.enable, 0);
+    assert!(r.outputs.brake);
+    assert_eq!(r.outputs.command_ma, [0, 0]);
+    let sp = ReelSetpoint {
+        mode: ReelMode::Stop,
+        ..tension(1.0)
+    };
+    let r = c.step(&inputs(&rig, 1.0, 1.0, 0), &sp, DT);
+    assert_eq!(r.outputs.enable, 0);
+    assert!(!r.outputs.brake);
+}
+
+#[test]
+fn tension_mode_feeds_forward_and_corrects_the_error() {
+    let (rig, gains) = config();
+    let mut c = ReelController::new(&rig, &gains);
+    let at_setpoint = c.step(&inputs(&rig, 1.0, 2.0, 0), &tension(2.0), DT);
+    assert_eq!(at_setpoint.outputs.enable, ENABLE_A | ENABLE_B);
+    assert!(!at_setpoint.outputs.brake);
+    // Feed-forward: (2 N - 1 N inner) x drum radius on motor B.
+    let ff = (2.0 - gains.inner.setpoint_n) * rig.drum_radius_m;
+    assert!(
+        (at_setpoint.torque_nm[1] - ff).abs() < 1e-3,
+        "{at_setpoint:?}"
+    );
+    // Outer tension too low: motor B pulls harder (reel-in positive).
+    let mut c = ReelController::new(&rig, &gains);
+    c.step(&inputs(&rig, 1.0, 2.0, 0), &tension(2.0), DT);
+    let mut last = 0.0;
+    for _ in 0..20 {
+        last = c
+            .step(&inputs(&rig, 1.0, 1.5, 0), &tension(2.0), DT)
+            .torque_nm[1];
+    }
+    assert!(last > ff, "torque {last} should exceed feed-forward {ff}");
+    // Set-point outside the limits is clamped to T_max.
+    let mut c = ReelController::new(&rig, &gains);
+    let mut sp_seen = 0.0;
+    for _ in 0..100 {
+        sp_seen = c
+            .step(&inputs(&rig, 1.0, 2.0, 0), &tension(50.0), DT)
+            .tension_setpoint_n;
+    }
+    assert_eq!(sp_seen, rig.limits.tension_max_n);
+}
+
+#[test]
+fn inner_tension_low_makes_motor_a_wind_harder() {
+    let (rig, gains) = config();
+    let mut c = ReelController::new(&rig, &gains);
+    let ok = c
+        .step(&inputs(&rig, 1.0, 1.0, 0), &tension(1.0), DT)
+        .torque_nm[0];
+    let mut low = ok;
+    for _ in 0..10 {
+        low = c
+            .step(&inputs(&rig, 0.3, 1.0, 0), &tension(1.0), DT)
+            .torque_nm[0];
+    }
+    assert!(low > ok + 0.01, "motor A torque {low} vs {ok}");
+}
+
+#[test]
+fn slack_is_detected_after_its_time_and_taken_up() {
+    let (rig, gains) = config();
+    let mut c = ReelController::new(&rig, &gains);
+    c.step(&inputs(&rig, 1.0, 1.0, 0), &tension(1.0), DT);
+    let needed = (f64::from(rig.limits.slack_time_ms) * 1e-3 / DT).round() as usize;
+    let mut detected_at = None;
+    for k in 1..=needed + 2 {
+        let r = c.step(&inputs(&rig, 1.0, 0.0, 0), &tension(1.0), DT);
+        if let Some(ReelEvent::SlackDetected(_)) = r.event {
+            detected_at = Some(k);
+            assert!(r.measurements.faults & flags::SLACK != 0);
+        }
+    }
+    assert_eq!(
+        detected_at,
+        Some(needed),
+        "slack after exactly {needed} periods"
+    );
+    assert_eq!(c.counters().slack_events, 1);
+    assert_eq!(c.reaction(), Some(Reaction::SlackTakeUp));
+    // Taking up: motor B's torque exceeds what the inner tension pulls back with (net
+    // reel-in) while the encoder shows no motion yet.
+    let r = c.step(&inputs(&rig, 1.0, 0.0, 0), &tension(1.0), DT);
+    let inner_pull = -gains.inner.setpoint_n * rig.drum_radius_m;
+    assert!(r.torque_nm[1] > inner_pull, "{} vs {inner_pull}", r.torque_nm[1]);
+    // Taut again: recovery, back to tension mode, one event only.
+    let back = rig.limits.slack_tension_n + rig.limits.recovery_margin_n + 0.05;
+    let r = c.step(&inputs(&rig, 1.0, back, 0), &tension(1.0), DT);
+    assert_eq!(r.event, Some(ReelEvent::Recovered(Reaction::SlackTakeUp)));
+    assert_eq!(c.reaction(), None);
+    assert_eq!(c.counters().slack_events, 1);
+}
+
+#[test]
+fn a_short_dip_is_not_slack() {
+    let (rig, gains) = config();
+    let mut c = ReelController::new(&rig, &gains);
+    let needed = (f64::from(rig.limits.slack_time_ms) * 1e-3 / DT).round() as usize;
+    for _ in 0..3 {
+        for _ in 0..needed - 1 {
+            c.step(&inputs(&rig, 1.0, 0.0, 0), &tension(1.0), DT);
+        }
+        c.step(&inputs(&rig, 1.0, 1.0, 0), &tension(1.0), DT);
+    }
+    assert_eq!(c.counters().slack_events, 0);
+}
+
+#[test]
+fn over_tension_pays_out() {
+    let (rig, gains) = config();
+    let mut c = ReelController::new(&rig, &gains);
+    let high = rig.limits.over_tension_n + 0.5;
+    let mut seen = false;
+    for _ in 0..20 {
+        let r = c.step(&inputs(&rig, 1.0, high, 0), &tension(2.0), DT);
+        seen |= matches!(r.event, Some(ReelEvent::OverTensionDetected(_)));
+    }
+    assert!(seen);
+    assert_eq!(c.reaction(), Some(Reaction::OverTensionPayOut));
+    assert_eq!(c.counters().over_tension_events, 1);
+    // Paying out: motor B torque below the load it holds (net pay-out).
+    let r = c.step(&inputs(&rig, 1.0, high, 0), &tension(2.0), DT);
+    let load = (high - gains.inner.setpoint_n) * rig.drum_radius_m;
+    assert!(r.torque_nm[1] < load, "{} vs {load}", r.torque_nm[1]);
+    assert!(r.measurements.faults & flags::OVER_TENSION != 0);
+}
+
+#[test]
+fn mode_change_is_bumpless() {
+    let (rig, gains) = config();
+    let mut c = ReelController::new(&rig, &gains);
+    let mut last = 0.0;
+    for _ in 0..50 {
+        last = c
+            .step(&inputs(&rig, 1.0, 1.2, 0), &tension(1.5), DT)
+            .torque_nm[1];
+    }
+    let speed = ReelSetpoint {
+        mode: ReelMode::Speed,
+        tension_n: 1.5,
+        speed_m_s: 0.0,
+    };
+    let first = c.step(&inputs(&rig, 1.0, 1.2, 0), &speed, DT).torque_nm[1];
+    let step_limit = gains.tension.output_rate_limit_nm_per_s * DT + 1e-12;
+    assert!((first - last).abs() <= step_limit, "{first} after {last}");
+    let back = c
+        .step(&inputs(&rig, 1.0, 1.2, 0), &tension(1.5), DT)
+        .torque_nm[1];
+    assert!((back - first).abs() <= step_limit, "{back} after {first}");
+}
+
+#[test]
+fn pay_out_speed_mode_drives_outward_and_length_follows_the_encoder() {
+    let (rig, gains) = config();
+    let mut c = ReelController::new(&rig, &gains);
+    let sp = ReelSetpoint {
+        mode: ReelMode::Speed,
+        tension_n: 1.0,
+        speed_m_s: 0.1,
+    };
+    let mut r = c.step(&inputs(&rig, 1.0, 1.0, 0), &sp, DT);
+    for _ in 0..20 {
+        r = c.step(&inputs(&rig, 1.0, 1.0, 0), &sp, DT);
+    }
+    let hold = (1.0 - gains.inner.setpoint_n) * rig.drum_radius_m;
+    assert!(
+        r.torque_nm[1] < hold,
+        "pay-out torque {} vs hold {hold}",
+        r.torque_nm[1]
+    );
+    // Unwinding one spool turn pays out about one circumference.
+    let l0 = r.measurements.length_m;
+    let turn = -(rig.encoder_counts_per_rev as i32);
+    let r = c.step(&inputs(&rig, 1.0, 1.0, turn), &sp, DT);
+    let circumference = std::f64::consts::TAU * r.measurements.spool_radius_m;
+    assert!(((r.measurements.length_m - l0) - circumference).abs() < 1e-3);
+    assert!(
+        r.measurements.rate_m_s > 0.0,
+        "paying out is a positive rate"
+    );
+}
