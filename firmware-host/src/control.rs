@@ -112,3 +112,131 @@ impl AttitudeController {
         self.integral_nm
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::FRAC_PI_2;
+
+    fn position_gains() -> PositionGains {
+        PositionGains {
+            kp_n_per_m: 30.0,
+            ki_n_per_m_s: 3.0,
+            kd_n_s_per_m: 80.0,
+            integral_limit_n: 0.5,
+            max_force_n: 4.44,
+            integral_zone_m: 0.05,
+        }
+    }
+
+    fn attitude_gains() -> AttitudeGains {
+        AttitudeGains {
+            kp_nm_per_rad: 10.0,
+            ki_nm_per_rad_s: 1.0,
+            kd_nm_s_per_rad: 11.0,
+            integral_limit_nm: 0.1,
+            max_torque_nm: 0.888,
+            integral_zone_rad: 0.1,
+        }
+    }
+
+    #[test]
+    fn error_towards_floor_x_at_heading_90_deg_pushes_along_body_minus_y() {
+        // Facing floor +y, the body's x axis points along floor +y and its y axis along
+        // floor -x; a target 1 cm further along floor +x needs a push along body -y.
+        let mut c = PositionController::new(&position_gains(), 42.0);
+        let estimate = Estimate {
+            x_m: 2.0,
+            y_m: 1.5,
+            heading_rad: FRAC_PI_2,
+            ..Estimate::default()
+        };
+        let reference = RefState {
+            x_m: 2.01,
+            y_m: 1.5,
+            heading_rad: FRAC_PI_2,
+            ..RefState::default()
+        };
+        let floor = c.update(&estimate, &reference, 0.12);
+        assert!(floor[0] > 0.0 && floor[1].abs() < 1e-12);
+        let body = floor_to_body(floor, estimate.heading_rad);
+        assert!(body[0].abs() < 1e-12, "{body:?}");
+        assert!(
+            body[1] < 0.0 && (body[1] + floor[0]).abs() < 1e-12,
+            "{body:?}"
+        );
+        let back = body_to_floor(body, estimate.heading_rad);
+        assert!((back[0] - floor[0]).abs() < 1e-12 && (back[1] - floor[1]).abs() < 1e-12);
+    }
+
+    #[test]
+    fn velocity_feedback_opposes_motion_and_feed_forward_is_doubled_mass_times_accel() {
+        let mut c = PositionController::new(&position_gains(), 42.0);
+        let moving = Estimate {
+            x_m: 1.0,
+            vx_m_s: 0.01,
+            ..Estimate::default()
+        };
+        let here = RefState {
+            x_m: 1.0,
+            ..RefState::default()
+        };
+        assert!((c.update(&moving, &here, 0.12)[0] + 80.0 * 0.01).abs() < 1e-12);
+
+        let mut c = PositionController::new(&position_gains(), 42.0);
+        let at_rest = Estimate {
+            x_m: 1.0,
+            ..Estimate::default()
+        };
+        let accelerating = RefState {
+            x_m: 1.0,
+            ay_m_s2: 0.02,
+            ..RefState::default()
+        };
+        let f = c.update(&at_rest, &accelerating, 0.12);
+        assert!((f[1] - CYCLES_PER_KIND * 42.0 * 0.02).abs() < 1e-12);
+    }
+
+    #[test]
+    fn integral_only_inside_its_zone_clamped_and_outputs_limited() {
+        let mut c = PositionController::new(&position_gains(), 42.0);
+        let est = Estimate::default();
+        let far = RefState {
+            x_m: 1.0,
+            ..RefState::default()
+        };
+        let f = c.update(&est, &far, 0.12);
+        assert_eq!(c.integral_n(), [0.0, 0.0], "outside the integral zone");
+        assert_eq!(f[0], 4.44, "clamped to max_force_n");
+        let near = RefState {
+            x_m: 0.04,
+            ..RefState::default()
+        };
+        for _ in 0..10_000 {
+            c.update(&est, &near, 0.12);
+        }
+        assert_eq!(c.integral_n()[0], 0.5, "clamped to integral_limit_n");
+    }
+
+    #[test]
+    fn attitude_turns_towards_the_reference_the_short_way() {
+        let mut c = AttitudeController::new(&attitude_gains(), 2.3);
+        let est = Estimate {
+            heading_rad: 3.1,
+            ..Estimate::default()
+        };
+        // -3.1 rad is 0.083 rad counter-clockwise of 3.1 rad across the +-pi seam.
+        let reference = RefState {
+            heading_rad: -3.1,
+            ..RefState::default()
+        };
+        let tau = c.update(&est, &reference, 0.12);
+        assert!(tau > 0.0 && tau < 1.0, "{tau}");
+        let spinning = Estimate {
+            rate_rad_s: 0.1,
+            ..Estimate::default()
+        };
+        let mut c = AttitudeController::new(&attitude_gains(), 2.3);
+        assert!(c.update(&spinning, &RefState::default(), 0.12) < 0.0);
+    }
+}

@@ -1,0 +1,206 @@
+//! The PWM executor on a real thread in real time: edges, the deadman, closing on drop and
+//! on write errors.
+
+use core::time::Duration;
+use firmware_host::hw::clock::MonotonicEpoch;
+use firmware_host::hw::pwm::{CloseCause, OutputLines, PwmExecutor, PwmTiming};
+use rig_api::{THRUSTER_COUNT, Timestamp, ValveBank, ValveCommand, ValveError};
+use std::sync::{Arc, Mutex};
+
+type Log = Arc<Mutex<Vec<(Timestamp, [bool; THRUSTER_COUNT])>>>;
+
+/// Records every write with its time; optionally refuses to open valves.
+struct RecordingLines {
+    epoch: MonotonicEpoch,
+    log: Log,
+    fail_opening: bool,
+}
+
+impl OutputLines for RecordingLines {
+    fn set(&mut self, levels: [bool; THRUSTER_COUNT]) -> Result<(), ValveError> {
+        if self.fail_opening && levels.iter().any(|l| *l) {
+            return Err(ValveError::Write("injected write failure".into()));
+        }
+        self.log
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push((self.epoch.now(), levels));
+        Ok(())
+    }
+}
+
+const CYCLE: Duration = Duration::from_millis(60);
+
+fn executor(fail_opening: bool) -> (PwmExecutor<RecordingLines>, Log, MonotonicEpoch) {
+    let epoch = MonotonicEpoch::now_epoch();
+    let log: Log = Arc::default();
+    let lines = RecordingLines {
+        epoch,
+        log: log.clone(),
+        fail_opening,
+    };
+    let timing = PwmTiming {
+        cycle: CYCLE,
+        deadman: 2 * CYCLE,
+    };
+    let exec = PwmExecutor::start(lines, epoch, timing).expect("executor starts");
+    (exec, log, epoch)
+}
+
+fn entries(log: &Log) -> Vec<(Timestamp, [bool; THRUSTER_COUNT])> {
+    log.lock().unwrap_or_else(|p| p.into_inner()).clone()
+}
+
+#[test]
+fn starts_with_every_line_low() {
+    let (_exec, log, _) = executor(false);
+    assert_eq!(
+        entries(&log).first().map(|e| e.1),
+        Some([false; THRUSTER_COUNT])
+    );
+}
+
+#[test]
+fn deadman_closes_every_valve_within_two_cycles_when_schedules_stop() {
+    let (mut exec, log, epoch) = executor(false);
+    let sent = epoch.now();
+    let mut full = ValveCommand::all_closed(0, sent);
+    full.on_time = [CYCLE; THRUSTER_COUNT];
+    exec.apply(&full).expect("accepted");
+    std::thread::sleep(2 * CYCLE + Duration::from_millis(40));
+
+    let status = exec.status();
+    assert_eq!(status.deadman_trips, 1, "{status:?}");
+    assert_eq!(status.last_close, Some(CloseCause::Deadman));
+    let closed_at = status.last_close_at.expect("closed");
+    let after = closed_at.secs_since(sent);
+    assert!(
+        after <= 0.120 + 0.015,
+        "deadman closed {after} s after the last schedule"
+    );
+    let log = entries(&log);
+    assert!(
+        log.iter().any(|e| e.1 == [true; THRUSTER_COUNT]),
+        "the schedule opened the valves"
+    );
+    assert_eq!(log.last().map(|e| e.1), Some([false; THRUSTER_COUNT]));
+    assert!(log.last().expect("written").0.secs_since(sent) <= 0.120 + 0.015);
+}
+
+#[test]
+fn deadman_drops_a_schedule_that_would_open_after_the_commands_stopped() {
+    let (mut exec, log, epoch) = executor(false);
+    let mut late =
+        ValveCommand::all_closed(0, epoch.now().saturating_add(Duration::from_millis(300)));
+    late.on_time = [CYCLE; THRUSTER_COUNT];
+    exec.apply(&late).expect("accepted");
+    std::thread::sleep(Duration::from_millis(450));
+    assert!(
+        entries(&log).iter().all(|e| e.1 == [false; THRUSTER_COUNT]),
+        "never opened"
+    );
+    assert_eq!(exec.status().last_close, Some(CloseCause::Deadman));
+}
+
+#[test]
+fn edges_follow_the_schedule_to_about_a_millisecond() {
+    let (mut exec, log, epoch) = executor(false);
+    let mut start = Timestamp(epoch.now().0 + 5_000_000);
+    let mut commands = Vec::new();
+    for cycle in 0..15u64 {
+        let mut c = ValveCommand::all_closed(cycle, start);
+        for i in 0..THRUSTER_COUNT {
+            c.on_time[i] = Duration::from_millis((8 + 5 * i as u64 + cycle) % 61);
+        }
+        // Send just before the cycle starts, like the loop does.
+        epoch.sleep_until(Timestamp(start.0.saturating_sub(1_000_000)));
+        exec.apply(&c).expect("accepted");
+        commands.push(c);
+        start = start.saturating_add(CYCLE);
+    }
+    epoch.sleep_until(start);
+    let status = exec.status();
+    println!(
+        "edges {}: lateness mean {:.0} us, max {:.0} us",
+        status.edges,
+        status.mean_edge_lateness_ns() / 1e3,
+        status.max_edge_lateness_ns as f64 / 1e3
+    );
+    assert!(status.edges > 100, "{status:?}");
+    // Generous for a shared 2-core build machine; the rig figure comes from the benchmark.
+    assert!(status.max_edge_lateness_ns < 5_000_000, "{status:?}");
+    // The recorded lines agree with the schedules between edges.
+    let log = entries(&log);
+    for c in &commands {
+        let mid = c.start.saturating_add(Duration::from_micros(4_500));
+        let state = log
+            .iter()
+            .rev()
+            .find(|e| e.0 <= mid)
+            .map(|e| e.1)
+            .expect("written");
+        for i in 0..THRUSTER_COUNT {
+            let want = c.on_time[i] > Duration::from_millis(6);
+            if c.on_time[i] > Duration::from_millis(6) || c.on_time[i] < Duration::from_millis(3) {
+                assert_eq!(state[i], want, "cycle {} valve {i}", c.cycle);
+            }
+        }
+    }
+}
+
+#[test]
+fn dropping_the_executor_closes_every_valve() {
+    let (mut exec, log, epoch) = executor(false);
+    let mut full = ValveCommand::all_closed(0, epoch.now());
+    full.on_time = [CYCLE; THRUSTER_COUNT];
+    exec.apply(&full).expect("accepted");
+    std::thread::sleep(Duration::from_millis(10));
+    assert_eq!(
+        entries(&log).last().map(|e| e.1),
+        Some([true; THRUSTER_COUNT])
+    );
+    let dropped = epoch.now();
+    drop(exec);
+    let log = entries(&log);
+    let last = log.last().expect("written");
+    assert_eq!(last.1, [false; THRUSTER_COUNT]);
+    assert!(last.0.secs_since(dropped) < 0.01);
+}
+
+#[test]
+fn a_write_error_closes_every_valve_and_refuses_further_schedules() {
+    let (mut exec, log, epoch) = executor(true);
+    let mut full = ValveCommand::all_closed(0, epoch.now());
+    full.on_time = [CYCLE; THRUSTER_COUNT];
+    exec.apply(&full).expect("accepted");
+    std::thread::sleep(Duration::from_millis(20));
+    let status = exec.status();
+    assert!(status.write_failures >= 1);
+    assert_eq!(status.last_close, Some(CloseCause::WriteFailed));
+    assert_eq!(
+        entries(&log).last().map(|e| e.1),
+        Some([false; THRUSTER_COUNT])
+    );
+    assert!(matches!(exec.apply(&full), Err(ValveError::Write(_))));
+}
+
+#[test]
+fn close_all_is_confirmed_and_bad_schedules_are_refused() {
+    let (mut exec, log, epoch) = executor(false);
+    let mut full = ValveCommand::all_closed(0, epoch.now());
+    full.on_time = [CYCLE; THRUSTER_COUNT];
+    exec.apply(&full).expect("accepted");
+    std::thread::sleep(Duration::from_millis(5));
+    exec.close_all("test").expect("confirmed");
+    assert_eq!(
+        entries(&log).last().map(|e| e.1),
+        Some([false; THRUSTER_COUNT])
+    );
+    assert_eq!(exec.status().last_close, Some(CloseCause::Requested));
+    let mut too_long = full;
+    too_long.on_time[3] = CYCLE + Duration::from_millis(1);
+    assert!(matches!(
+        exec.apply(&too_long),
+        Err(ValveError::InvalidSchedule(_))
+    ));
+}
