@@ -43,13 +43,12 @@ impl Truth {
     }
 }
 
+/// Per cycle: time, estimated x and vx, true x and vx.
+type Track = Vec<(Timestamp, f64, f64, f64, f64)>;
+
 /// Run cycles with fixes arriving `LATENCY_NS` after capture; returns the estimator and the
 /// truth history sampled per cycle.
-fn fly(
-    cycles: u64,
-    accel: impl Fn(f64) -> f64 + Copy,
-    record_history: bool,
-) -> (Estimator, Vec<(Timestamp, f64, f64, f64, f64)>) {
+fn fly(cycles: u64, accel: impl Fn(f64) -> f64 + Copy, record_history: bool) -> (Estimator, Track) {
     let gains = common::gains();
     let mut est = Estimator::new(&gains.estimator);
     let truth_at = |t: f64| {

@@ -139,10 +139,11 @@ fn edges_follow_the_schedule_to_about_a_millisecond() {
             .find(|e| e.0 <= mid)
             .map(|e| e.1)
             .expect("written");
-        for i in 0..THRUSTER_COUNT {
-            let want = c.on_time[i] > Duration::from_millis(6);
-            if c.on_time[i] > Duration::from_millis(6) || c.on_time[i] < Duration::from_millis(3) {
-                assert_eq!(state[i], want, "cycle {} valve {i}", c.cycle);
+        // 4.5 ms into the cycle: valves with more than 6 ms are open, under 3 ms closed.
+        for (i, (open, on_time)) in state.iter().zip(c.on_time).enumerate() {
+            let want = on_time > Duration::from_millis(6);
+            if want || on_time < Duration::from_millis(3) {
+                assert_eq!(*open, want, "cycle {} valve {i}", c.cycle);
             }
         }
     }

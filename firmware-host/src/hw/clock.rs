@@ -47,16 +47,11 @@ impl MonotonicEpoch {
     /// Sleep until `t` on an absolute deadline (retrying after signals).
     pub fn sleep_until(&self, t: Timestamp) {
         let target = self.absolute(t);
-        loop {
-            match clock_nanosleep(
-                ClockId::CLOCK_MONOTONIC,
-                ClockNanosleepFlags::TIMER_ABSTIME,
-                &target,
-            ) {
-                Err(nix::errno::Errno::EINTR) => continue,
-                _ => break,
-            }
-        }
+        while let Err(nix::errno::Errno::EINTR) = clock_nanosleep(
+            ClockId::CLOCK_MONOTONIC,
+            ClockNanosleepFlags::TIMER_ABSTIME,
+            &target,
+        ) {}
     }
 }
 

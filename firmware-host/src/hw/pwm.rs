@@ -316,14 +316,15 @@ fn run<L: OutputLines>(
                 Ok(()) => {
                     let mut shared = channel.lock();
                     if let Some(c) = &current {
-                        for i in 0..THRUSTER_COUNT {
-                            if desired[i] == guard.levels[i] {
+                        let changes = desired.iter().zip(guard.levels).zip(c.on_time);
+                        for ((&open, was_open), on_time) in changes {
+                            if open == was_open {
                                 continue;
                             }
-                            let scheduled = if desired[i] {
+                            let scheduled = if open {
                                 c.start
                             } else {
-                                c.start.saturating_add(c.on_time[i])
+                                c.start.saturating_add(on_time)
                             };
                             let late = now.as_nanos().saturating_sub(scheduled.as_nanos());
                             let s = &mut shared.status;
