@@ -414,3 +414,25 @@ fn the_same_inputs_give_the_same_telemetry_bit_for_bit() {
     let b = serde_json::to_string(&station_keep([0.04, 0.02, -0.05])).expect("serialises");
     assert_eq!(a, b);
 }
+
+#[test]
+fn an_overrun_is_flagged_and_skips_to_the_next_grid_point_without_catch_up() {
+    let w = world([2.5, 1.5, 0.0]);
+    let mut l = flight_loop(&w, ReferenceTrajectory::hold(2.5, 1.5, 0.0));
+    run_until_active(&mut l);
+    let before = l.step().cycle;
+    // The loop is held up for 130 ms: the next deadline (before + 1) has passed by 70 ms.
+    let held = Timestamp(w.borrow().now.0 + 130_000_000);
+    w.borrow_mut().now = held;
+    let late = l.step().clone();
+    assert!(late.overrun);
+    assert_eq!(late.cycle, before + 1);
+    assert_eq!(l.next_deadline(), Timestamp((before + 3) * 60_000_000));
+    let next = l.step().clone();
+    assert!(!next.overrun);
+    assert_eq!(
+        next.cycle,
+        before + 3,
+        "cycle before + 2 is skipped, not run late"
+    );
+}
