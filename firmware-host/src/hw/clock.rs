@@ -60,6 +60,9 @@ impl MonotonicEpoch {
 pub struct MonotonicClock {
     epoch: MonotonicEpoch,
     overruns: u64,
+    wakes: u64,
+    max_wake_lateness_ns: u64,
+    sum_wake_lateness_ns: u64,
 }
 
 impl MonotonicClock {
@@ -70,7 +73,13 @@ impl MonotonicClock {
 
     /// A clock on an existing epoch (shared with the PWM executor).
     pub fn with_epoch(epoch: MonotonicEpoch) -> Self {
-        MonotonicClock { epoch, overruns: 0 }
+        MonotonicClock {
+            epoch,
+            overruns: 0,
+            wakes: 0,
+            max_wake_lateness_ns: 0,
+            sum_wake_lateness_ns: 0,
+        }
     }
 
     /// The epoch.
@@ -81,6 +90,21 @@ impl MonotonicClock {
     /// Deadlines that had already passed when the loop asked to sleep.
     pub fn overruns(&self) -> u64 {
         self.overruns
+    }
+
+    /// Worst wake-up after a deadline the loop slept to, ns (the loop's own jitter, to set
+    /// beside `cyclictest`).
+    pub fn max_wake_lateness_ns(&self) -> u64 {
+        self.max_wake_lateness_ns
+    }
+
+    /// Mean wake-up after a deadline the loop slept to, ns.
+    pub fn mean_wake_lateness_ns(&self) -> f64 {
+        if self.wakes == 0 {
+            0.0
+        } else {
+            self.sum_wake_lateness_ns as f64 / self.wakes as f64
+        }
     }
 }
 
@@ -104,10 +128,12 @@ impl CycleClock for MonotonicClock {
             };
         }
         self.epoch.sleep_until(deadline);
-        Wake {
-            at: self.epoch.now(),
-            overrun: false,
-        }
+        let at = self.epoch.now();
+        let late = at.as_nanos().saturating_sub(deadline.as_nanos());
+        self.wakes += 1;
+        self.sum_wake_lateness_ns = self.sum_wake_lateness_ns.saturating_add(late);
+        self.max_wake_lateness_ns = self.max_wake_lateness_ns.max(late);
+        Wake { at, overrun: false }
     }
 }
 
@@ -169,5 +195,7 @@ mod tests {
         let late = clock.sleep_until(start);
         assert!(late.overrun);
         assert_eq!(clock.overruns(), 1);
+        assert_eq!(clock.max_wake_lateness_ns(), wake.at.0 - deadline.0);
+        assert!(clock.mean_wake_lateness_ns() > 0.0);
     }
 }
