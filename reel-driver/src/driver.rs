@@ -48,6 +48,9 @@ pub struct LinkStats {
     pub link_down: bool,
     /// Periods that started late by more than a period (the schedule skipped ahead).
     pub overruns: u64,
+    /// Periods that started too late to leave time for a request (the machine stalled the
+    /// loop thread); nothing was sent, and the controller watchdog covers the gap.
+    pub skipped_periods: u64,
     /// Largest lateness of a period start, us.
     pub max_lateness_us: u64,
     /// Whether the kernel RS-485 mode is in use.
@@ -227,6 +230,9 @@ impl LoopTask {
         let mut attempt = 0;
         loop {
             let Some(budget) = self.budget(deadline) else {
+                if attempt == 0 {
+                    lock(&self.shared.stats).skipped_periods += 1;
+                }
                 return Err(LinkError::Timeout(Duration::ZERO));
             };
             let opens_before = self.link.opens();

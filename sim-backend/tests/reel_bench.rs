@@ -31,19 +31,6 @@ fn in_process_bench_meets_the_figures() {
     .expect("bench runs");
     let (_, f) = report.per_simulator[0];
     println!("{}", serde_json::to_string(&f).expect("json"));
-    if std::env::var("REEL_DUMP").is_ok() {
-        for s in report
-            .truth
-            .iter()
-            .filter(|s| s.time_s > 0.4 && s.time_s < 1.6)
-            .step_by(2)
-        {
-            println!(
-                "{:.2} out {:.4} in {:.4} rate {:.4} cmd {:?}",
-                s.time_s, s.outer_tension_n, s.inner_tension_n, s.rate_m_s, s.command_ma
-            );
-        }
-    }
     check_done_when(&f);
     assert_eq!(f.link_errors, 0);
     for p in &report.plots {
@@ -79,13 +66,6 @@ fn pty_bench_matches_in_process() {
     );
     println!("pty        {}", serde_json::to_string(&pty).expect("json"));
     println!("link       {:?}", served.link_stats);
-    for r in [&served.truth] {
-        let m = r
-            .iter()
-            .min_by(|a, b| a.inner_tension_n.total_cmp(&b.inner_tension_n))
-            .expect("samples");
-        println!("min inner at {:?}", m);
-    }
     check_done_when(&pty);
     assert_eq!(
         pty.link_errors, 0,

@@ -140,7 +140,10 @@ impl ReelTwin {
             next_record_s: 0.0,
             record: Vec::new(),
         };
-        twin.truth = twin.compute_truth(0.0, 0.0);
+        // The sensors must read the resting state from the first sample on.
+        let inner = twin.inner_tension(0.0);
+        let outer = twin.load.tension_n(0.0, initial_length_m, 0.0).max(0.0);
+        twin.truth = twin.compute_truth(outer, inner);
         twin
     }
 
