@@ -115,3 +115,36 @@ impl Gains {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped() -> Gains {
+        let text = include_str!("../gains.toml");
+        toml::from_str(text).expect("shipped gains parse")
+    }
+
+    #[test]
+    fn shipped_gains_pass_and_bad_estimator_values_are_named() {
+        let mut c = Checker::default();
+        shipped().check(&mut c);
+        assert!(c.problems.is_empty(), "{:?}", c.problems);
+
+        let mut g = shipped();
+        g.estimator.initial_velocity_sigma_m_s = 0.0;
+        g.estimator.initial_gyro_bias_sigma_rad_s = f64::NAN;
+        g.position.max_force_n = -1.0;
+        let mut c = Checker::default();
+        g.check(&mut c);
+        let keys: Vec<_> = c.problems.iter().map(|p| p.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "position.max_force_n",
+                "estimator.initial_velocity_sigma_m_s",
+                "estimator.initial_gyro_bias_sigma_rad_s"
+            ]
+        );
+    }
+}
