@@ -92,3 +92,43 @@ fn pty_bench_matches_in_process() {
     );
     assert!(served.plots.iter().all(|p| p.exists()));
 }
+
+#[test]
+fn lockstep_bench_is_deterministic() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scenario = loaded();
+    let a = run_bench(
+        &scenario,
+        BenchTransport::InProcess,
+        dir.path(),
+        &mut |_| {},
+    )
+    .expect("run");
+    let b = run_bench(
+        &scenario,
+        BenchTransport::InProcess,
+        dir.path(),
+        &mut |_| {},
+    )
+    .expect("run");
+    assert_eq!(a.truth.len(), b.truth.len());
+    assert!(a.truth == b.truth, "same seed, same run, bit for bit");
+    let mut other = scenario.clone();
+    other.scenario.seed += 1;
+    let c = run_bench(&other, BenchTransport::InProcess, dir.path(), &mut |_| {}).expect("run");
+    assert!(a.truth != c.truth, "the seed must reach the gauge noise");
+}
+
+#[test]
+fn bench_refuses_a_scenario_without_a_reel_bench() {
+    let mut scenario = loaded();
+    scenario.scenario.reel_bench = None;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let result = run_bench(
+        &scenario,
+        BenchTransport::InProcess,
+        dir.path(),
+        &mut |_| {},
+    );
+    assert!(result.is_err());
+}
