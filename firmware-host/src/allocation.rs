@@ -4,8 +4,9 @@
 //! 1. the active axes of the demand plus the impulse carried from the last cycle of the same
 //!    kind, divided by the cycle time;
 //! 2. the minimum-norm duty `u = B+ w` (the pseudo-inverse is computed once at start-up);
-//! 3. for each opposed pair (columns with `b_i = -b_j`) the smaller duty is subtracted from
-//!    both, a null-space move that keeps the wrench exact and makes the duties non-negative;
+//! 3. for each opposed pair (columns with `b_i = -b_j`, or anti-parallel `b_j = -c b_i` when
+//!    calibrated thrusts differ) the smaller duty is subtracted from both (scaled by c), a
+//!    null-space move that keeps the wrench exact and makes the duties non-negative;
 //! 4. if the largest duty exceeds 1 every duty is scaled down, which keeps the direction;
 //! 5. on-time `u T` on the PWM grid, pulses shorter than the minimum on-time dropped;
 //! 6. what quantisation lost (in wrench space, active axes) is carried to the next cycle of
@@ -57,6 +58,8 @@ pub struct Allocator {
     effectiveness: Effectiveness,
     pseudo_inverse: SMatrix<f64, THRUSTER_COUNT, 3>,
     partner: [Option<usize>; THRUSTER_COUNT],
+    /// For a pair (i, j): |b_j| / |b_i|, so that b_j = -ratio b_i (1 for equal valves).
+    pair_ratio: [f64; THRUSTER_COUNT],
     cycle_ns: u64,
     resolution_ns: u64,
     min_on_ns: u64,
@@ -135,15 +138,23 @@ impl Allocator {
         if (identity - nalgebra::Matrix3::identity()).amax() > 1e-9 {
             return Err(AllocationError::RankDeficient);
         }
-        let scale = effectiveness.amax().max(f64::MIN_POSITIVE);
+        // Opposed pairs: anti-parallel columns, b_j = -c b_i with c > 0. Calibrated valves
+        // differ by 10-15 %, so c is kept rather than demanding b_i = -b_j exactly.
         let mut partner = [None; THRUSTER_COUNT];
+        let mut pair_ratio = [1.0; THRUSTER_COUNT];
         for i in 0..THRUSTER_COUNT {
             for j in (i + 1)..THRUSTER_COUNT {
-                let opposed =
-                    (effectiveness.column(i) + effectiveness.column(j)).amax() <= 1e-9 * scale;
+                let (bi, bj) = (effectiveness.column(i), effectiveness.column(j));
+                let (ni, nj) = (bi.norm(), bj.norm());
+                if ni == 0.0 || nj == 0.0 {
+                    continue;
+                }
+                let ratio = nj / ni;
+                let opposed = (bj + bi * ratio).amax() <= 1e-9 * nj;
                 if opposed && partner[i].is_none() && partner[j].is_none() {
                     partner[i] = Some(j);
                     partner[j] = Some(i);
+                    pair_ratio[i] = ratio;
                 }
             }
         }
@@ -151,6 +162,7 @@ impl Allocator {
             effectiveness,
             pseudo_inverse,
             partner,
+            pair_ratio,
             cycle_ns,
             resolution_ns,
             min_on_ns,
@@ -186,9 +198,12 @@ impl Allocator {
         }
         for i in 0..THRUSTER_COUNT {
             if let Some(j) = self.partner[i].filter(|&j| j > i) {
-                let smaller = duty[i].min(duty[j]);
-                duty[i] -= smaller;
-                duty[j] -= smaller;
+                // u_i b_i + u_j b_j = (u_i - c u_j) b_i: moving u_i by s and u_j by s / c
+                // keeps the wrench; the smaller side goes to zero.
+                let c = self.pair_ratio[i];
+                let shift = duty[i].min(c * duty[j]);
+                duty[i] -= shift;
+                duty[j] -= shift / c;
             }
         }
         // A thruster without an opposite cannot pull: clamp (the wrench is then inexact, which

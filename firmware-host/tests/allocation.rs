@@ -239,6 +239,35 @@ fn demands_below_the_minimum_impulse_bit_are_delivered_on_average() {
 }
 
 #[test]
+fn valves_of_different_thrust_still_pair_and_allocate_exactly() {
+    let mut rig = common::rig();
+    let calibrated = [2.33, 2.06, 2.22, 2.40, 2.11, 2.26, 2.00, 2.35];
+    for (t, thrust) in rig.thrusters.iter_mut().zip(calibrated) {
+        t.thrust_n = thrust;
+    }
+    let alloc = Allocator::new(&rig).expect("allocates");
+    assert_eq!(alloc.opposed_pairs().count(), 4);
+    let mut rng = common::Prng(11);
+    for n in 0..500 {
+        let w = if n % 2 == 0 {
+            Vector3::new(rng.uniform(-4.0, 4.0), rng.uniform(-4.0, 4.0), 0.0)
+        } else {
+            Vector3::new(0.0, 0.0, rng.uniform(-0.8, 0.8))
+        };
+        let (duty, saturated) = alloc.solve_duty(&w);
+        if saturated {
+            continue;
+        }
+        assert!(duty.iter().all(|d| *d >= 0.0), "{duty:?}");
+        assert!((product(&alloc, &duty) - w).amax() < 1e-9, "{w:?}");
+        if let Some(optimum) = lp_optimum(&alloc, &w) {
+            let total: f64 = duty.iter().sum();
+            assert!(total <= optimum * 1.15 + 1e-9, "{total} vs {optimum}");
+        }
+    }
+}
+
+#[test]
 fn a_layout_that_cannot_turn_is_refused() {
     let mut rig = common::rig();
     for t in rig.thrusters.iter_mut() {
