@@ -14,3 +14,4 @@ pub mod noise;
 pub mod plant;
 pub mod reel;
 pub mod runner;
+pub mod tether;
