@@ -16,6 +16,29 @@ pub struct Gains {
     /// Reel tension loop gains, where the rig has a reel.
     #[serde(default)]
     pub reel: Option<crate::reel::ReelGains>,
+    /// Formation-mode thruster laws (Eq. 37 and 38 on the floor), where the program flies a
+    /// formation profile.
+    #[serde(default)]
+    pub formation: Option<FormationGains>,
+}
+
+/// The formation-mode laws of one simulator: the tangential angle PD of Eq. 37 (position
+/// cycles) and the heading PD of Eq. 38 (attitude cycles).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FormationGains {
+    /// K_theta: tangential force per radian of angle error about the structure's centre, N/rad.
+    pub k_theta_n_per_rad: f64,
+    /// K_theta': tangential force per rad/s of angle-rate error, N s/rad.
+    pub k_theta_rate_n_s_per_rad: f64,
+    /// K_e: torque per radian of heading error, N m/rad.
+    pub k_e_nm_per_rad: f64,
+    /// K_w: torque per rad/s of heading-rate error, N m s/rad.
+    pub k_w_nm_s_per_rad: f64,
+    /// Largest tangential force demand (feedback plus feed-forward), N.
+    pub max_tangential_force_n: f64,
+    /// Largest torque demand, N m.
+    pub max_torque_nm: f64,
 }
 
 /// PD plus integral on position, in the floor frame, per axis.
@@ -113,6 +136,17 @@ impl Gains {
         if let Some(r) = &self.reel {
             r.check(c);
         }
+        if let Some(f) = &self.formation {
+            c.non_negative("formation.k_theta_n_per_rad", f.k_theta_n_per_rad);
+            c.non_negative(
+                "formation.k_theta_rate_n_s_per_rad",
+                f.k_theta_rate_n_s_per_rad,
+            );
+            c.non_negative("formation.k_e_nm_per_rad", f.k_e_nm_per_rad);
+            c.non_negative("formation.k_w_nm_s_per_rad", f.k_w_nm_s_per_rad);
+            c.positive("formation.max_tangential_force_n", f.max_tangential_force_n);
+            c.positive("formation.max_torque_nm", f.max_torque_nm);
+        }
     }
 }
 
@@ -145,6 +179,38 @@ mod tests {
                 "estimator.initial_velocity_sigma_m_s",
                 "estimator.initial_gyro_bias_sigma_rad_s"
             ]
+        );
+    }
+
+    #[test]
+    fn shipped_formation_gains_are_present_and_bad_ones_are_named() {
+        let g = shipped();
+        let f = g.formation.clone().expect("gains.toml has [formation]");
+        assert!(f.k_theta_n_per_rad > 0.0 && f.k_w_nm_s_per_rad > 0.0);
+
+        let mut g = shipped();
+        if let Some(f) = g.formation.as_mut() {
+            f.k_theta_rate_n_s_per_rad = -1.0;
+            f.k_e_nm_per_rad = f64::INFINITY;
+            f.max_torque_nm = 0.0;
+        }
+        let mut c = Checker::default();
+        g.check(&mut c);
+        let keys: Vec<_> = c.problems.iter().map(|p| p.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "formation.k_theta_rate_n_s_per_rad",
+                "formation.k_e_nm_per_rad",
+                "formation.max_torque_nm"
+            ]
+        );
+
+        let unknown = include_str!("../gains.toml")
+            .replace("[formation]", "[formation]\nk_radial_n_per_m = 1.0");
+        assert!(
+            toml::from_str::<Gains>(&unknown).is_err(),
+            "unknown key refused"
         );
     }
 }
