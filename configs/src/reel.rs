@@ -14,6 +14,9 @@ pub struct ReelRig {
     pub link: ReelLink,
     /// Period of the tension loop, ms (read inputs, PID, write outputs).
     pub loop_period_ms: u32,
+    /// SCHED_FIFO priority of the tension-loop thread (1..=99), 0 for normal scheduling; where
+    /// the OS refuses it the loop runs at normal priority and says so.
+    pub loop_rt_priority: u8,
     /// Radius of the outer drum driven by motor B, m.
     pub drum_radius_m: f64,
     /// Radius of the empty spool core driven by motor A, m.
@@ -299,6 +302,9 @@ impl ReelRig {
                 "reel.link.watchdog_timeout_ms",
                 "must be longer than the loop period, or the watchdog trips in normal running",
             );
+        }
+        if self.loop_rt_priority > 99 {
+            c.fail("reel.loop_rt_priority", "must be between 0 and 99");
         }
         if self.loop_period_ms == 0 || self.loop_period_ms > 60 {
             c.fail("reel.loop_period_ms", "must be between 1 and 60");

@@ -75,6 +75,28 @@ struct Shared {
     stop: AtomicBool,
 }
 
+/// Ask for SCHED_FIFO at `priority` for the calling thread (0: leave it alone). Refusal (no
+/// CAP_SYS_NICE, no RT budget) is not an error: the loop runs at normal priority.
+pub fn set_realtime_priority(priority: u8) {
+    if priority == 0 {
+        return;
+    }
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param for the call.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        tracing::debug!(priority, "thread runs SCHED_FIFO");
+    } else {
+        tracing::info!(
+            priority,
+            error = %std::io::Error::last_os_error(),
+            "SCHED_FIFO refused; running at normal priority"
+        );
+    }
+}
+
 /// Lock, shrugging off poisoning: the data are plain values that stay valid.
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
@@ -122,9 +144,13 @@ impl ReelDriver {
             rig: rig.clone(),
             epoch,
         };
+        let priority = rig.loop_rt_priority;
         let thread = std::thread::Builder::new()
             .name("reel-loop".into())
-            .spawn(move || runtime.block_on(task.run()))
+            .spawn(move || {
+                set_realtime_priority(priority);
+                runtime.block_on(task.run())
+            })
             .map_err(|e| DriverError::Start(e.to_string()))?;
         Ok(Self {
             shared,

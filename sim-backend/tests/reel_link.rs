@@ -35,7 +35,8 @@ fn start() -> Rig {
         7,
     );
     let serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
-    let served = ServedTwin::start(twin, rig.link.slave_id).expect("pty slave");
+    let served =
+        ServedTwin::start(twin, rig.link.slave_id, rig.loop_rt_priority).expect("pty slave");
     let started = Instant::now();
     let mut driver =
         ReelDriver::spawn(served.port_path(), &rig, &gains, started).expect("driver starts");

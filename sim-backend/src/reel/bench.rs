@@ -215,7 +215,7 @@ pub fn run_bench(
             (twin.take_record(), controller.counters().slack_events, 0)
         }
         BenchTransport::Pty => {
-            let served = ServedTwin::start(twin, rig.link.slave_id)?;
+            let served = ServedTwin::start(twin, rig.link.slave_id, rig.loop_rt_priority)?;
             let epoch = Instant::now();
             let mut driver = ReelDriver::spawn(served.port_path(), rig, gains, epoch)?;
             let cycle = Duration::from_secs_f64(cycle_s);
@@ -367,6 +367,7 @@ fn draw(
     }
     chart
         .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;

@@ -95,7 +95,9 @@ pub struct ServedTwin {
 
 impl ServedTwin {
     /// Serve `twin` as slave `slave_id`. The twin's clock runs with the wall clock from now.
-    pub fn start(twin: ReelTwin, slave_id: u8) -> Result<Self, SlaveError> {
+    /// `rt_priority` (SCHED_FIFO, 0 for normal) keeps the emulated controller as punctual as
+    /// the real one on a loaded host.
+    pub fn start(twin: ReelTwin, slave_id: u8, rt_priority: u8) -> Result<Self, SlaveError> {
         let pty = openpty(None, None).map_err(|e| SlaveError::Pty(e.to_string()))?;
         for fd in [&pty.master, &pty.slave] {
             let mut t = tcgetattr(fd).map_err(|e| SlaveError::Pty(e.to_string()))?;
@@ -117,7 +119,10 @@ impl ServedTwin {
         };
         let thread = std::thread::Builder::new()
             .name("reel-twin-slave".into())
-            .spawn(move || server.run())
+            .spawn(move || {
+                reel_driver::driver::set_realtime_priority(rt_priority);
+                server.run()
+            })
             .map_err(|e| SlaveError::Thread(e.to_string()))?;
         Ok(Self {
             twin,
