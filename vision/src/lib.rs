@@ -8,13 +8,17 @@
 //! - [`pose`]: the planar rigid fit of a simulator's marker corners.
 //! - [`kalman`]: the constant-velocity filter per simulator.
 //! - [`tracker`]: search near predictions, re-acquire lost simulators, reject bad poses.
+//! - [`output`]: MAVLink 2 ODOMETRY to each simulator over UDP.
+//! - [`calibration`]: intrinsics and floor registration files.
 #![warn(missing_docs)]
 
+pub mod calibration;
 pub mod detect;
 pub mod error;
 pub mod frame;
 pub mod geometry;
 pub mod kalman;
+pub mod output;
 pub mod pose;
 pub mod tracker;
 

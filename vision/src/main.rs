@@ -1,0 +1,178 @@
+//! The position-determination service and its calibration and measurement commands.
+
+use anyhow::{Context, Result, bail};
+use clap::{Parser, Subcommand};
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use testbed_config::VisionConfig;
+use vision::Tracker;
+use vision::calibration::{load_geometry, register_floor, write_floor_registration};
+use vision::frame::FrameSource;
+use vision::output::{OdometrySender, Unsigned};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "vision",
+    about = "Overhead-camera position determination for the testbed"
+)]
+struct Cli {
+    /// The vision configuration.
+    #[arg(long, default_value = "configs/vision.toml")]
+    config: PathBuf,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Track the simulators and stream MAVLink ODOMETRY to each one.
+    Run {
+        #[command(flatten)]
+        source: SourceArgs,
+        /// Local UDP address to send from.
+        #[arg(long, default_value = "0.0.0.0:0")]
+        bind: SocketAddr,
+        /// MAVLink system id of the ground station.
+        #[arg(long, default_value_t = 250)]
+        system_id: u8,
+    },
+    /// Measure a folder of frames offline: one CSV row per frame and simulator.
+    Measure {
+        /// Folder of frames (read in name order).
+        #[arg(long)]
+        frames: PathBuf,
+        /// CSV to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Find the camera pose from the surveyed floor markers in one image.
+    RegisterFloor {
+        /// An image of the empty floor.
+        #[arg(long)]
+        image: PathBuf,
+        /// Registration file to write (OpenCV FileStorage, .yml).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(clap::Args, Debug)]
+#[group(required = true, multiple = false)]
+struct SourceArgs {
+    /// V4L2 camera index.
+    #[arg(long)]
+    camera: Option<i32>,
+    /// Video file.
+    #[arg(long)]
+    video: Option<PathBuf>,
+    /// Folder of frames.
+    #[arg(long)]
+    frames: Option<PathBuf>,
+}
+
+fn open_source(cfg: &VisionConfig, s: &SourceArgs) -> Result<FrameSource> {
+    let exposure_s = cfg.camera.exposure_ms * 1e-3;
+    let rate = cfg.camera.frame_rate_hz;
+    Ok(match (s.camera, &s.video, &s.frames) {
+        (Some(i), _, _) => FrameSource::camera(i, exposure_s)?,
+        (_, Some(v), _) => FrameSource::video(v, rate, exposure_s)?,
+        (_, _, Some(f)) => FrameSource::folder(f, rate, exposure_s)?,
+        _ => bail!("give --camera, --video or --frames"),
+    })
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let (cfg, _) = testbed_config::load_vision(&cli.config)?;
+    let geometry = load_geometry(&cfg)?;
+    match cli.command {
+        Command::Run {
+            source,
+            bind,
+            system_id,
+        } => {
+            let mut source = open_source(&cfg, &source)?;
+            let targets = cfg
+                .simulators
+                .iter()
+                .map(|s| Ok((s.id, s.udp_target.parse()?)))
+                .collect::<Result<Vec<(u8, SocketAddr)>>>()?;
+            let mut sender = OdometrySender::new(bind, targets, system_id, Box::new(Unsigned))?;
+            let mut tracker = Tracker::new(&cfg, geometry)?;
+            while let Some(frame) = source.next_frame()? {
+                let report = tracker.process(&frame.image, frame.index, frame.capture_time_s)?;
+                sender.send(report)?;
+            }
+            tracing::info!("frame source ended");
+        }
+        Command::Measure { frames, out } => {
+            let exposure_s = cfg.camera.exposure_ms * 1e-3;
+            let mut source = FrameSource::folder(&frames, cfg.camera.frame_rate_hz, exposure_s)?;
+            let mut tracker = Tracker::new(&cfg, geometry)?;
+            let file = std::fs::File::create(&out)
+                .with_context(|| format!("creating {}", out.display()))?;
+            let mut csv = std::io::BufWriter::new(file);
+            writeln!(
+                csv,
+                "frame,simulator,x_m,y_m,heading_rad,vx_m_s,vy_m_s,status"
+            )?;
+            let mut rows = 0u64;
+            while let Some(frame) = source.next_frame()? {
+                let report = tracker.process(&frame.image, frame.index, frame.capture_time_s)?;
+                for fix in &report.fixes {
+                    match (fix.measured, fix.filtered) {
+                        (Some(m), Some(f)) => writeln!(
+                            csv,
+                            "{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{}",
+                            report.frame_index,
+                            fix.simulator,
+                            m.pose.x_m,
+                            m.pose.y_m,
+                            m.pose.heading_rad,
+                            f.velocity_m_s[0],
+                            f.velocity_m_s[1],
+                            fix.status.name()
+                        )?,
+                        _ => writeln!(
+                            csv,
+                            "{},{},,,,,,{}",
+                            report.frame_index,
+                            fix.simulator,
+                            fix.status.name()
+                        )?,
+                    }
+                    rows += 1;
+                }
+            }
+            csv.flush()?;
+            println!("{rows} rows written to {}", out.display());
+        }
+        Command::RegisterFloor { image, out } => {
+            let img = opencv::imgcodecs::imread(&image, opencv::imgcodecs::IMREAD_GRAYSCALE)?;
+            if opencv::prelude::MatTraitConst::empty(&img) {
+                bail!("cannot read {}", image.display());
+            }
+            let reg = register_floor(&cfg, &geometry, &img)?;
+            write_floor_registration(&out, &reg)?;
+            let c = reg.geometry.centre_m;
+            println!(
+                "floor registered from {} markers: reprojection RMS {:.3} px, camera at ({:.4}, {:.4}, {:.4}) m; written to {}",
+                reg.markers_used,
+                reg.reprojection_rms_px,
+                c.x,
+                c.y,
+                c.z,
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}

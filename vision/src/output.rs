@@ -1,0 +1,155 @@
+//! MAVLink 2 ODOMETRY to each simulator over UDP.
+//!
+//! One message per simulator per frame in which it has a checked pose; nothing while it is
+//! lost (the on-board fix timeout then trips its safe mode). Position and velocity are in the
+//! floor frame (x along the long side, y along the short side, z up; `frame_id` LOCAL_FRD
+//! marks "a local frame of this rig", not north-east-down); heading is the quaternion of a
+//! rotation about z. `time_usec` is the mid-exposure capture time.
+//!
+//! Signing is a seam: [`MessageEncoder`] turns a message into bytes; [`Unsigned`] is the
+//! encoder until the ground link supplies a signing one.
+
+use crate::error::VisionError;
+use crate::tracker::{FrameReport, SimulatorFix};
+use mavlink::dialects::common::{MavFrame, MavMessage, ODOMETRY_DATA};
+use mavlink::{MavHeader, write_v2_msg};
+use std::net::{SocketAddr, UdpSocket};
+
+/// Turns a message into wire bytes (MAVLink 2, signed or not).
+pub trait MessageEncoder: Send {
+    /// Append the encoded message to `out`.
+    fn encode(
+        &mut self,
+        header: MavHeader,
+        message: &MavMessage,
+        out: &mut Vec<u8>,
+    ) -> Result<(), VisionError>;
+}
+
+/// Plain MAVLink 2 framing, no signature.
+#[derive(Debug, Default)]
+pub struct Unsigned;
+
+impl MessageEncoder for Unsigned {
+    fn encode(
+        &mut self,
+        header: MavHeader,
+        message: &MavMessage,
+        out: &mut Vec<u8>,
+    ) -> Result<(), VisionError> {
+        write_v2_msg(out, header, message)
+            .map_err(|e| VisionError::Io(std::io::Error::other(e.to_string())))?;
+        Ok(())
+    }
+}
+
+/// The ODOMETRY message for one simulator's fix, or `None` if the fix has no pose.
+pub fn odometry(fix: &SimulatorFix, capture_time_s: f64) -> Option<ODOMETRY_DATA> {
+    let state = fix.filtered?;
+    if !(capture_time_s.is_finite() && capture_time_s >= 0.0) {
+        return None;
+    }
+    let h = state.pose.heading_rad;
+    let mut pose_covariance = [0.0f32; 21];
+    // Upper triangle of the 6 x 6 (x, y, z, roll, pitch, yaw) matrix, row by row: the
+    // diagonal sits at 0, 6, 11, 15, 18, 20. z, roll and pitch are fixed by the floor.
+    pose_covariance[0] = state.position_variance_m2[0] as f32;
+    pose_covariance[6] = state.position_variance_m2[1] as f32;
+    pose_covariance[20] = state.heading_variance_rad2 as f32;
+    let mut velocity_covariance = [0.0f32; 21];
+    velocity_covariance[0] = state.velocity_variance_m2_s2[0] as f32;
+    velocity_covariance[6] = state.velocity_variance_m2_s2[1] as f32;
+    Some(ODOMETRY_DATA {
+        time_usec: (capture_time_s * 1e6).round() as u64,
+        x: state.pose.x_m as f32,
+        y: state.pose.y_m as f32,
+        z: 0.0,
+        q: [(h / 2.0).cos() as f32, 0.0, 0.0, (h / 2.0).sin() as f32],
+        vx: state.velocity_m_s[0] as f32,
+        vy: state.velocity_m_s[1] as f32,
+        vz: 0.0,
+        rollspeed: 0.0,
+        pitchspeed: 0.0,
+        yawspeed: state.yaw_rate_rad_s as f32,
+        pose_covariance,
+        velocity_covariance,
+        frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+        child_frame_id: MavFrame::MAV_FRAME_LOCAL_FRD,
+    })
+}
+
+/// Sends each simulator its fixes.
+pub struct OdometrySender {
+    socket: UdpSocket,
+    targets: Vec<(u8, SocketAddr)>,
+    encoder: Box<dyn MessageEncoder>,
+    system_id: u8,
+    component_id: u8,
+    sequence: u8,
+    buffer: Vec<u8>,
+}
+
+impl std::fmt::Debug for OdometrySender {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OdometrySender")
+            .field("targets", &self.targets)
+            .finish_non_exhaustive()
+    }
+}
+
+/// MAVLink component id of a visual odometry source.
+const COMPONENT_VISUAL_INERTIAL_ODOMETRY: u8 = 197;
+
+impl OdometrySender {
+    /// Bind `local` and send to `targets` (simulator id, address), as MAVLink system
+    /// `system_id`.
+    pub fn new(
+        local: SocketAddr,
+        targets: Vec<(u8, SocketAddr)>,
+        system_id: u8,
+        encoder: Box<dyn MessageEncoder>,
+    ) -> Result<Self, VisionError> {
+        let socket = UdpSocket::bind(local)?;
+        socket.set_nonblocking(true)?;
+        Ok(OdometrySender {
+            socket,
+            targets,
+            encoder,
+            system_id,
+            component_id: COMPONENT_VISUAL_INERTIAL_ODOMETRY,
+            sequence: 0,
+            buffer: Vec::with_capacity(512),
+        })
+    }
+
+    /// Send every fix with a pose in `report`; returns how many were sent. A full socket
+    /// buffer drops the message (a newer one follows next frame) and is logged.
+    pub fn send(&mut self, report: &FrameReport) -> Result<usize, VisionError> {
+        let mut sent = 0;
+        for fix in &report.fixes {
+            let Some(data) = odometry(fix, report.capture_time_s) else {
+                continue;
+            };
+            let Some((_, target)) = self.targets.iter().find(|(id, _)| *id == fix.simulator) else {
+                continue;
+            };
+            let header = MavHeader {
+                system_id: u32::from(self.system_id),
+                component_id: self.component_id,
+                sequence: self.sequence,
+            };
+            self.sequence = self.sequence.wrapping_add(1);
+            self.buffer.clear();
+            self.encoder
+                .encode(header, &MavMessage::ODOMETRY(data), &mut self.buffer)?;
+            match self.socket.send_to(&self.buffer, target) {
+                Ok(_) => sent += 1,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    tracing::warn!(simulator = fix.simulator, "send buffer full, fix dropped");
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+        Ok(sent)
+    }
+}
