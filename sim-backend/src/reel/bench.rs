@@ -5,10 +5,10 @@
 //! the served twin). Both produce the same figures from the twin's true state.
 
 use crate::reel::load::SpringAnchor;
+use crate::reel::lockstep::LockstepReel;
 use crate::reel::slave::{ServedTwin, SlaveError};
 use crate::reel::twin::{ReelTwin, TwinTruth};
 use plotters::prelude::*;
-use reel_driver::controller::ReelController;
 use reel_driver::driver::{DriverError, LinkStats, ReelDriver};
 use rig_api::{Reel, ReelMode, ReelSetpoint};
 use std::path::{Path, PathBuf};
@@ -196,23 +196,21 @@ pub fn run_bench(
     let mut link_stats = None;
     let (truth, slack_events, link_errors) = match transport {
         BenchTransport::InProcess => {
-            let mut controller = ReelController::new(rig, gains);
+            let mut reel = LockstepReel::new(twin, rig, gains);
             let steps = (duration_s / period_s).round() as u64;
             for k in 0..steps {
                 let t = k as f64 * period_s;
-                twin.advance_to(t);
-                twin.heard_master();
-                let inputs = twin.read_inputs();
-                let step = controller.step(&inputs, &cycle_setpoint(bench, cycle_s, t), period_s);
-                if twin.write_holding(0, &step.outputs.encode()).is_err() {
-                    tracing::error!("reel twin refused the loop's outputs");
+                if let Err(e) = reel.command(&cycle_setpoint(bench, cycle_s, t)) {
+                    tracing::warn!(error = %e, "reel bench: command refused");
                 }
+                reel.advance_to(t);
                 if k % 100 == 0 {
                     progress(t / duration_s);
                 }
             }
-            twin.advance_to(duration_s);
-            (twin.take_record(), controller.counters().slack_events, 0)
+            reel.advance_to(duration_s);
+            let slack = reel.counters().slack_events;
+            (reel.twin_mut().take_record(), slack, 0)
         }
         BenchTransport::Pty => {
             let served = ServedTwin::start(twin, rig.link.slave_id, rig.loop_rt_priority)?;

@@ -1,0 +1,58 @@
+//! The reel seam's lockstep backend behaves like the driver behind `rig_api::Reel`.
+
+use rig_api::{Reel, ReelMode, ReelSetpoint};
+use sim_backend::reel::{LockstepReel, ReelTwin, load::SpringAnchor};
+use std::path::Path;
+
+#[test]
+fn lockstep_reel_holds_the_commanded_tension_and_stops_on_command() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/reel-bench.toml");
+    let loaded = testbed_config::load_scenario(&path).expect("reel-bench.toml loads");
+    let rig = loaded.rig.reel.clone().expect("reel");
+    let gains = loaded.gains.reel.clone().expect("reel gains");
+    let bench = loaded.scenario.reel_bench.clone().expect("bench");
+    let twin = ReelTwin::new(
+        &rig,
+        bench.initial_length_m,
+        gains.inner.setpoint_n,
+        Box::new(SpringAnchor::from_bench(&bench)),
+        11,
+    );
+    let mut reel = LockstepReel::new(twin, &rig, &gains);
+    reel.command(&ReelSetpoint {
+        mode: ReelMode::Tension,
+        tension_n: 1.5,
+        speed_m_s: 0.0,
+    })
+    .expect("command");
+    // 60 ms control cycles for 3 s.
+    for k in 1..=50 {
+        reel.advance_to(f64::from(k) * 0.06);
+    }
+    let state = reel.state().expect("state").expect("a fresh state");
+    assert!((state.outer_tension_n - 1.5).abs() < 0.02, "{state:?}");
+    assert!((reel.truth().outer_tension_n - 1.5).abs() < 0.02);
+    assert!(reel.truth().inner_tension_n > rig.limits.inner_tension_min_n);
+    assert_eq!(
+        reel.state().expect("state"),
+        None,
+        "no new state without a step"
+    );
+    // Raising the tension reeled in (1.5 - 0.5) N / k of tether against the spring.
+    let stretch = (1.5 - bench.step_from_n) / bench.spring_stiffness_n_per_m;
+    assert!(
+        (state.length_m - (bench.initial_length_m - stretch)).abs() < 5e-3,
+        "{state:?}"
+    );
+
+    reel.command(&ReelSetpoint {
+        mode: ReelMode::Brake,
+        tension_n: 1.5,
+        speed_m_s: 0.0,
+    })
+    .expect("command");
+    reel.advance_to(3.1);
+    let out = reel.last_step().expect("step").outputs;
+    assert_eq!(out.enable, 0);
+    assert!(out.brake);
+}
