@@ -3,18 +3,43 @@
 use crate::fsw::FlightSoftware;
 use crate::safety::{Mode, SafeReason};
 use crate::telemetry::CycleTelemetry;
-use rig_api::{CycleClock, Gyro, PositionFeed, Timestamp, ValveBank, ValveCommand};
+use rig_api::{
+    CycleClock, Gyro, PositionFeed, Reel, ReelError, ReelSetpoint, ReelState, Timestamp, ValveBank,
+    ValveCommand,
+};
 
 /// At most this many feed reads per cycle, so a feed that keeps failing cannot hold the loop.
 const MAX_FEED_READS: usize = 64;
 
-/// The flight software wired to its clock, valves and sensors.
+/// The reel seam of a loop without a reel (single-simulator runs): never measures, accepts
+/// nothing.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NoReel;
+
+impl Reel for NoReel {
+    fn command(&mut self, _setpoint: &ReelSetpoint) -> Result<(), ReelError> {
+        Ok(())
+    }
+
+    fn state(&mut self) -> Result<Option<ReelState>, ReelError> {
+        Ok(None)
+    }
+}
+
+/// The flight software wired to its clock, valves, sensors and (in formation runs) its reel.
 #[derive(Debug)]
-pub struct FlightLoop<C: CycleClock, V: rig_api::ValveBank, G: Gyro, P: PositionFeed> {
+pub struct FlightLoop<
+    C: CycleClock,
+    V: rig_api::ValveBank,
+    G: Gyro,
+    P: PositionFeed,
+    R: Reel = NoReel,
+> {
     clock: C,
     valves: V,
     gyro: G,
     feed: P,
+    reel: R,
     fsw: FlightSoftware,
     cycle_ns: u64,
     next_deadline: Timestamp,
@@ -22,8 +47,18 @@ pub struct FlightLoop<C: CycleClock, V: rig_api::ValveBank, G: Gyro, P: Position
 }
 
 impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed> FlightLoop<C, V, G, P> {
-    /// Wire the loop. The first deadline is the next point of the cycle grid after now.
+    /// Wire the loop without a reel. The first deadline is the next point of the cycle grid
+    /// after now.
     pub fn new(clock: C, valves: V, gyro: G, feed: P, fsw: FlightSoftware) -> Self {
+        FlightLoop::with_reel(clock, valves, gyro, feed, NoReel, fsw)
+    }
+}
+
+impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed, R: Reel> FlightLoop<C, V, G, P, R> {
+    /// Wire the loop with a reel: every cycle reads its newest measurement before the
+    /// flight software runs and sends the cycle's set-point (formation mode) after the
+    /// valves.
+    pub fn with_reel(clock: C, valves: V, gyro: G, feed: P, reel: R, fsw: FlightSoftware) -> Self {
         let cycle_ns = fsw.cycle_period().as_nanos().max(1) as u64;
         let now = clock.now().as_nanos();
         let next_deadline = Timestamp((now / cycle_ns).saturating_add(1).saturating_mul(cycle_ns));
@@ -32,6 +67,7 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed> FlightLoop<C, V, G, 
             valves,
             gyro,
             feed,
+            reel,
             fsw,
             cycle_ns,
             next_deadline,
@@ -58,6 +94,11 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed> FlightLoop<C, V, G, 
                 Err(e) => self.fsw.on_feed_error(&e),
             }
         }
+        match self.reel.state() {
+            Ok(Some(state)) => self.fsw.on_reel_state(state),
+            Ok(None) => {}
+            Err(e) => self.fsw.on_reel_error(&e),
+        }
 
         self.fsw.run_cycle(cycle, deadline, wake.overrun);
         if self.fsw.mode() == Mode::Safe && !self.valves_closed_for_safe {
@@ -68,6 +109,7 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed> FlightLoop<C, V, G, 
             self.fsw.on_valve_error(&e);
             self.close_valves_for_safe();
         }
+        self.send_reel_setpoint();
 
         // Absolute deadlines: after an overrun skip to the next grid point in the future
         // rather than running catch-up cycles.
@@ -93,9 +135,19 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed> FlightLoop<C, V, G, 
         self.valves_closed_for_safe = true;
     }
 
-    /// Close every valve and latch Safe with a reason (shutdown, signals, errors).
+    /// Send the cycle's reel set-point, if the software made one.
+    fn send_reel_setpoint(&mut self) {
+        if let Some(setpoint) = self.fsw.telemetry().reel_setpoint {
+            if let Err(e) = self.reel.command(&setpoint) {
+                self.fsw.on_reel_error(&e);
+            }
+        }
+    }
+
+    /// Close every valve, brake the reel (formation mode) and latch Safe with a reason
+    /// (shutdown, signals, errors at the edge of the program).
     pub fn shutdown(&mut self, reason: &str) {
-        tracing::warn!(reason, "flight loop shutdown");
+        tracing::info!(reason, "flight loop shutdown");
         self.fsw.trip(SafeReason::Shutdown, reason);
         if let Err(e) = self.valves.close_all(reason) {
             tracing::error!(%e, "closing the valves at shutdown failed");
@@ -105,6 +157,7 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed> FlightLoop<C, V, G, 
             tracing::error!(%e, "sending the closed schedule at shutdown failed");
         }
         self.valves_closed_for_safe = true;
+        self.send_reel_setpoint();
     }
 
     /// The next deadline.
@@ -150,5 +203,15 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed> FlightLoop<C, V, G, 
     /// The position feed.
     pub fn feed_mut(&mut self) -> &mut P {
         &mut self.feed
+    }
+
+    /// The reel.
+    pub fn reel(&self) -> &R {
+        &self.reel
+    }
+
+    /// The reel, mutable.
+    pub fn reel_mut(&mut self) -> &mut R {
+        &mut self.reel
     }
 }

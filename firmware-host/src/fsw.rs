@@ -6,11 +6,17 @@ use crate::control::{
     AttitudeController, CYCLES_PER_KIND, PositionController, body_to_floor, floor_to_body,
 };
 use crate::estimator::Estimator;
-use crate::reference::ReferenceTrajectory;
+use crate::formation::{
+    FormationLaws, FormationTelemetry, MissingFormationConfig, TetherLaw, heading_torque,
+    tangential_demand,
+};
+use crate::reference::{RefState, ReferenceTrajectory};
 use crate::safety::{Mode, SafeReason, SafetyInputs, SafetyLimits, SafetyMonitor};
-use crate::telemetry::{CycleKind, CycleTelemetry, Wrench};
+use crate::telemetry::{CycleKind, CycleTelemetry, Estimate, Wrench};
 use core::time::Duration;
-use rig_api::{GyroSample, PoseFix, Timestamp, ValveCommand};
+use guidance::profile::{Profile, ProfileError, ProfileSample, load_profile};
+use rig_api::{GyroSample, PoseFix, ReelMode, ReelSetpoint, ReelState, Timestamp, ValveCommand};
+use std::path::Path;
 use testbed_config::{Gains, Rig};
 
 /// Fixes buffered between two cycles (the camera gives about two per cycle).
@@ -29,6 +35,110 @@ pub enum FlightError {
     /// A rig value the loop divides by is not positive.
     #[error("rig value `{0}` must be positive")]
     NotPositive(&'static str),
+    /// The formation profile was refused: the software does not arm.
+    #[error("formation profile refused: {0}")]
+    Profile(#[from] ProfileError),
+    /// A formation run lacks a gains table or the reel.
+    #[error("formation mode: {0}")]
+    FormationConfig(#[from] MissingFormationConfig),
+}
+
+/// A reel set-point in a mode that carries no tension or speed.
+fn reel_hold(mode: ReelMode) -> ReelSetpoint {
+    ReelSetpoint {
+        mode,
+        tension_n: 0.0,
+        speed_m_s: 0.0,
+    }
+}
+
+/// Formation mode's profile, laws and tether loop state.
+#[derive(Debug)]
+struct Formation {
+    profile: Profile,
+    laws: FormationLaws,
+    tether: TetherLaw,
+    /// The set-point sent last cycle in Tension mode (the rate limit's memory).
+    last_tension_n: Option<f64>,
+    /// The newest reel measurement accepted.
+    reel_state: Option<ReelState>,
+    /// A measurement handed over since the last cycle.
+    fresh_reel: Option<ReelState>,
+}
+
+impl Formation {
+    /// The cycle's wrench demand (Eq. 37 on position cycles, Eq. 38 on attitude cycles) and
+    /// what formation mode saw, for telemetry.
+    fn demand(
+        &self,
+        kind: CycleKind,
+        estimate: Option<&Estimate>,
+        sample: &ProfileSample,
+    ) -> (Option<[f64; 2]>, f64, FormationTelemetry) {
+        let mut seen = FormationTelemetry {
+            ff_tangential_n: sample.ff_tangential_n,
+            desired_tension_n: sample.tension_n,
+            desired_length_m: sample.tether_length_m,
+            desired_rate_m_s: sample.tether_rate_m_s,
+            centre_m: sample.centre_m,
+            ..FormationTelemetry::default()
+        };
+        let Some(est) = estimate else {
+            return (None, 0.0, seen);
+        };
+        let tangential = tangential_demand(
+            &self.laws,
+            sample,
+            [est.x_m, est.y_m],
+            [est.vx_m_s, est.vy_m_s],
+        );
+        if let Some(d) = &tangential {
+            seen.theta_rad = d.theta_rad;
+            seen.theta_rate_rad_s = d.theta_rate_rad_s;
+            seen.angle_defined = true;
+        }
+        let (torque, heading_error) =
+            heading_torque(&self.laws, sample, est.heading_rad, est.rate_rad_s);
+        seen.heading_error_rad = heading_error;
+        match kind {
+            // On the centre no tangent exists: no thrust rather than a guessed direction.
+            CycleKind::Position => (
+                Some(tangential.map_or([0.0; 2], |d| d.force_floor_n)),
+                0.0,
+                seen,
+            ),
+            CycleKind::Attitude => (None, torque, seen),
+        }
+    }
+
+    /// This cycle's reel set-point in `mode`: hold the laid-out length until the software
+    /// is active, track Eq. 39 while active, brake once safe.
+    fn reel_setpoint(&mut self, mode: Mode, sample: &ProfileSample, dt_s: f64) -> ReelSetpoint {
+        match mode {
+            Mode::Init => {
+                self.last_tension_n = None;
+                reel_hold(ReelMode::LengthHold)
+            }
+            Mode::Active => {
+                let measured = self.reel_state.map(|r| (r.length_m, r.rate_m_s));
+                // The first active cycle starts from the measured tension (bumpless).
+                let previous = self
+                    .last_tension_n
+                    .or(self.reel_state.map(|r| r.outer_tension_n));
+                let tension_n = self.tether.setpoint(sample, measured, previous, dt_s);
+                self.last_tension_n = Some(tension_n);
+                ReelSetpoint {
+                    mode: ReelMode::Tension,
+                    tension_n,
+                    speed_m_s: 0.0,
+                }
+            }
+            Mode::Safe => {
+                self.last_tension_n = None;
+                reel_hold(ReelMode::Brake)
+            }
+        }
+    }
 }
 
 /// The estimator, controllers, allocation and safety monitor of one simulator.
@@ -49,6 +159,7 @@ pub struct FlightSoftware {
     fixes_dropped: u32,
     bad_input: bool,
     telemetry: CycleTelemetry,
+    formation: Option<Formation>,
 }
 
 impl FlightSoftware {
@@ -85,7 +196,85 @@ impl FlightSoftware {
             fixes_dropped: 0,
             bad_input: false,
             telemetry: CycleTelemetry::initial(),
+            formation: None,
         })
+    }
+
+    /// Build the flight software of `simulator_id` in formation mode, flying `profile`.
+    ///
+    /// This is the arm check: the profile is checked against this simulator and rig
+    /// (`Profile::check_for`: id, rig numbers, floor, reel limits), and the `[formation]` and
+    /// `[reel.outer]` gains and the rig's reel must exist. Anything wrong is refused.
+    pub fn formation(
+        rig: &Rig,
+        gains: &Gains,
+        simulator_id: u8,
+        profile: Profile,
+    ) -> Result<Self, FlightError> {
+        profile.check_for(simulator_id, rig)?;
+        let laws = FormationLaws::from_gains(gains)?;
+        let tether = TetherLaw::from_config(rig, gains)?;
+        let start = profile.sample_at(0.0);
+        let reference =
+            ReferenceTrajectory::hold(start.position_m[0], start.position_m[1], start.heading_rad);
+        let mut fsw = Self::new(rig, gains, simulator_id, reference)?;
+        fsw.formation = Some(Formation {
+            profile,
+            laws,
+            tether,
+            last_tension_n: None,
+            reel_state: None,
+            fresh_reel: None,
+        });
+        Ok(fsw)
+    }
+
+    /// Load this simulator's profile file (time increasing, every value finite, the id and
+    /// rig matching; see `guidance::profile::load_profile`) and build the flight software in
+    /// formation mode. A bad file is refused with `FlightError::Profile` naming the reason.
+    pub fn formation_from_file(
+        rig: &Rig,
+        gains: &Gains,
+        simulator_id: u8,
+        profile_path: &Path,
+    ) -> Result<Self, FlightError> {
+        let profile = load_profile(profile_path, simulator_id, rig)?;
+        Self::formation(rig, gains, simulator_id, profile)
+    }
+
+    /// Whether this software flies a formation profile.
+    pub fn is_formation(&self) -> bool {
+        self.formation.is_some()
+    }
+
+    /// The formation profile, in formation mode.
+    pub fn profile(&self) -> Option<&Profile> {
+        self.formation.as_ref().map(|f| &f.profile)
+    }
+
+    /// Hand over the newest reel measurement (used at the next cycle). A non-finite one trips
+    /// Safe at the next cycle, as a bad gyro sample does.
+    pub fn on_reel_state(&mut self, state: ReelState) {
+        let finite = [
+            state.outer_tension_n,
+            state.inner_tension_n,
+            state.length_m,
+            state.rate_m_s,
+        ]
+        .iter()
+        .all(|v| v.is_finite());
+        if !finite {
+            self.bad_input = true;
+        } else if let Some(f) = self.formation.as_mut() {
+            f.fresh_reel = Some(state);
+        }
+    }
+
+    /// Count a reel read or command error. Eq. 39 keeps running on the newest measurement;
+    /// the reel's own loop handles slack and a silent link.
+    pub fn on_reel_error(&mut self, error: &rig_api::ReelError) {
+        tracing::warn!(%error, "reel exchange failed");
+        self.telemetry.seam_errors.reel = self.telemetry.seam_errors.reel.saturating_add(1);
     }
 
     /// The control cycle.
@@ -160,6 +349,10 @@ impl FlightSoftware {
         t.safe_reason = self.safety.reason();
         t.valves = ValveCommand::all_closed(t.valves.cycle, t.valves.start);
         t.delivered = Wrench::default();
+        if let Some(f) = self.formation.as_mut() {
+            f.last_tension_n = None;
+            t.reel_setpoint = Some(reel_hold(ReelMode::Brake));
+        }
     }
 
     /// Run cycle `cycle` at time `now` (its deadline) and return its record.
@@ -170,6 +363,12 @@ impl FlightSoftware {
                 self.last_gyro = Some(sample);
             } else {
                 self.bad_input = true;
+            }
+        }
+
+        if let Some(f) = self.formation.as_mut() {
+            if let Some(state) = f.fresh_reel.take() {
+                f.reel_state = Some(state);
             }
         }
 
@@ -192,13 +391,48 @@ impl FlightSoftware {
             estimate: estimate.as_ref(),
         });
 
-        let reference = self.reference.sample(now.as_secs_f64());
+        let t_s = now.as_secs_f64();
+        let sample = self.formation.as_ref().map(|f| f.profile.sample_at(t_s));
+        let reference = match &sample {
+            Some(s) => RefState {
+                x_m: s.position_m[0],
+                y_m: s.position_m[1],
+                heading_rad: s.heading_rad,
+                vx_m_s: s.velocity_m_s[0],
+                vy_m_s: s.velocity_m_s[1],
+                rate_rad_s: s.rate_rad_s,
+                ..RefState::default()
+            },
+            None => self.reference.sample(t_s),
+        };
+        let (formation_force, formation_torque, formation_seen) =
+            match (self.formation.as_ref(), sample.as_ref()) {
+                (Some(f), Some(s)) => {
+                    let (force, torque, seen) = f.demand(kind, estimate.as_ref(), s);
+                    (force, torque, Some(seen))
+                }
+                _ => (None, 0.0, None),
+            };
         let mut demand = Wrench::default();
         let mut valves = ValveCommand::all_closed(cycle, now);
         let mut delivered = Wrench::default();
         if let (Mode::Active, Some(est)) = (mode, estimate.as_ref()) {
             let dt_s = CYCLES_PER_KIND * self.cycle_ns as f64 * 1e-9;
             demand = match kind {
+                CycleKind::Position if formation_seen.is_some() => {
+                    let floor = formation_force.unwrap_or([0.0; 2]);
+                    let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
+                    Wrench {
+                        fx_n,
+                        fy_n,
+                        torque_nm: 0.0,
+                    }
+                }
+                CycleKind::Attitude if formation_seen.is_some() => Wrench {
+                    fx_n: 0.0,
+                    fy_n: 0.0,
+                    torque_nm: formation_torque,
+                },
                 CycleKind::Position => {
                     let floor = self.position.update(est, &reference, dt_s);
                     let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
@@ -230,6 +464,13 @@ impl FlightSoftware {
             self.allocator.reset_carry();
         }
 
+        let cycle_s = self.cycle_ns as f64 * 1e-9;
+        let reel_state = self.formation.as_ref().and_then(|f| f.reel_state);
+        let reel_setpoint = match (self.formation.as_mut(), sample.as_ref()) {
+            (Some(f), Some(s)) => Some(f.reel_setpoint(mode, s, cycle_s)),
+            _ => None,
+        };
+
         // The estimator predicts delayed fixes with what the thrusters were told to do.
         let heading = estimate.map_or(0.0, |e| e.heading_rad);
         let [fx, fy] = body_to_floor([delivered.fx_n, delivered.fy_n], heading);
@@ -254,6 +495,10 @@ impl FlightSoftware {
         t.fix_age_s = self.estimator.last_fix_time().map(|f| now.secs_since(f));
         t.fixes_used = used;
         t.fixes_rejected = rejected;
+        t.formation = formation_seen;
+        t.reel_setpoint = reel_setpoint;
+        t.reel_state = reel_state;
+        t.reel_state_age_s = reel_state.map(|r| now.secs_since(r.time));
         &self.telemetry
     }
 

@@ -11,6 +11,7 @@ pub mod allocation;
 pub mod control;
 pub mod estimator;
 mod flight_loop;
+pub mod formation;
 mod fsw;
 pub mod hw;
 pub mod onboard;
@@ -19,7 +20,7 @@ pub mod safety;
 pub mod telemetry;
 
 pub use allocation::{Allocation, AllocationError, Allocator};
-pub use flight_loop::FlightLoop;
+pub use flight_loop::{FlightLoop, NoReel};
 pub use fsw::{FlightError, FlightSoftware};
 pub use reference::{RefState, ReferenceTrajectory};
 pub use safety::{Mode, SafeReason};

@@ -115,12 +115,22 @@ impl SafetyMonitor {
     /// Latch Safe. The first reason is kept; the trip is logged once.
     pub fn trip(&mut self, reason: SafeReason, detail: &str) {
         if self.mode != Mode::Safe {
-            tracing::error!(
-                ?reason,
-                detail,
-                "safe mode: {}; valves closed",
-                reason.describe()
-            );
+            // A requested stop is the normal end of a run, not a fault.
+            if reason == SafeReason::Shutdown {
+                tracing::info!(
+                    ?reason,
+                    detail,
+                    "safe mode: {}; valves closed",
+                    reason.describe()
+                );
+            } else {
+                tracing::error!(
+                    ?reason,
+                    detail,
+                    "safe mode: {}; valves closed",
+                    reason.describe()
+                );
+            }
             self.mode = Mode::Safe;
             self.reason = Some(reason);
         }

@@ -1,8 +1,9 @@
 //! The record written for every control cycle.
 
+use crate::formation::FormationTelemetry;
 use crate::reference::RefState;
 use crate::safety::{Mode, SafeReason};
-use rig_api::{Timestamp, ValveCommand};
+use rig_api::{ReelSetpoint, ReelState, Timestamp, ValveCommand};
 use serde::Serialize;
 
 /// Which controller owns a cycle: the rig has no reaction wheels, so position and attitude
@@ -100,6 +101,8 @@ pub struct SeamErrors {
     pub feed: u32,
     /// Valve bank errors.
     pub valve: u32,
+    /// Reel read and command errors.
+    pub reel: u32,
 }
 
 /// One control cycle, as flown.
@@ -135,6 +138,14 @@ pub struct CycleTelemetry {
     pub fixes_rejected: u32,
     /// Seam errors since start-up.
     pub seam_errors: SeamErrors,
+    /// Formation mode's angle, heading error and profile values (formation runs only).
+    pub formation: Option<FormationTelemetry>,
+    /// The reel set-point sent this cycle (formation runs only).
+    pub reel_setpoint: Option<ReelSetpoint>,
+    /// The newest reel measurement the cycle used.
+    pub reel_state: Option<ReelState>,
+    /// Age of that measurement at the cycle time, s.
+    pub reel_state_age_s: Option<f64>,
 }
 
 impl CycleTelemetry {
@@ -156,6 +167,10 @@ impl CycleTelemetry {
             fixes_used: 0,
             fixes_rejected: 0,
             seam_errors: SeamErrors::default(),
+            formation: None,
+            reel_setpoint: None,
+            reel_state: None,
+            reel_state_age_s: None,
         }
     }
 }

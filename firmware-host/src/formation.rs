@@ -1,0 +1,417 @@
+//! Formation mode: the laws one simulator flies while it follows its slot of the virtual
+//! structure (SPEC section 4).
+//!
+//! - position cycles, Eq. 37: a PD on the angle theta between the simulator and its slot, seen
+//!   from the structure's centre, plus the profile's feed-forward, along the tangent; radial
+//!   position is left to the tether, so no radial thrust is asked for;
+//! - attitude cycles, Eq. 38: a PD on the heading and rate of the profile;
+//! - every cycle, Eq. 39: the tension set-point of the reel, clamped to the reel's limits and
+//!   rate-limited.
+//!
+//! Everything here is pure and allocation-free per cycle; the profile is loaded and checked
+//! once, before the software can arm.
+
+use crate::control::CYCLES_PER_KIND;
+use crate::reference::wrap_angle;
+use guidance::profile::ProfileSample;
+use guidance::tracking::tangential_error;
+use serde::Serialize;
+use testbed_config::{Gains, Rig};
+
+/// Which configuration a formation run needs and did not find.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum MissingFormationConfig {
+    /// gains.toml has no `[formation]` table.
+    #[error("gains file has no [formation] table (Eq. 37 and 38 gains)")]
+    FormationGains,
+    /// gains.toml has no `[reel.outer]` table.
+    #[error("gains file has no [reel] tables (Eq. 39 gains are [reel.outer])")]
+    TetherGains,
+    /// rig.toml has no `[reel]` section.
+    #[error("rig file has no [reel] section (Eq. 39 needs its tension limits)")]
+    Reel,
+}
+
+/// The gains of Eq. 37 and 38, copied from `gains.toml [formation]`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FormationLaws {
+    /// K_theta, N/rad.
+    pub k_theta_n_per_rad: f64,
+    /// K_theta', N s/rad.
+    pub k_theta_rate_n_s_per_rad: f64,
+    /// K_e, N m/rad.
+    pub k_e_nm_per_rad: f64,
+    /// K_w, N m s/rad.
+    pub k_w_nm_s_per_rad: f64,
+    /// Largest tangential force demand, N.
+    pub max_tangential_force_n: f64,
+    /// Largest torque demand, N m.
+    pub max_torque_nm: f64,
+}
+
+impl FormationLaws {
+    /// From the gains file's `[formation]` table.
+    pub fn from_gains(gains: &Gains) -> Result<Self, MissingFormationConfig> {
+        let f = gains
+            .formation
+            .as_ref()
+            .ok_or(MissingFormationConfig::FormationGains)?;
+        Ok(FormationLaws {
+            k_theta_n_per_rad: f.k_theta_n_per_rad,
+            k_theta_rate_n_s_per_rad: f.k_theta_rate_n_s_per_rad,
+            k_e_nm_per_rad: f.k_e_nm_per_rad,
+            k_w_nm_s_per_rad: f.k_w_nm_s_per_rad,
+            max_tangential_force_n: f.max_tangential_force_n,
+            max_torque_nm: f.max_torque_nm,
+        })
+    }
+}
+
+/// The thruster demand of Eq. 37 on one position cycle.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct TangentialDemand {
+    /// theta, rad: positive when the slot is counter-clockwise of the simulator.
+    pub theta_rad: f64,
+    /// theta', rad/s.
+    pub theta_rate_rad_s: f64,
+    /// Signed force along the counter-clockwise tangent, N (feedback plus feed-forward,
+    /// clamped).
+    pub tangential_n: f64,
+    /// The same force in the floor frame, N.
+    pub force_floor_n: [f64; 2],
+}
+
+/// Eq. 37 on the floor: `(K_theta theta + K_theta' theta' + 2 f_ff) t`, with `t` the
+/// counter-clockwise tangent at the simulator's position about the profile's centre and f_ff
+/// the profile's feed-forward (doubled because position cycles get every other cycle, as the
+/// position controller's feed-forward is). `None` when the simulator or its slot sits on the
+/// centre, where no angle is defined.
+pub fn tangential_demand(
+    laws: &FormationLaws,
+    sample: &ProfileSample,
+    position_m: [f64; 2],
+    velocity_m_s: [f64; 2],
+) -> Option<TangentialDemand> {
+    let e = tangential_error(
+        sample.centre_m,
+        position_m,
+        velocity_m_s,
+        sample.position_m,
+        sample.velocity_m_s,
+    )?;
+    let limit = laws.max_tangential_force_n;
+    let tangential_n = (laws.k_theta_n_per_rad * e.theta_rad
+        + laws.k_theta_rate_n_s_per_rad * e.theta_rate_rad_s
+        + CYCLES_PER_KIND * sample.ff_tangential_n)
+        .clamp(-limit, limit);
+    Some(TangentialDemand {
+        theta_rad: e.theta_rad,
+        theta_rate_rad_s: e.theta_rate_rad_s,
+        tangential_n,
+        force_floor_n: [tangential_n * e.tangent[0], tangential_n * e.tangent[1]],
+    })
+}
+
+/// Eq. 38 on the floor: `-K_e e - K_w (w - w_d)`, e the heading error wrapped to (-pi, pi],
+/// clamped to the torque limit. Returns (torque N m, heading error rad).
+pub fn heading_torque(
+    laws: &FormationLaws,
+    sample: &ProfileSample,
+    heading_rad: f64,
+    rate_rad_s: f64,
+) -> (f64, f64) {
+    let error = wrap_angle(heading_rad - sample.heading_rad);
+    let limit = laws.max_torque_nm;
+    let torque = (-laws.k_e_nm_per_rad * error
+        - laws.k_w_nm_s_per_rad * (rate_rad_s - sample.rate_rad_s))
+        .clamp(-limit, limit);
+    (torque, error)
+}
+
+/// The gains and limits of Eq. 39.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TetherLaw {
+    /// K_L, N/m.
+    pub k_l_n_per_m: f64,
+    /// K_L', N s/m.
+    pub k_l_rate_n_s_per_m: f64,
+    /// Largest change of the set-point per second, N/s.
+    pub rate_limit_n_per_s: f64,
+    /// T_min, N (the reel's lowest tension set-point).
+    pub tension_min_n: f64,
+    /// T_max, N.
+    pub tension_max_n: f64,
+}
+
+impl TetherLaw {
+    /// From `gains.toml [reel.outer]` and the rig's `[reel.limits]`.
+    pub fn from_config(rig: &Rig, gains: &Gains) -> Result<Self, MissingFormationConfig> {
+        let outer = &gains
+            .reel
+            .as_ref()
+            .ok_or(MissingFormationConfig::TetherGains)?
+            .outer;
+        let limits = &rig
+            .reel
+            .as_ref()
+            .ok_or(MissingFormationConfig::Reel)?
+            .limits;
+        Ok(TetherLaw {
+            k_l_n_per_m: outer.k_l_n_per_m,
+            k_l_rate_n_s_per_m: outer.k_l_rate_n_s_per_m,
+            rate_limit_n_per_s: outer.rate_limit_n_per_s,
+            tension_min_n: limits.tension_min_n,
+            tension_max_n: limits.tension_max_n,
+        })
+    }
+
+    fn clamp(&self, f: f64) -> f64 {
+        f.clamp(self.tension_min_n, self.tension_max_n)
+    }
+
+    /// Eq. 39, `f = f_d + K_L (L - L_d) + K_L' (L' - L_d')`, clamped to [T_min, T_max] and
+    /// moved from `previous_n` (last cycle's set-point) by at most `rate_limit dt_s`.
+    ///
+    /// `measured` is the reel's (length m, rate m/s); without a measurement only f_d is used.
+    /// A non-finite result holds the previous set-point (T_min on the first), so a NaN never
+    /// reaches the reel.
+    pub fn setpoint(
+        &self,
+        sample: &ProfileSample,
+        measured: Option<(f64, f64)>,
+        previous_n: Option<f64>,
+        dt_s: f64,
+    ) -> f64 {
+        let feedback = measured.map_or(0.0, |(length_m, rate_m_s)| {
+            self.k_l_n_per_m * (length_m - sample.tether_length_m)
+                + self.k_l_rate_n_s_per_m * (rate_m_s - sample.tether_rate_m_s)
+        });
+        let raw = sample.tension_n + feedback;
+        let previous = previous_n.filter(|p| p.is_finite()).map(|p| self.clamp(p));
+        if !raw.is_finite() {
+            return previous.unwrap_or(self.tension_min_n);
+        }
+        let target = self.clamp(raw);
+        match previous {
+            Some(prev) if dt_s.is_finite() && dt_s >= 0.0 => {
+                let step = self.rate_limit_n_per_s * dt_s;
+                self.clamp(target.clamp(prev - step, prev + step))
+            }
+            _ => target,
+        }
+    }
+}
+
+/// What formation mode did on one cycle, for telemetry.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct FormationTelemetry {
+    /// theta of Eq. 37 at the cycle time, rad (0 when undefined).
+    pub theta_rad: f64,
+    /// theta', rad/s.
+    pub theta_rate_rad_s: f64,
+    /// Heading error of Eq. 38, rad.
+    pub heading_error_rad: f64,
+    /// The profile's feed-forward tangential force, N (per cycle pair, before doubling).
+    pub ff_tangential_n: f64,
+    /// The profile's equilibrium tension f_d, N.
+    pub desired_tension_n: f64,
+    /// The profile's tether length L_d, m.
+    pub desired_length_m: f64,
+    /// The profile's tether rate L_d', m/s.
+    pub desired_rate_m_s: f64,
+    /// The structure's centre, m.
+    pub centre_m: [f64; 2],
+    /// False when the simulator or its slot sat on the centre and no angle was defined.
+    pub angle_defined: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn laws() -> FormationLaws {
+        FormationLaws {
+            k_theta_n_per_rad: 30.0,
+            k_theta_rate_n_s_per_rad: 80.0,
+            k_e_nm_per_rad: 10.0,
+            k_w_nm_s_per_rad: 11.0,
+            max_tangential_force_n: 4.44,
+            max_torque_nm: 0.888,
+        }
+    }
+
+    fn tether() -> TetherLaw {
+        TetherLaw {
+            k_l_n_per_m: 2.0,
+            k_l_rate_n_s_per_m: 1.0,
+            rate_limit_n_per_s: 5.0,
+            tension_min_n: 0.3,
+            tension_max_n: 4.0,
+        }
+    }
+
+    /// A slot on a circle of radius 1 m about (2.5, 1.5), at polar angle `angle`, spinning
+    /// counter-clockwise at `w`.
+    fn slot(angle: f64, w: f64) -> ProfileSample {
+        let (s, c) = angle.sin_cos();
+        ProfileSample {
+            position_m: [2.5 + c, 1.5 + s],
+            velocity_m_s: [-w * s, w * c],
+            heading_rad: angle,
+            rate_rad_s: w,
+            centre_m: [2.5, 1.5],
+            tether_length_m: 3f64.sqrt(),
+            tether_rate_m_s: 0.0,
+            tension_n: 1.0,
+            ..ProfileSample::default()
+        }
+    }
+
+    #[test]
+    fn a_simulator_lagging_its_slot_in_a_ccw_spin_is_pushed_ccw() {
+        // Slot at 90 deg (straight above the centre), simulator 0.05 rad behind it, both
+        // moving with the spin: the push is along the CCW tangent at the simulator, which
+        // there points mostly along floor -x.
+        let w = 0.3;
+        let slot = slot(std::f64::consts::FRAC_PI_2, w);
+        let behind = std::f64::consts::FRAC_PI_2 - 0.05;
+        let (s, c) = behind.sin_cos();
+        let d = tangential_demand(&laws(), &slot, [2.5 + c, 1.5 + s], [-w * s, w * c])
+            .expect("defined");
+        assert!((d.theta_rad - 0.05).abs() < 1e-12, "{d:?}");
+        assert!(d.theta_rate_rad_s.abs() < 1e-12);
+        assert!((d.tangential_n - 30.0 * 0.05).abs() < 1e-12);
+        let ccw_tangent = [-s, c];
+        assert!((d.force_floor_n[0] - 1.5 * ccw_tangent[0]).abs() < 1e-12);
+        assert!((d.force_floor_n[1] - 1.5 * ccw_tangent[1]).abs() < 1e-12);
+        assert!(
+            d.force_floor_n[0] < 0.0,
+            "CCW at the top of the circle is -x"
+        );
+        // No radial thrust: the force is perpendicular to the radius.
+        let radial = d.force_floor_n[0] * c + d.force_floor_n[1] * s;
+        assert!(radial.abs() < 1e-12, "{radial}");
+
+        // Ahead of the slot: pushed back, clockwise.
+        let ahead = std::f64::consts::FRAC_PI_2 + 0.05;
+        let (s, c) = ahead.sin_cos();
+        let d = tangential_demand(&laws(), &slot, [2.5 + c, 1.5 + s], [-w * s, w * c])
+            .expect("defined");
+        assert!(d.theta_rad < 0.0 && d.tangential_n < 0.0, "{d:?}");
+    }
+
+    #[test]
+    fn radial_offset_gets_no_thrust_and_slow_spin_gets_rate_feedback() {
+        let slot = slot(0.0, 0.3);
+        // Same angle, 0.2 m further out, at rest: theta = 0, theta' = w_slot - 0.
+        let d = tangential_demand(&laws(), &slot, [3.7, 1.5], [0.0, 0.0]).expect("defined");
+        assert!(d.theta_rad.abs() < 1e-12);
+        assert!((d.theta_rate_rad_s - 0.3).abs() < 1e-12);
+        // 80 * 0.3 = 24 N, clamped.
+        assert_eq!(d.tangential_n, 4.44, "clamped to max_tangential_force_n");
+        assert!(d.force_floor_n[0].abs() < 1e-12 && d.force_floor_n[1] > 0.0);
+    }
+
+    #[test]
+    fn feed_forward_is_doubled_along_the_ccw_tangent_and_undefined_at_the_centre() {
+        let mut on_slot = slot(0.0, 0.3);
+        on_slot.ff_tangential_n = 0.11;
+        let d = tangential_demand(&laws(), &on_slot, on_slot.position_m, on_slot.velocity_m_s)
+            .expect("defined");
+        assert!(d.theta_rad.abs() < 1e-12 && d.theta_rate_rad_s.abs() < 1e-12);
+        assert!((d.tangential_n - 2.0 * 0.11).abs() < 1e-12, "{d:?}");
+        assert!(d.force_floor_n[0].abs() < 1e-12);
+        assert!((d.force_floor_n[1] - 0.22).abs() < 1e-12);
+        // Spin-down feed-forward pushes clockwise.
+        on_slot.ff_tangential_n = -0.05;
+        let d = tangential_demand(&laws(), &on_slot, on_slot.position_m, on_slot.velocity_m_s)
+            .expect("defined");
+        assert!((d.force_floor_n[1] + 0.1).abs() < 1e-12);
+        assert!(tangential_demand(&laws(), &on_slot, [2.5, 1.5], [0.0, 0.0]).is_none());
+    }
+
+    #[test]
+    fn heading_pd_turns_towards_the_profile_and_damps_the_rate() {
+        let sample = slot(0.0, 0.3);
+        // 0.05 rad clockwise of the desired heading, spinning with it: CCW torque -K_e e.
+        let (tau, e) = heading_torque(&laws(), &sample, -0.05, 0.3);
+        assert!(
+            (e + 0.05).abs() < 1e-12 && (tau - 0.5).abs() < 1e-12,
+            "{e} {tau}"
+        );
+        // 10 * 0.1 = 1 N m is more than two thrusters give.
+        assert_eq!(heading_torque(&laws(), &sample, -0.1, 0.3).0, 0.888);
+        let (tau, _) = heading_torque(&laws(), &sample, 0.0, 0.35);
+        assert!((tau + 11.0 * 0.05).abs() < 1e-12, "{tau}");
+        // Across the +-pi seam the short way round: -3.1 rad is 0.083 rad counter-clockwise
+        // of 3.1 rad, so the torque turns it back clockwise.
+        let mut back = sample;
+        back.heading_rad = 3.1;
+        let (tau, e) = heading_torque(&laws(), &back, -3.1, 0.3);
+        assert!(e > 0.0 && e < 0.1 && tau < 0.0, "{e} {tau}");
+        // The profile's heading is continuous; many turns later it is still the short way.
+        back.heading_rad = 3.1 + 20.0 * std::f64::consts::PI;
+        let (_, e2) = heading_torque(&laws(), &back, -3.1, 0.3);
+        assert!((e2 - e).abs() < 1e-9);
+    }
+
+    #[test]
+    fn equation_39_adds_length_and_rate_feedback() {
+        let mut s = slot(0.0, 0.3);
+        s.tension_n = 1.2;
+        s.tether_length_m = 2.0;
+        s.tether_rate_m_s = 0.1;
+        // 1.2 + 2 * (2.1 - 2.0) + 1 * (0.05 - 0.1) = 1.35
+        let f = tether().setpoint(&s, Some((2.1, 0.05)), None, 0.06);
+        assert!((f - 1.35).abs() < 1e-12, "{f}");
+        // Tether longer than wanted: more tension pulls it in; shorter: less.
+        assert!(tether().setpoint(&s, Some((1.9, 0.1)), None, 0.06) < 1.2);
+        assert_eq!(tether().setpoint(&s, None, None, 0.06), 1.2);
+    }
+
+    #[test]
+    fn equation_39_is_clamped_to_the_reel_limits() {
+        let mut s = slot(0.0, 0.3);
+        s.tether_length_m = 2.0;
+        s.tension_n = 0.1;
+        assert_eq!(tether().setpoint(&s, Some((1.0, 0.0)), None, 0.06), 0.3);
+        s.tension_n = 3.9;
+        assert_eq!(tether().setpoint(&s, Some((3.0, 0.0)), None, 0.06), 4.0);
+        // A previous set-point outside the limits is brought inside, not trusted.
+        s.tension_n = 1.0;
+        assert_eq!(
+            tether().setpoint(&s, Some((2.0, 0.0)), Some(9.0), 0.06),
+            3.7
+        );
+    }
+
+    #[test]
+    fn equation_39_is_rate_limited_and_never_passes_nan() {
+        let mut s = slot(0.0, 0.3);
+        s.tension_n = 3.0;
+        // 5 N/s over 60 ms: 0.3 N per cycle.
+        let mut f = 1.0;
+        let mut seq = [0.0; 4];
+        for v in &mut seq {
+            f = tether().setpoint(&s, None, Some(f), 0.06);
+            *v = f;
+        }
+        for (got, want) in seq.iter().zip([1.3, 1.6, 1.9, 2.2]) {
+            assert!((got - want).abs() < 1e-12, "{seq:?}");
+        }
+        let down = tether().setpoint(&slot(0.0, 0.3), None, Some(2.2), 0.06);
+        assert!(
+            (down - 1.9).abs() < 1e-12,
+            "falls as fast as it rises: {down}"
+        );
+        s.tension_n = f64::NAN;
+        assert_eq!(tether().setpoint(&s, None, Some(1.7), 0.06), 1.7);
+        assert_eq!(tether().setpoint(&s, None, None, 0.06), 0.3);
+        s.tension_n = 1.0;
+        assert_eq!(
+            tether().setpoint(&s, Some((f64::INFINITY, 0.0)), Some(1.1), 0.06),
+            1.1
+        );
+    }
+}
