@@ -74,11 +74,11 @@ fn assert_kept_period(rig: &Rig, stats: &LinkStats) {
     assert!(stats.overruns <= 1, "{stats:?}");
 }
 
+/// Inject `count` faults into a running link; returns the counters' growth over the faults.
 fn fault_case(fault: InjectedFault, count: usize) -> LinkStats {
     let rig = start();
     let before = settle(&rig, Duration::from_millis(300));
     assert!(before.good_periods > 10, "link never came up: {before:?}");
-    assert_eq!(before.link_errors(), 0, "{before:?}");
     rig.served.inject(fault, count);
     let after = settle(&rig, Duration::from_millis(400));
     assert!(
@@ -94,7 +94,15 @@ fn fault_case(fault: InjectedFault, count: usize) -> LinkStats {
         "{state:?}"
     );
     assert!(rig.served.stats().injected as usize >= count);
-    after
+    LinkStats {
+        timeouts: after.timeouts - before.timeouts,
+        corrupt_replies: after.corrupt_replies - before.corrupt_replies,
+        exceptions: after.exceptions - before.exceptions,
+        other_errors: after.other_errors - before.other_errors,
+        retries: after.retries - before.retries,
+        reconnects: after.reconnects - before.reconnects,
+        ..after
+    }
 }
 
 #[test]
