@@ -135,7 +135,11 @@ fn slack_is_detected_after_its_time_and_taken_up() {
     // reel-in) while the encoder shows no motion yet.
     let r = c.step(&inputs(&rig, 1.0, 0.0, 0), &tension(1.0), DT);
     let inner_pull = -gains.inner.setpoint_n * rig.drum_radius_m;
-    assert!(r.torque_nm[1] > inner_pull, "{} vs {inner_pull}", r.torque_nm[1]);
+    assert!(
+        r.torque_nm[1] > inner_pull,
+        "{} vs {inner_pull}",
+        r.torque_nm[1]
+    );
     // Taut again: recovery, back to tension mode, one event only.
     let back = rig.limits.slack_tension_n + rig.limits.recovery_margin_n + 0.05;
     let r = c.step(&inputs(&rig, 1.0, back, 0), &tension(1.0), DT);
