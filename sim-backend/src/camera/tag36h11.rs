@@ -113,9 +113,8 @@ mod tests {
     #[test]
     fn border_is_black_and_codes_differ() {
         let a = cells(0).expect("tag 0");
-        for i in 0..CELLS {
-            assert!(!a[0][i] && !a[CELLS - 1][i] && !a[i][0] && !a[i][CELLS - 1]);
-        }
+        assert!(a[0].iter().chain(&a[CELLS - 1]).all(|white| !white));
+        assert!(a.iter().all(|row| !row[0] && !row[CELLS - 1]));
         assert_ne!(cells(0), cells(1));
         assert!(cells(TAG_COUNT).is_none());
     }

@@ -1,0 +1,146 @@
+//! The camera renderer: repeatable, geometrically exact, with the noise and blur asked for.
+
+use sim_backend::camera::{
+    CameraModel, CameraRenderer, GreyFrame, Occluder, RenderSettings, SimulatorView,
+};
+use std::path::PathBuf;
+use testbed_config::VisionConfig;
+
+fn config() -> VisionConfig {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/vision.toml");
+    testbed_config::load_vision(&path)
+        .expect("vision.toml loads")
+        .0
+}
+
+fn renderer(cfg: &VisionConfig, noise: f64, blur: f64, seed: u64) -> CameraRenderer {
+    let settings = RenderSettings {
+        noise_sigma_grey: noise,
+        blur_sigma_px: blur,
+        supersampling: 3,
+        exposure_samples: 1,
+        exposure_s: 0.004,
+        seed,
+    };
+    CameraRenderer::new(cfg, CameraModel::from_config(&cfg.camera), settings).expect("renderer")
+}
+
+fn at(f: &GreyFrame, px: [f64; 2]) -> u8 {
+    let (u, v) = (px[0].round() as usize, px[1].round() as usize);
+    f.pixels[v * f.width as usize + u]
+}
+
+#[test]
+fn same_seed_gives_the_same_frame_bit_for_bit() {
+    let cfg = config();
+    let views = [SimulatorView::at_rest(1, 2.0, 1.5, 0.4)];
+    let a = renderer(&cfg, 2.0, 0.7, 9).render(&views, &[]);
+    let b = renderer(&cfg, 2.0, 0.7, 9).render(&views, &[]);
+    let c = renderer(&cfg, 2.0, 0.7, 10).render(&views, &[]);
+    assert_eq!(a, b);
+    assert_ne!(a, c);
+    assert_eq!(
+        a.pixels.len(),
+        (cfg.camera.width_px * cfg.camera.height_px) as usize
+    );
+}
+
+#[test]
+fn markers_land_where_the_camera_model_projects_them() {
+    let cfg = config();
+    let mut r = renderer(&cfg, 0.0, 0.0, 1);
+    let view = SimulatorView::at_rest(1, 3.1, 1.2, 0.0);
+    let f = r.render(&[view], &[]);
+    let cam = r.camera().clone();
+    let m = &cfg.simulators[0].markers[0];
+    let h = cfg.simulators[0].marker_height_m;
+    let cell = m.size_m / 8.0;
+    // Centre of the top-left border cell is black; half a cell outside the marker is the plate.
+    let inside = [
+        view.x_m + m.position_m[0] - m.size_m / 2.0 + cell / 2.0,
+        view.y_m + m.position_m[1] + m.size_m / 2.0 - cell / 2.0,
+        h,
+    ];
+    let outside = [inside[0] - cell, inside[1] + cell, h];
+    assert!(at(&f, cam.project(inside).expect("in view")) < 40);
+    assert!(at(&f, cam.project(outside).expect("in view")) > 180);
+    // The floor far from anything is the floor grey.
+    assert!((60..=80).contains(&at(&f, cam.project([0.8, 1.5, 0.0]).expect("in view"))));
+}
+
+#[test]
+fn sensor_noise_has_the_configured_sigma() {
+    let cfg = config();
+    let f = renderer(&cfg, 2.0, 0.0, 3).render(&[], &[]);
+    // A patch of bare floor near the image centre.
+    let w = f.width as usize;
+    let vals: Vec<f64> = (400..440)
+        .flat_map(|v| (600..680).map(move |u| (u, v)))
+        .map(|(u, v)| f64::from(f.pixels[v * w + u]))
+        .collect();
+    let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+    let sd = (vals.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / vals.len() as f64).sqrt();
+    assert!((sd - 2.0).abs() < 0.2, "noise sigma {sd}");
+}
+
+#[test]
+fn occluders_and_motion_change_the_picture() {
+    let cfg = config();
+    let still = SimulatorView::at_rest(1, 2.5, 1.5, 0.0);
+    let moving = SimulatorView {
+        vx_m_s: 2.0,
+        ..still
+    };
+    let mut fast = CameraRenderer::new(
+        &cfg,
+        CameraModel::from_config(&cfg.camera),
+        RenderSettings {
+            noise_sigma_grey: 0.0,
+            blur_sigma_px: 0.0,
+            supersampling: 2,
+            exposure_samples: 8,
+            exposure_s: 0.02,
+            seed: 1,
+        },
+    )
+    .expect("renderer");
+    let sharp = fast.render(&[still], &[]);
+    let smeared = fast.render(&[moving], &[]);
+    assert_ne!(
+        sharp, smeared,
+        "motion during the exposure blurs the markers"
+    );
+    let arm = Occluder {
+        centre_m: [2.5, 1.5],
+        radius_m: 0.2,
+        height_m: 1.5,
+    };
+    let hidden = fast.render(&[still], &[arm]);
+    let centre = fast.camera().project([2.5, 1.5, 1.5]).expect("in view");
+    assert!(at(&hidden, centre) < 50);
+}
+
+#[test]
+fn bad_settings_are_refused() {
+    let cfg = config();
+    let bad = RenderSettings {
+        noise_sigma_grey: f64::NAN,
+        blur_sigma_px: 0.0,
+        supersampling: 2,
+        exposure_samples: 1,
+        exposure_s: 0.0,
+        seed: 0,
+    };
+    assert!(CameraRenderer::new(&cfg, CameraModel::from_config(&cfg.camera), bad).is_err());
+    let mut unknown = cfg.clone();
+    unknown.simulators[0].markers[0].id = 500;
+    let ok = RenderSettings {
+        noise_sigma_grey: 0.0,
+        blur_sigma_px: 0.0,
+        supersampling: 2,
+        exposure_samples: 1,
+        exposure_s: 0.0,
+        seed: 0,
+    };
+    assert!(CameraRenderer::new(&unknown, CameraModel::from_config(&cfg.camera), ok).is_err());
+}
