@@ -39,3 +39,70 @@ impl Prng {
         lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 }
+
+/// Spin rate of the test formation, rad/s.
+pub const SPIN_RAD_S: f64 = 0.2;
+/// Radius of the test formation, m.
+pub const RADIUS_M: f64 = 0.8;
+/// Centre of the test formation on the floor, m.
+pub const CENTRE_M: [f64; 2] = [2.5, 1.5];
+
+/// Where slot 1 of the test formation is at `t_s`: polar angle, position, velocity.
+pub fn slot_one(t_s: f64) -> (f64, [f64; 2], [f64; 2]) {
+    let angle = SPIN_RAD_S * t_s;
+    let (s, c) = angle.sin_cos();
+    (
+        angle,
+        [CENTRE_M[0] + RADIUS_M * c, CENTRE_M[1] + RADIUS_M * s],
+        [-SPIN_RAD_S * RADIUS_M * s, SPIN_RAD_S * RADIUS_M * c],
+    )
+}
+
+/// The equilibrium tension of the test formation (Eq. 40 with d'' = 0), N.
+pub fn test_tension_n() -> f64 {
+    rig().body.mass_kg * SPIN_RAD_S * SPIN_RAD_S * RADIUS_M / 3f64.sqrt()
+}
+
+/// The profile text of simulator 1 in a rigid formation spinning counter-clockwise at
+/// `SPIN_RAD_S` on a circle of `RADIUS_M` about `CENTRE_M`, for `duration_s`, with a
+/// constant feed-forward `ff_n`.
+pub fn circle_profile(duration_s: f64, ff_n: f64) -> String {
+    use guidance::profile::{PlannedRig, ProfileHeader, ProfileSample, write_profile};
+    let rig = rig();
+    let step_ms = rig.timing.control_cycle_ms;
+    let n = (duration_s * 1000.0 / f64::from(step_ms)).round() as usize + 1;
+    let samples: Vec<ProfileSample> = (0..n)
+        .map(|i| {
+            let t_s = i as f64 * f64::from(step_ms) / 1000.0;
+            let (angle, position_m, velocity_m_s) = slot_one(t_s);
+            ProfileSample {
+                t_s,
+                position_m,
+                velocity_m_s,
+                heading_rad: angle,
+                rate_rad_s: SPIN_RAD_S,
+                centre_m: CENTRE_M,
+                tether_length_m: 3f64.sqrt() * RADIUS_M,
+                tether_rate_m_s: 0.0,
+                tension_n: test_tension_n(),
+                ff_tangential_n: ff_n,
+            }
+        })
+        .collect();
+    let header = ProfileHeader {
+        simulator_id: 1,
+        slot: 1,
+        next_simulator_id: 2,
+        deployment: "II".into(),
+        scenario: "circle-test".into(),
+        step_ms,
+        samples: n,
+        rig: PlannedRig::from_rig(&rig),
+    };
+    write_profile(&header, &samples)
+}
+
+/// The test formation's profile, parsed.
+pub fn circle(duration_s: f64, ff_n: f64) -> guidance::profile::Profile {
+    guidance::profile::parse_profile(&circle_profile(duration_s, ff_n)).expect("profile parses")
+}
