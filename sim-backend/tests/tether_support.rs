@@ -32,7 +32,7 @@ pub fn at_rest(x: f64, y: f64) -> BodyKinematics {
     }
 }
 
-/// A planar rigid body the test integrates (semi-implicit Euler at the plant's step).
+/// A planar rigid body the test integrates at the plant's step.
 #[derive(Clone, Copy, Debug)]
 pub struct Body {
     pub mass_kg: f64,
@@ -49,16 +49,19 @@ impl Body {
         }
     }
 
-    /// One step under a tether load (events included), as the plant would apply it.
+    /// One step under a tether load (events included) held constant over the step, as the
+    /// plant applies its external wrench (exact for a constant force).
     pub fn advance(&mut self, load: &BodyLoad, dt_s: f64) {
         let (f, tau) = load.wrench_over(dt_s);
+        let a = [f[0] / self.mass_kg, f[1] / self.mass_kg];
+        let alpha = tau / self.inertia_kg_m2;
         let s = &mut self.state;
-        s.velocity_m_s[0] += f[0] / self.mass_kg * dt_s;
-        s.velocity_m_s[1] += f[1] / self.mass_kg * dt_s;
-        s.rate_rad_s += tau / self.inertia_kg_m2 * dt_s;
-        s.position_m[0] += s.velocity_m_s[0] * dt_s;
-        s.position_m[1] += s.velocity_m_s[1] * dt_s;
-        s.heading_rad += s.rate_rad_s * dt_s;
+        for i in 0..2 {
+            s.position_m[i] += s.velocity_m_s[i] * dt_s + 0.5 * a[i] * dt_s * dt_s;
+            s.velocity_m_s[i] += a[i] * dt_s;
+        }
+        s.heading_rad += s.rate_rad_s * dt_s + 0.5 * alpha * dt_s * dt_s;
+        s.rate_rad_s += alpha * dt_s;
     }
 
     /// Apply an impulse at the centre and an angular impulse, at once.

@@ -87,6 +87,9 @@ pub struct TetherReadout {
     pub releases: u64,
     /// Masses absorbed since the start.
     pub absorbs: u64,
+    /// Integrator steps whose Newton iteration did not converge even after halving, so the
+    /// linearised step was taken instead.
+    pub unconverged_steps: u64,
 }
 
 impl TetherReadout {
@@ -116,6 +119,33 @@ pub struct Tether {
     absorbs: u64,
     warned_full: bool,
     warned_empty: bool,
+    /// The end elements' pulls at the end of the last step.
+    pulls: [EndPull; 2],
+    /// Scratch of the Newton iteration (sized once).
+    start_position_m: Vec<[f64; 2]>,
+    start_velocity_m_s: Vec<[f64; 2]>,
+    delta_v: Vec<[f64; 2]>,
+    first_delta_v: Vec<[f64; 2]>,
+    /// Steps whose Newton iteration did not converge even halved (the linearised step was
+    /// taken).
+    unconverged_steps: u64,
+}
+
+/// Newton iterations of a step at most; a taut line converges in two.
+const NEWTON_MAX_ITERATIONS: usize = 8;
+/// Times a step may be halved when its Newton iteration does not converge.
+const MAX_SPLIT_DEPTH: u32 = 5;
+/// Velocity correction below which the Newton iteration has converged, m/s.
+const NEWTON_TOLERANCE_M_S: f64 = 1e-9;
+
+/// An end element's pull on its body and where it acts.
+#[derive(Clone, Copy, Debug, Default)]
+struct EndPull {
+    tension_n: f64,
+    /// Direction of the pull on the body (from the attachment along the line).
+    unit: [f64; 2],
+    /// From the body centre to the attachment, m.
+    lever_m: [f64; 2],
 }
 
 impl Tether {
@@ -149,6 +179,12 @@ impl Tether {
             absorbs: 0,
             warned_full: false,
             warned_empty: false,
+            pulls: [EndPull::default(); 2],
+            start_position_m: Vec::with_capacity(params.max_masses),
+            start_velocity_m_s: Vec::with_capacity(params.max_masses),
+            delta_v: Vec::with_capacity(params.max_masses),
+            first_delta_v: Vec::with_capacity(params.max_masses),
+            unconverged_steps: 0,
         };
         let (fp, fv) = line.far_end;
         let (rp, rv) = line.reel_end;
@@ -159,6 +195,7 @@ impl Tether {
             line.velocity_m_s
                 .push([fv[0] + f * (rv[0] - fv[0]), fv[1] + f * (rv[1] - fv[1])]);
         }
+        line.pulls = line.end_pulls(far.centre_at(0.0), reel.centre_at(0.0));
         Ok(line)
     }
 
@@ -287,7 +324,28 @@ impl Tether {
             },
             releases: self.releases,
             absorbs: self.absorbs,
+            unconverged_steps: self.unconverged_steps,
         }
+    }
+
+    /// The pull of the end elements on the far body and on the reel body now, with their
+    /// lever arms from the given body centres.
+    fn end_pulls(&self, far_centre: [f64; 2], reel_centre: [f64; 2]) -> [EndPull; 2] {
+        let n = self.position_m.len();
+        let far_el = self.element_force(0);
+        let reel_el = self.element_force(n);
+        [
+            EndPull {
+                tension_n: far_el.tension_n,
+                unit: far_el.unit,
+                lever_m: sub(self.far_end.0, far_centre),
+            },
+            EndPull {
+                tension_n: reel_el.tension_n,
+                unit: [-reel_el.unit[0], -reel_el.unit[1]],
+                lever_m: sub(self.reel_end.0, reel_centre),
+            },
+        ]
     }
 
     /// Set the deployed length at once (to follow the reel's own count of it), releasing
@@ -308,6 +366,7 @@ impl Tether {
             (length_m - masses * self.params.element_length_m).max(self.min_rest_m());
         let mut load = BodyLoad::default();
         self.handle_events(reel, 0.0, &mut load);
+        self.pulls = self.end_pulls(far.centre_at(0.0), reel.centre_at(0.0));
         Ok(load)
     }
 
@@ -328,97 +387,158 @@ impl Tether {
         let mut loads = [BodyLoad::default(); 2];
         for i in 1..=substeps {
             let tau = h * i as f64;
-            self.far_end = far.point_at(tau);
-            self.reel_end = reel.point_at(tau);
             // Never a zero rest length: the element's stiffness is E A over it.
             self.reel_rest_m = (self.reel_rest_m + rate_m_s * h).max(self.min_rest_m());
-            self.implicit_step(h)?;
+            self.advance_masses(tau - h, h, far, reel, 0)?;
             self.handle_events(reel, tau, &mut loads[1]);
-            // The end elements' pull at the end of the substep acts over the substep.
+            // Each end's pull acts over the substep with its tension at the end of the
+            // substep (the implicit choice, which damps the stiff coupling to the body) along
+            // the mean of its directions at the two ends of the substep: the end direction
+            // alone would point a spinning line's pull a little behind the body and brake it.
             let w = h / dt_s;
-            let n = self.position_m.len();
-            let far_el = self.element_force(0);
-            let reel_el = self.element_force(n);
-            let pull_far = [
-                far_el.tension_n * far_el.unit[0],
-                far_el.tension_n * far_el.unit[1],
-            ];
-            let pull_reel = [
-                -reel_el.tension_n * reel_el.unit[0],
-                -reel_el.tension_n * reel_el.unit[1],
-            ];
-            loads[0].add_force(pull_far, sub(self.far_end.0, far.centre_at(tau)), w);
-            loads[1].add_force(pull_reel, sub(self.reel_end.0, reel.centre_at(tau)), w);
+            let pulls = self.end_pulls(far.centre_at(tau), reel.centre_at(tau));
+            for (load, (old, new)) in loads.iter_mut().zip(self.pulls.iter().zip(&pulls)) {
+                let mean = [old.unit[0] + new.unit[0], old.unit[1] + new.unit[1]];
+                let norm = mean[0].hypot(mean[1]);
+                let unit = if norm > 1e-12 {
+                    [mean[0] / norm, mean[1] / norm]
+                } else {
+                    new.unit
+                };
+                let lever = [
+                    0.5 * (old.lever_m[0] + new.lever_m[0]),
+                    0.5 * (old.lever_m[1] + new.lever_m[1]),
+                ];
+                load.add_force([new.tension_n * unit[0], new.tension_n * unit[1]], lever, w);
+            }
+            self.pulls = pulls;
         }
         Ok(loads)
     }
 
-    /// One linearly implicit (backward) Euler step of the masses with the anchors already at
-    /// the end of the step: (M + h D + h^2 K) dv = h (f - h K v).
-    fn implicit_step(&mut self, h: f64) -> Result<(), TetherError> {
+    /// One backward Euler step of the masses with the anchors already at the end of the
+    /// step, solved by Newton's method from the drift prediction x + h v: each iteration
+    /// solves (M + h D + h^2 K) d = h f(x, v) - M dv at the current iterate. Re-evaluating
+    /// which elements are taut matters: a mass between a taut and a slack element would
+    /// otherwise be flung far past its neighbour within one step.
+    fn advance_masses(
+        &mut self,
+        t0: f64,
+        h: f64,
+        far: &Anchor,
+        reel: &Anchor,
+        split_depth: u32,
+    ) -> Result<(), TetherError> {
+        self.far_end = far.point_at(t0 + h);
+        self.reel_end = reel.point_at(t0 + h);
         let n = self.position_m.len();
         if n == 0 {
             return Ok(());
         }
-        self.system.reset(n);
+        self.start_position_m.clear();
+        self.start_position_m.extend_from_slice(&self.position_m);
+        self.start_velocity_m_s.clear();
+        self.start_velocity_m_s
+            .extend_from_slice(&self.velocity_m_s);
+        self.delta_v.clear();
+        self.delta_v.resize(n, [0.0; 2]);
         let mass = self.params.element_mass_kg;
-        for d in &mut self.system.diag {
-            *d = Sym2::diagonal(mass);
-        }
-        for e in 0..=n {
-            let f = self.element_force(e);
-            if f.tension_n <= 0.0 {
-                continue;
+        let mut converged = false;
+        for iteration in 0..NEWTON_MAX_ITERATIONS {
+            for i in 0..n {
+                let (x0, v0, dv) = (
+                    self.start_position_m[i],
+                    self.start_velocity_m_s[i],
+                    self.delta_v[i],
+                );
+                let v = [v0[0] + dv[0], v0[1] + dv[1]];
+                self.velocity_m_s[i] = v;
+                self.position_m[i] = [x0[0] + h * v[0], x0[1] + h * v[1]];
             }
-            let mut block = f.damping.scaled(h);
-            block.add(&f.stiffness.scaled(h * h));
-            let pull = [f.tension_n * f.unit[0], f.tension_n * f.unit[1]];
-            // Element e joins mass e-1 (its first point) and mass e (its second point).
-            if e > 0 {
-                let a = e - 1;
-                self.system.diag[a].add(&block);
-                let kv = f.stiffness.mul_vec(self.velocity_m_s[a]);
-                let r = &mut self.system.rhs[a];
-                r[0] += h * (pull[0] - h * kv[0]);
-                r[1] += h * (pull[1] - h * kv[1]);
+            self.system.reset(n);
+            for (d, (r, dv)) in self
+                .system
+                .diag
+                .iter_mut()
+                .zip(self.system.rhs.iter_mut().zip(&self.delta_v))
+            {
+                *d = Sym2::diagonal(mass);
+                *r = [-mass * dv[0], -mass * dv[1]];
             }
-            if e < n {
-                self.system.diag[e].add(&block);
-                let kv = f.stiffness.mul_vec(self.velocity_m_s[e]);
-                let r = &mut self.system.rhs[e];
-                r[0] += h * (-pull[0] - h * kv[0]);
-                r[1] += h * (-pull[1] - h * kv[1]);
+            for e in 0..=n {
+                let f = self.element_force(e);
+                if f.tension_n <= 0.0 {
+                    continue;
+                }
+                let mut block = f.damping.scaled(h);
+                block.add(&f.stiffness.scaled(h * h));
+                let pull = [h * f.tension_n * f.unit[0], h * f.tension_n * f.unit[1]];
+                // Element e joins mass e-1 (its first point, pulled toward the second) and
+                // mass e.
+                if e > 0 {
+                    self.system.diag[e - 1].add(&block);
+                    let r = &mut self.system.rhs[e - 1];
+                    r[0] += pull[0];
+                    r[1] += pull[1];
+                }
+                if e < n {
+                    self.system.diag[e].add(&block);
+                    let r = &mut self.system.rhs[e];
+                    r[0] -= pull[0];
+                    r[1] -= pull[1];
+                }
+                if e > 0 && e < n {
+                    self.system.upper[e - 1].sub(&block);
+                }
             }
-            if e > 0 && e < n {
-                // Off-diagonal coupling of the two masses and its share of the K v term.
-                let a = e - 1;
-                self.system.upper[a].sub(&block);
-                let kva = f.stiffness.mul_vec(self.velocity_m_s[e]);
-                let kvb = f.stiffness.mul_vec(self.velocity_m_s[a]);
-                let ra = &mut self.system.rhs[a];
-                ra[0] += h * h * kva[0];
-                ra[1] += h * h * kva[1];
-                let rb = &mut self.system.rhs[e];
-                rb[0] += h * h * kvb[0];
-                rb[1] += h * h * kvb[1];
+            if !self.system.solve() {
+                return Err(TetherError::Diverged("singular step matrix"));
             }
-        }
-        if !self.system.solve() {
-            return Err(TetherError::Diverged("singular step matrix"));
-        }
-        for ((x, v), dv) in self
-            .position_m
-            .iter_mut()
-            .zip(self.velocity_m_s.iter_mut())
-            .zip(&self.system.rhs)
-        {
-            v[0] += dv[0];
-            v[1] += dv[1];
-            x[0] += h * v[0];
-            x[1] += h * v[1];
-            if !(x[0].is_finite() && x[1].is_finite() && v[0].is_finite() && v[1].is_finite()) {
+            let mut largest: f64 = 0.0;
+            for (dv, d) in self.delta_v.iter_mut().zip(&self.system.rhs) {
+                dv[0] += d[0];
+                dv[1] += d[1];
+                largest = largest.max(d[0].abs()).max(d[1].abs());
+            }
+            if !largest.is_finite() {
                 return Err(TetherError::Diverged("a mass's state is not finite"));
             }
+            if iteration == 0 {
+                self.first_delta_v.clear();
+                self.first_delta_v.extend_from_slice(&self.delta_v);
+            }
+            if largest < NEWTON_TOLERANCE_M_S && iteration > 0 {
+                converged = true;
+                break;
+            }
+        }
+        if !converged {
+            if split_depth < MAX_SPLIT_DEPTH {
+                // Newton cycles between which elements are taut when a slack line snaps:
+                // go back to the start and take the step in two halves.
+                self.position_m.clear();
+                self.position_m.extend_from_slice(&self.start_position_m);
+                self.velocity_m_s.clear();
+                self.velocity_m_s
+                    .extend_from_slice(&self.start_velocity_m_s);
+                let half = 0.5 * h;
+                self.advance_masses(t0, half, far, reel, split_depth + 1)?;
+                return self.advance_masses(t0 + half, half, far, reel, split_depth + 1);
+            }
+            // The first linearised step is always a damped, bounded answer.
+            self.delta_v.clear();
+            self.delta_v.extend_from_slice(&self.first_delta_v);
+            self.unconverged_steps += 1;
+        }
+        for i in 0..n {
+            let (x0, v0, dv) = (
+                self.start_position_m[i],
+                self.start_velocity_m_s[i],
+                self.delta_v[i],
+            );
+            let v = [v0[0] + dv[0], v0[1] + dv[1]];
+            self.velocity_m_s[i] = v;
+            self.position_m[i] = [x0[0] + h * v[0], x0[1] + h * v[1]];
         }
         Ok(())
     }

@@ -156,6 +156,13 @@ pub(crate) struct Anchor {
 }
 
 impl Anchor {
+    fn new(body: BodyKinematics, offset_body_m: [f64; 2]) -> Self {
+        Anchor {
+            body,
+            offset_body_m,
+        }
+    }
+
     /// The body's centre `tau` seconds on, at its current velocity.
     fn centre_at(&self, tau: f64) -> [f64; 2] {
         let b = &self.body;
@@ -166,7 +173,9 @@ impl Anchor {
     }
 
     /// Position and velocity of the point `tau` seconds on, the body moving on at its
-    /// current velocity and rate.
+    /// current velocity and rate. (Extrapolating an estimated acceleration as well removes a
+    /// false stretch rate of about 1e-4 m/s in a spinning line's end damper, but overshoots
+    /// when a slack line snaps taut and feeds energy in; the plain extrapolation is kept.)
     fn point_at(&self, tau: f64) -> ([f64; 2], [f64; 2]) {
         let b = &self.body;
         let (s, c) = (b.heading_rad + b.rate_rad_s * tau).sin_cos();
@@ -281,14 +290,8 @@ impl TetherSet {
         }
         let anchor = |j: usize| {
             (
-                Anchor {
-                    body: bodies[(j + 1) % 3],
-                    offset_body_m: model.in_attach_m,
-                },
-                Anchor {
-                    body: bodies[j],
-                    offset_body_m: model.out_attach_m,
-                },
+                Anchor::new(bodies[(j + 1) % 3], model.in_attach_m),
+                Anchor::new(bodies[j], model.out_attach_m),
             )
         };
         let make = |j: usize| {
@@ -330,14 +333,8 @@ impl TetherSet {
         let mut loads = [BodyLoad::default(); 3];
         for (j, line) in self.lines.iter_mut().enumerate() {
             let k = (j + 1) % 3;
-            let far = Anchor {
-                body: bodies[k],
-                offset_body_m: self.in_attach_m,
-            };
-            let reel = Anchor {
-                body: bodies[j],
-                offset_body_m: self.out_attach_m,
-            };
+            let far = Anchor::new(bodies[k], self.in_attach_m);
+            let reel = Anchor::new(bodies[j], self.out_attach_m);
             match line.step(dt_s, &far, &reel, reel_rates_m_s[j]) {
                 Ok([on_far, on_reel]) => {
                     loads[k].add(&on_far);
@@ -367,14 +364,8 @@ impl TetherSet {
         }
         let (out_attach_m, in_attach_m) = (self.out_attach_m, self.in_attach_m);
         let line = self.lines.get_mut(j).ok_or(TetherError::NoSuchTether(j))?;
-        let far = Anchor {
-            body: bodies[(j + 1) % 3],
-            offset_body_m: in_attach_m,
-        };
-        let reel = Anchor {
-            body: bodies[j % 3],
-            offset_body_m: out_attach_m,
-        };
+        let far = Anchor::new(bodies[(j + 1) % 3], in_attach_m);
+        let reel = Anchor::new(bodies[j % 3], out_attach_m);
         line.set_deployed_length(length_m, &far, &reel)
     }
 
@@ -407,14 +398,8 @@ pub fn single_tether(
     if !(far.is_finite() && reel.is_finite()) {
         return Err(TetherError::NonFinite("initial body state"));
     }
-    let far_anchor = Anchor {
-        body: *far,
-        offset_body_m: model.in_attach_m,
-    };
-    let reel_anchor = Anchor {
-        body: *reel,
-        offset_body_m: model.out_attach_m,
-    };
+    let far_anchor = Anchor::new(*far, model.in_attach_m);
+    let reel_anchor = Anchor::new(*reel, model.out_attach_m);
     Ok(SingleTether {
         line: Tether::new(params, &far_anchor, &reel_anchor, deployed_length_m)?,
         out_attach_m: model.out_attach_m,
@@ -448,14 +433,8 @@ impl SingleTether {
         if !rate_m_s.is_finite() {
             return Err(TetherError::NonFinite("reel rate"));
         }
-        let far = Anchor {
-            body: *far,
-            offset_body_m: self.in_attach_m,
-        };
-        let reel = Anchor {
-            body: *reel,
-            offset_body_m: self.out_attach_m,
-        };
+        let far = Anchor::new(*far, self.in_attach_m);
+        let reel = Anchor::new(*reel, self.out_attach_m);
         self.line.step(dt_s, &far, &reel, rate_m_s)
     }
 
@@ -469,14 +448,8 @@ impl SingleTether {
         if !(far.is_finite() && reel.is_finite()) {
             return Err(TetherError::NonFinite("body state"));
         }
-        let far = Anchor {
-            body: *far,
-            offset_body_m: self.in_attach_m,
-        };
-        let reel = Anchor {
-            body: *reel,
-            offset_body_m: self.out_attach_m,
-        };
+        let far = Anchor::new(*far, self.in_attach_m);
+        let reel = Anchor::new(*reel, self.out_attach_m);
         self.line.set_deployed_length(length_m, &far, &reel)
     }
 
