@@ -40,7 +40,7 @@ fn bad_reel_values_name_their_key() {
     assert!(e.contains("reel.limits.tension_min_n"), "{e}");
     let e = rig_with("inner_tension_min_n = 0.2", "inner_tension_min_n = -1.0");
     assert!(e.contains("reel.limits.inner_tension_min_n"), "{e}");
-    let e = rig_with("response_timeout_ms = 6", "response_timeout_ms = 50");
+    let e = rig_with("response_timeout_ms = 8", "response_timeout_ms = 50");
     assert!(e.contains("reel.link.response_timeout_ms"), "{e}");
     let e = rig_with("watchdog_timeout_ms = 100", "watchdog_timeout_ms = 5");
     assert!(e.contains("reel.link.watchdog_timeout_ms"), "{e}");
