@@ -135,3 +135,11 @@ pub fn spinning_triangle(
 pub fn kinematics(bodies: &[Body; 3]) -> [BodyKinematics; 3] {
     std::array::from_fn(|j| bodies[j].state)
 }
+
+/// Distance from body 0's reel exit to body 1's tie point (every tether's span in a
+/// symmetric triangle), m.
+pub fn triangle_span(model: &testbed_config::tether::TetherModel, bodies: &[Body; 3]) -> f64 {
+    let (a, _) = bodies[0].point(model.out_attach_m);
+    let (b, _) = bodies[1].point(model.in_attach_m);
+    (b[0] - a[0]).hypot(b[1] - a[1])
+}

@@ -362,8 +362,9 @@ impl Tether {
         self.far_end = far.point_at(0.0);
         self.reel_end = reel.point_at(0.0);
         let masses = self.position_m.len() as f64;
-        self.reel_rest_m =
-            (length_m - masses * self.params.element_length_m).max(self.min_rest_m());
+        // Unclamped: the absorb loop takes it back into its band (and clamps it only when
+        // no mass is left to absorb).
+        self.reel_rest_m = length_m - masses * self.params.element_length_m;
         let mut load = BodyLoad::default();
         self.handle_events(reel, 0.0, &mut load);
         self.pulls = self.end_pulls(far.centre_at(0.0), reel.centre_at(0.0));
