@@ -3,6 +3,8 @@
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use sim_backend::reel::bench::BenchTransport;
+use sim_backend::runner::reel_bench::{BenchSummary, run_reel_bench};
 use sim_backend::runner::{run_scenario, summary::Summary};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -44,12 +46,22 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// For a reel bench scenario: drive the reel twin in process (lockstep), or run the
+        /// real Modbus RTU driver over a pseudo-terminal against the served twin, in real time.
+        #[arg(long, value_enum, default_value_t = ReelLink::InProcess)]
+        reel_link: ReelLink,
     },
     /// Validate a scenario with its rig and gains files and say what it would run.
     Check {
         /// The scenario file.
         scenario: PathBuf,
     },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum ReelLink {
+    InProcess,
+    Pty,
 }
 
 fn main() -> ExitCode {
@@ -93,6 +105,7 @@ fn execute(command: Command) -> Result<()> {
             out,
             seed,
             quiet,
+            reel_link,
         } => {
             let mut loaded = testbed_config::load_scenario(&scenario)?;
             if let Some(seed) = seed {
@@ -110,6 +123,26 @@ fn execute(command: Command) -> Result<()> {
                 .unwrap_or_else(|_| ProgressStyle::default_bar())
                 .progress_chars("=> "),
             );
+            if loaded.scenario.reel_bench.is_some() {
+                let transport = match reel_link {
+                    ReelLink::InProcess => BenchTransport::InProcess,
+                    ReelLink::Pty => BenchTransport::Pty,
+                };
+                bar.set_message(format!(
+                    "{} (reel link {reel_link:?})",
+                    loaded.scenario.name
+                ));
+                let output = run_reel_bench(&loaded, transport, &out, &mut |f| {
+                    bar.set_position((f * 1000.0) as u64)
+                })
+                .with_context(|| format!("running {}", scenario.display()))?;
+                bar.finish_and_clear();
+                print_bench(&output.summary);
+                for f in &output.files {
+                    println!("  wrote {}", f.display());
+                }
+                return Ok(());
+            }
             bar.set_message(format!("{} (lockstep)", loaded.scenario.name));
             let output = run_scenario(&loaded, &out, &mut |f| {
                 bar.set_position((f * 1000.0) as u64)
@@ -122,6 +155,26 @@ fn execute(command: Command) -> Result<()> {
             }
             Ok(())
         }
+    }
+}
+
+fn print_bench(s: &BenchSummary) {
+    println!(
+        "{} over the {} reel link: {:.1} s in {:.2} s",
+        s.scenario, s.transport, s.sim_time_s, s.wall_time_s
+    );
+    for sim in &s.simulators {
+        let r = &sim.reel;
+        println!(
+            "  simulator {}: step overshoot {:.1} %, settles in {:.3} s; profile rms error {:.4} N; min inner tension {:.3} N; {} slack event(s); {} link error(s)",
+            sim.id,
+            r.step_overshoot_pct,
+            r.step_settle_s,
+            r.profile_rms_err_n,
+            r.min_inner_tension_n,
+            r.slack_events,
+            r.link_errors
+        );
     }
 }
 

@@ -8,6 +8,7 @@
 mod faults;
 mod plots;
 mod record;
+pub mod reel_bench;
 pub mod summary;
 
 use crate::devices::{Lockstep, SimClock, SimFeed, SimGyro, SimValves};
@@ -101,6 +102,12 @@ pub fn run_scenario(
         move |source| RunError::Output { path, source }
     };
     let scenario = &loaded.scenario;
+    if scenario.reel_bench.is_some() {
+        return Err(RunError::Unsupported(format!(
+            "scenario `{}` is a reel bench: run it with `reel_bench::run_reel_bench`",
+            scenario.name
+        )));
+    }
     if scenario.deployment.is_some() {
         return Err(RunError::Unsupported(format!(
             "scenario `{}` is a formation deployment; the lockstep runner flies single \
