@@ -5,7 +5,9 @@ use crate::detect::{Detection, DetectorSettings, MarkerDetector};
 use crate::error::VisionError;
 use crate::geometry::CameraGeometry;
 use nalgebra::{Matrix3, Vector3};
+use opencv::aruco;
 use opencv::calib3d;
+use opencv::core::Ptr;
 use opencv::core::{
     CV_64F, FileStorage, FileStorage_READ, FileStorage_WRITE, Mat, Point2f, Point3f, Vector,
 };
@@ -214,6 +216,153 @@ pub fn write_floor_registration(file: &Path, reg: &FloorRegistration) -> Result<
     )?;
     fs.write_f64("reprojection_rms_px", reg.reprojection_rms_px)?;
     fs.write_i32("markers_used", reg.markers_used as i32)?;
+    fs.release()?;
+    Ok(())
+}
+
+/// Intrinsics found by [`calibrate_intrinsics`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Intrinsics {
+    /// Image size, px.
+    pub size_px: [u32; 2],
+    /// Row-major 3 x 3 camera matrix, px.
+    pub camera_matrix: [f64; 9],
+    /// k1, k2, p1, p2, k3.
+    pub distortion: [f64; 5],
+    /// RMS reprojection error of the board corners, px.
+    pub reprojection_rms_px: f64,
+    /// Images that contributed.
+    pub views_used: usize,
+}
+
+/// The ChArUco board OpenCV 4.6 expects: `squares_y` (rows) must be odd, because 4.6 lays
+/// even-row boards out differently from later releases.
+pub fn charuco_board(
+    squares_x: i32,
+    squares_y: i32,
+    square_m: f64,
+    marker_m: f64,
+) -> Result<Ptr<aruco::CharucoBoard>, VisionError> {
+    if squares_y % 2 == 0 || squares_y < 3 || squares_x < 3 {
+        return Err(VisionError::CalibrationFailed(format!(
+            "a {squares_x} x {squares_y} board: use at least 3 x 3 squares and an odd number of rows"
+        )));
+    }
+    if !(marker_m > 0.0 && marker_m < square_m) {
+        return Err(VisionError::CalibrationFailed(
+            "the marker must be smaller than its square".into(),
+        ));
+    }
+    let dict =
+        aruco::get_predefined_dictionary(aruco::PREDEFINED_DICTIONARY_NAME::DICT_APRILTAG_36h11)?;
+    Ok(aruco::CharucoBoard::create(
+        squares_x,
+        squares_y,
+        square_m as f32,
+        marker_m as f32,
+        &dict,
+    )?)
+}
+
+/// Fewest interpolated ChArUco corners for an image to count.
+const MIN_CORNERS_PER_VIEW: i32 = 8;
+
+/// Calibrate intrinsics from images of a ChArUco board.
+pub fn calibrate_intrinsics(
+    images: &[Mat],
+    board: &Ptr<aruco::CharucoBoard>,
+) -> Result<Intrinsics, VisionError> {
+    let dict =
+        aruco::get_predefined_dictionary(aruco::PREDEFINED_DICTIONARY_NAME::DICT_APRILTAG_36h11)?;
+    let mut params = aruco::DetectorParameters::create()?;
+    params.set_corner_refinement_method(aruco::CORNER_REFINE_SUBPIX);
+    params.set_corner_refinement_win_size(2);
+    let mut all_corners = Vector::<Mat>::new();
+    let mut all_ids = Vector::<Mat>::new();
+    let mut size: Option<opencv::core::Size> = None;
+    for image in images {
+        if image.empty() {
+            continue;
+        }
+        let s = image.size()?;
+        if size.is_some_and(|z| z != s) {
+            return Err(VisionError::CalibrationFailed(
+                "images differ in size".into(),
+            ));
+        }
+        size = Some(s);
+        let mut corners = Vector::<Vector<Point2f>>::new();
+        let mut ids = Vector::<i32>::new();
+        let mut rejected = Vector::<Vector<Point2f>>::new();
+        aruco::detect_markers(image, &dict, &mut corners, &mut ids, &params, &mut rejected)?;
+        if ids.len() < 4 {
+            continue;
+        }
+        let mut ch_corners = Mat::default();
+        let mut ch_ids = Mat::default();
+        let n = aruco::interpolate_corners_charuco_def(
+            &corners,
+            &ids,
+            image,
+            board,
+            &mut ch_corners,
+            &mut ch_ids,
+        )?;
+        if n >= MIN_CORNERS_PER_VIEW {
+            all_corners.push(ch_corners);
+            all_ids.push(ch_ids);
+        }
+    }
+    let Some(size) = size else {
+        return Err(VisionError::CalibrationFailed("no readable images".into()));
+    };
+    if all_corners.len() < 4 {
+        return Err(VisionError::CalibrationFailed(format!(
+            "the board was found in {} image(s), at least 4 are needed",
+            all_corners.len()
+        )));
+    }
+    let mut k = Mat::default();
+    let mut d = Mat::default();
+    let rms =
+        aruco::calibrate_camera_charuco_def(&all_corners, &all_ids, board, size, &mut k, &mut d)?;
+    let k: Vec<f64> = k.reshape(1, 1)?.data_typed::<f64>()?.to_vec();
+    let d: Vec<f64> = d.reshape(1, 1)?.data_typed::<f64>()?.to_vec();
+    if k.len() != 9 || d.len() < 5 || !rms.is_finite() {
+        return Err(VisionError::CalibrationFailed(
+            "calibration gave no usable camera".into(),
+        ));
+    }
+    let mut camera_matrix = [0.0; 9];
+    camera_matrix.copy_from_slice(&k);
+    Ok(Intrinsics {
+        size_px: [size.width as u32, size.height as u32],
+        camera_matrix,
+        distortion: [d[0], d[1], d[2], d[3], d[4]],
+        reprojection_rms_px: rms,
+        views_used: all_corners.len(),
+    })
+}
+
+/// Write intrinsics in OpenCV's calibration file format, which [`load_geometry`] reads.
+pub fn write_intrinsics(file: &Path, i: &Intrinsics) -> Result<(), VisionError> {
+    let mut fs = FileStorage::new(file, FileStorage_WRITE, "")?;
+    if !fs.is_opened()? {
+        return Err(calib_error(file, "cannot create"));
+    }
+    let k = &i.camera_matrix;
+    fs.write_i32("image_width", i.size_px[0] as i32)?;
+    fs.write_i32("image_height", i.size_px[1] as i32)?;
+    fs.write_mat(
+        "camera_matrix",
+        &Mat::from_slice_2d(&[[k[0], k[1], k[2]], [k[3], k[4], k[5]], [k[6], k[7], k[8]]])?,
+    )?;
+    fs.write_mat(
+        "distortion_coefficients",
+        &Mat::from_slice_2d(&[i.distortion])?,
+    )?;
+    fs.write_f64("reprojection_rms_px", i.reprojection_rms_px)?;
+    fs.write_i32("views_used", i.views_used as i32)?;
     fs.release()?;
     Ok(())
 }

@@ -7,7 +7,10 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use testbed_config::VisionConfig;
 use vision::Tracker;
-use vision::calibration::{load_geometry, register_floor, write_floor_registration};
+use vision::calibration::{
+    calibrate_intrinsics, charuco_board, load_geometry, register_floor, write_floor_registration,
+    write_intrinsics,
+};
 use vision::frame::FrameSource;
 use vision::output::{OdometrySender, Unsigned};
 
@@ -43,6 +46,27 @@ enum Command {
         #[arg(long)]
         frames: PathBuf,
         /// CSV to write.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Calibrate intrinsics from a folder of ChArUco board images (odd number of rows).
+    CalibrateIntrinsics {
+        /// Folder of board images.
+        #[arg(long)]
+        images: PathBuf,
+        /// Squares along the board's x.
+        #[arg(long, default_value_t = 7)]
+        squares_x: i32,
+        /// Squares along the board's y (odd on OpenCV 4.6).
+        #[arg(long, default_value_t = 5)]
+        squares_y: i32,
+        /// Square side, m.
+        #[arg(long)]
+        square_m: f64,
+        /// Marker side, m.
+        #[arg(long)]
+        marker_m: f64,
+        /// Intrinsics file to write (OpenCV calibration format, .yml).
         #[arg(long)]
         out: PathBuf,
     },
@@ -154,6 +178,36 @@ fn main() -> Result<()> {
             }
             csv.flush()?;
             println!("{rows} rows written to {}", out.display());
+        }
+        Command::CalibrateIntrinsics {
+            images,
+            squares_x,
+            squares_y,
+            square_m,
+            marker_m,
+            out,
+        } => {
+            let board = charuco_board(squares_x, squares_y, square_m, marker_m)?;
+            let mut source = FrameSource::folder(&images, cfg.camera.frame_rate_hz, 0.0)?;
+            let mut frames = Vec::new();
+            while let Some(f) = source.next_frame()? {
+                frames.push(f.image);
+            }
+            let cal = calibrate_intrinsics(&frames, &board)?;
+            write_intrinsics(&out, &cal)?;
+            let k = &cal.camera_matrix;
+            println!(
+                "intrinsics from {} of {} images: reprojection RMS {:.3} px, fx {:.2} fy {:.2} cx {:.2} cy {:.2} px, distortion {:?}; written to {}",
+                cal.views_used,
+                frames.len(),
+                cal.reprojection_rms_px,
+                k[0],
+                k[4],
+                k[2],
+                k[5],
+                cal.distortion,
+                out.display()
+            );
         }
         Command::RegisterFloor { image, out } => {
             let img = opencv::imgcodecs::imread(&image, opencv::imgcodecs::IMREAD_GRAYSCALE)?;

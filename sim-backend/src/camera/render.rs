@@ -290,6 +290,11 @@ impl CameraRenderer {
         for region in regions.into_iter().flatten() {
             self.shade_region(&mut image, region, &placed, occluders, &times);
         }
+        self.finish(image)
+    }
+
+    /// Blur, add noise and quantise a rendered image.
+    pub(super) fn finish(&mut self, mut image: Vec<f32>) -> GreyFrame {
         self.blur(&mut image);
         let w = self.camera.lens.width_px;
         let h = self.camera.lens.height_px;
@@ -306,6 +311,27 @@ impl CameraRenderer {
             height: h,
             pixels,
         }
+    }
+
+    /// Shade every pixel with `shade(ray)`, anti-aliased; `ray` is a floor-frame direction.
+    pub(super) fn shade_all(&self, shade: impl Fn([f64; 3]) -> f32) -> Vec<f32> {
+        let (w, h) = (self.camera.lens.width_px, self.camera.lens.height_px);
+        let n = self.settings.supersampling;
+        let mut image = Vec::with_capacity((w * h) as usize);
+        for v in 0..h {
+            for u in 0..w {
+                let mut sum = 0.0f64;
+                for sy in 0..n {
+                    for sx in 0..n {
+                        let fx = (f64::from(sx) + 0.5) / f64::from(n);
+                        let fy = (f64::from(sy) + 0.5) / f64::from(n);
+                        sum += f64::from(shade(self.ray(u, v, fx, fy)));
+                    }
+                }
+                image.push((sum / f64::from(n * n)) as f32);
+            }
+        }
+        image
     }
 
     fn exposure_offsets(&self) -> Vec<f64> {
