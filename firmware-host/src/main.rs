@@ -32,6 +32,22 @@ enum Command {
         /// The scenario file (it names its rig and gains files).
         scenario: PathBuf,
     },
+    /// The formation arm check: load this simulator's profile file and check it against the
+    /// rig and gains (time increasing, every value finite, simulator id, rig numbers, floor
+    /// and reel limits, formation gains present), as the flight software does before it arms.
+    CheckProfile {
+        /// The profile file (`profile-sim<ID>.csv` from the planner).
+        profile: PathBuf,
+        /// The simulator this program flies.
+        #[arg(long)]
+        simulator: u8,
+        /// The rig file.
+        #[arg(long, default_value = "configs/rig.toml")]
+        rig: PathBuf,
+        /// The gains file.
+        #[arg(long, default_value = "configs/gains.toml")]
+        gains: PathBuf,
+    },
     /// Rig bring-up: open each valve alone for a while through the GPIO valve bank, in
     /// thruster order, so the wiring and the sign of each thruster can be checked by eye.
     ValveTest {
@@ -63,6 +79,12 @@ fn main() -> Result<()> {
         .init();
     match Cli::parse().command {
         Command::Check { scenario } => check(&scenario),
+        Command::CheckProfile {
+            profile,
+            simulator,
+            rig,
+            gains,
+        } => check_profile(&profile, simulator, &rig, &gains),
         Command::ValveTest {
             chip,
             onboard,
@@ -71,6 +93,40 @@ fn main() -> Result<()> {
             pause_ms,
         } => valve_test(chip, &onboard, &rig, pulse_ms, pause_ms),
     }
+}
+
+fn check_profile(
+    profile: &std::path::Path,
+    simulator: u8,
+    rig: &std::path::Path,
+    gains: &std::path::Path,
+) -> Result<()> {
+    let (rig, _) = testbed_config::load_rig(rig)?;
+    let (gains, _) = testbed_config::load_gains(gains)?;
+    let fsw = FlightSoftware::formation_from_file(&rig, &gains, simulator, profile)
+        .with_context(|| format!("{}: simulator {simulator} does not arm", profile.display()))?;
+    let p = fsw
+        .profile()
+        .context("the flight software has no profile after loading one")?;
+    let (first, last) = (p.sample_at(0.0), p.sample_at(p.end_s()));
+    println!(
+        "{}: profile accepted for simulator {simulator} (slot {}, deployment {}, scenario `{}`)",
+        profile.display(),
+        p.header.slot,
+        p.header.deployment,
+        p.header.scenario
+    );
+    println!(
+        "  {} samples at {} ms, 0 .. {:.2} s",
+        p.samples.len(),
+        p.header.step_ms,
+        p.end_s()
+    );
+    println!(
+        "  tether {:.3} -> {:.3} m, tension command {:.3} -> {:.3} N",
+        first.tether_length_m, last.tether_length_m, first.tension_n, last.tension_n
+    );
+    Ok(())
 }
 
 fn check(path: &std::path::Path) -> Result<()> {

@@ -550,3 +550,39 @@ fn single_simulator_loops_send_no_reel_set_points() {
     }
     assert!(l.flight_software().telemetry().formation.is_none());
 }
+
+#[test]
+fn check_profile_accepts_a_good_file_and_names_why_a_bad_one_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let configs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let run = |file: &std::path::Path, id: &str| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+            .arg("check-profile")
+            .arg(file)
+            .args(["--simulator", id])
+            .arg("--rig")
+            .arg(configs.join("rig.toml"))
+            .arg("--gains")
+            .arg(configs.join("gains.toml"))
+            .env("RUST_BACKTRACE", "0")
+            .output()
+            .expect("runs")
+    };
+    let good = write_profile_file(dir.path(), &common::circle_profile(10.0, 0.0));
+    let out = run(&good, "1");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    assert!(
+        stdout.contains("profile accepted for simulator 1"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("168 samples at 60 ms"), "{stdout}");
+
+    let out = run(&good, "3");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        stderr.contains("profile is for simulator 1, this is simulator 3"),
+        "{stderr}"
+    );
+}
