@@ -9,6 +9,7 @@
 //! - [`kalman`]: the constant-velocity filter per simulator.
 //! - [`tracker`]: search near predictions, re-acquire lost simulators, reject bad poses.
 //! - [`output`]: MAVLink 2 ODOMETRY to each simulator over UDP.
+//! - [`receiver`]: the simulator's end of that stream, as a `rig_api::PositionFeed`.
 //! - [`calibration`]: intrinsics and floor registration files.
 #![warn(missing_docs)]
 
@@ -20,6 +21,7 @@ pub mod geometry;
 pub mod kalman;
 pub mod output;
 pub mod pose;
+pub mod receiver;
 pub mod tracker;
 
 pub use error::VisionError;

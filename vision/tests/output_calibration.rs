@@ -164,3 +164,46 @@ fn measure_command_writes_one_row_per_frame_and_simulator() {
     // The undecodable last frame: no pose, status says so.
     assert!(lines[10].starts_with("3,1,,,,,,"), "{}", lines[10]);
 }
+
+#[test]
+fn receiver_turns_odometry_into_pose_fixes_and_refuses_garbage() {
+    use rig_api::PositionFeed;
+    let cfg = common::config();
+    let mut r = common::renderer(&cfg, 25);
+    let mut t = common::tracker(&cfg);
+    let views = common::three();
+    let mut rx =
+        vision::receiver::OdometryReceiver::bind("127.0.0.1:0".parse().expect("addr"), 1, 250)
+            .expect("bind");
+    let target = rx.local_addr().expect("addr");
+    let mut tx = OdometrySender::new(
+        "127.0.0.1:0".parse().expect("addr"),
+        vec![(1, target)],
+        250,
+        Box::new(Unsigned),
+    )
+    .expect("sender");
+    let img = common::frame(&mut r, &views, &[]);
+    tx.send(t.process(&img, 0, 3.5).expect("ok")).expect("send");
+    let mut fix = None;
+    for _ in 0..200 {
+        fix = rx.next_fix().expect("feed");
+        if fix.is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let fix = fix.expect("a fix arrived");
+    assert_eq!(fix.simulator, 1);
+    assert_eq!(fix.capture_time.as_nanos(), 3_500_000_000);
+    assert!((fix.x_m - views[0].x_m).abs() < 2e-3 && (fix.y_m - views[0].y_m).abs() < 2e-3);
+    assert!(fix.sigma_pos_m > 0.0 && fix.sigma_pos_m < 0.01);
+    assert!(rx.next_fix().expect("feed").is_none());
+
+    let junk = UdpSocket::bind("127.0.0.1:0").expect("bind");
+    junk.send_to(b"\xfd\x01\x00\x00\x00garbage", target)
+        .expect("send");
+    std::thread::sleep(Duration::from_millis(20));
+    assert!(rx.next_fix().is_err());
+    assert!(rx.next_fix().expect("feed").is_none());
+}
