@@ -52,6 +52,19 @@ fn reel_hold(mode: ReelMode) -> ReelSetpoint {
     }
 }
 
+/// The net inward pull of the two tethers on a body of a symmetric triangle, N: each pulls
+/// at 30 degrees from the radial line (SPEC Eq. 40), so together sqrt(3) times one tension.
+/// The measured tension of this body's tether stands for both; without a measurement, the
+/// tension the reel was told to hold; a reel not in Tension mode with no measurement, none.
+fn tether_pull_n(state: Option<&ReelState>, setpoint: Option<&ReelSetpoint>) -> f64 {
+    let tension_n = match (state, setpoint) {
+        (Some(s), _) => s.outer_tension_n.max(0.0),
+        (None, Some(sp)) if sp.mode == ReelMode::Tension => sp.tension_n,
+        _ => 0.0,
+    };
+    3f64.sqrt() * tension_n
+}
+
 /// Formation mode's profile, laws and tether loop state.
 #[derive(Debug)]
 struct Formation {
@@ -471,9 +484,21 @@ impl FlightSoftware {
             _ => None,
         };
 
-        // The estimator predicts delayed fixes with what the thrusters were told to do.
+        // The estimator predicts delayed fixes with what the thrusters were told to do, and
+        // in formation mode with the tethers' pull too: a constant-velocity model that does
+        // not know the centripetal load lags the circle, which Eq. 37's rate term turns into
+        // a steady offset from the slot.
         let heading = estimate.map_or(0.0, |e| e.heading_rad);
-        let [fx, fy] = body_to_floor([delivered.fx_n, delivered.fy_n], heading);
+        let [mut fx, mut fy] = body_to_floor([delivered.fx_n, delivered.fy_n], heading);
+        if let (Some(est), Some(s)) = (estimate.as_ref(), sample.as_ref()) {
+            let pull = tether_pull_n(reel_state.as_ref(), reel_setpoint.as_ref());
+            let r = [est.x_m - s.centre_m[0], est.y_m - s.centre_m[1]];
+            let dist = r[0].hypot(r[1]);
+            if dist > 0.0 && pull.is_finite() {
+                fx -= pull * r[0] / dist;
+                fy -= pull * r[1] / dist;
+            }
+        }
         self.estimator.record_accel(
             now,
             Timestamp(now.0.saturating_add(self.cycle_ns)),

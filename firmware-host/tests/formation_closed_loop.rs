@@ -108,7 +108,9 @@ fn a_simulator_behind_its_slot_catches_up_and_holds_it() {
          max heading error over 40-80 s {late_heading_max:.2e} rad"
     );
     assert!(theta_at_20_s.abs() < 0.005, "caught up: {theta_at_20_s}");
-    assert!(late_rms < 2e-3, "held the slot: theta rms {late_rms} rad");
+    // Without the tethers' pull in the estimator's model the filter lags the circle and
+    // theta settles near 9e-4 rad; with it, under a third of that.
+    assert!(late_rms < 5e-4, "held the slot: theta rms {late_rms} rad");
     assert!(
         late_heading_max < 0.5f64.to_radians(),
         "held the heading: {late_heading_max} rad"
