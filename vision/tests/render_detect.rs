@@ -102,3 +102,31 @@ fn poses_from_rendered_frames_are_within_a_millimetre() {
         );
     }
 }
+
+#[test]
+fn same_frames_give_the_same_reports_bit_for_bit() {
+    let cfg = common::config();
+    let run = || {
+        let mut r = common::renderer(&cfg, 77);
+        let mut t = common::tracker(&cfg);
+        let mut out = Vec::new();
+        for k in 0..4u64 {
+            let views: Vec<_> = common::three()
+                .into_iter()
+                .map(|v| sim_backend::camera::SimulatorView {
+                    x_m: v.x_m + 0.003 * k as f64,
+                    ..v
+                })
+                .collect();
+            let img = common::frame(&mut r, &views, &[]);
+            out.push(t.process(&img, k, k as f64 / 30.0).expect("ok").clone());
+        }
+        out
+    };
+    let (a, b) = (run(), run());
+    assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    assert!(
+        a.iter()
+            .all(|r| r.fixes.iter().all(|f| f.measured.is_some()))
+    );
+}
