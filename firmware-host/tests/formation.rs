@@ -586,3 +586,31 @@ fn check_profile_accepts_a_good_file_and_names_why_a_bad_one_is_refused() {
         "{stderr}"
     );
 }
+
+#[test]
+fn formation_cycles_repeat_bit_for_bit() {
+    let run = || {
+        let mut fsw = software(0.05);
+        let mut log = String::new();
+        for cycle in 0..300u64 {
+            let now = Timestamp(cycle * CYCLE_NS);
+            let (angle, _, _) = slot_one(now.as_secs_f64());
+            let wobble = 0.02 * (0.3 * now.as_secs_f64()).sin();
+            sense(
+                &mut fsw,
+                now,
+                angle - wobble,
+                RADIUS_M + wobble,
+                angle + wobble,
+            );
+            fsw.on_reel_state(reel_state(now, 3f64.sqrt() * RADIUS_M + wobble, 0.8));
+            let t = fsw.run_cycle(cycle, now, false);
+            log.push_str(&serde_json::to_string(t).expect("serialises"));
+            log.push('\n');
+        }
+        log
+    };
+    let (a, b) = (run(), run());
+    assert!(a.contains("\"reel_setpoint\":{\"mode\":\"Tension\""));
+    assert_eq!(a, b);
+}
