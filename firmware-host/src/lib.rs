@@ -2,8 +2,10 @@
 //!
 //! [`FlightSoftware`] is the pure computation of one 60 ms cycle: estimation, guidance
 //! reference, the position / attitude controllers (on alternate cycles), thruster allocation
-//! and PWM, and the safety monitor. [`FlightLoop`] drives it against the hardware seams of
-//! `rig-api` on absolute deadlines. The `hw` module holds the real backends: the monotonic
+//! and PWM, and the safety monitor. In formation mode ([`FlightSoftware::formation`]) it flies
+//! its slot of a checked virtual-structure profile instead: Eq. 37 on position cycles, Eq. 38
+//! on attitude cycles and the Eq. 39 reel set-point every cycle (module [`formation`]).
+//! [`FlightLoop`] drives it against the hardware seams of `rig-api` on absolute deadlines. The `hw` module holds the real backends: the monotonic
 //! cycle clock, the PWM executor with its deadman, and the GPIO valve bank.
 #![warn(missing_docs)]
 
