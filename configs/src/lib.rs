@@ -18,7 +18,7 @@ mod validate;
 pub mod vision;
 
 pub use error::{ConfigError, Problem};
-pub use gains::{AttitudeGains, EstimatorGains, Gains, PositionGains};
+pub use gains::{AttitudeGains, EstimatorGains, FormationGains, Gains, PositionGains};
 pub use load::{LoadedScenario, SourceFile, load_gains, load_rig, load_scenario};
 pub use rig::{
     AirSupply, Body, CameraFixModel, Floor, GyroModel, PlantModel, Rig, Safety, SimulatorRig,
