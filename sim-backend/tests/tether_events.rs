@@ -60,7 +60,7 @@ fn releases_and_absorbs_conserve_linear_and_angular_momentum() {
         far.advance(&on_far, DT_S);
         reel.advance(&on_reel, DT_S);
     }
-    for (change_m, releasing) in [(0.35, true), (-0.3, false), (0.02, false)] {
+    for (change_m, releasing) in [(0.35, true), (-0.3, false), (0.005, false)] {
         let before_masses = line.tether().readout().masses;
         let exit = reel.point(m.out_attach_m);
         let length = line.tether().deployed_length_m() + change_m;

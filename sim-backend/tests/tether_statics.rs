@@ -46,7 +46,7 @@ fn a_held_line_swung_round_settles_straight_at_the_static_tension() {
     );
     assert!((r.far_tension_n - expected).abs() < 1e-4 * expected);
     assert_eq!(r.slack_elements, 0);
-    assert!(r.masses >= 14, "{} masses on 1.2 m at 0.08 m", r.masses);
+    assert!(r.masses >= 17, "{} masses on 1.2 m at 0.065 m", r.masses);
     // Straight along +x from the far body, spaced by their rest lengths stretched evenly.
     for (i, p) in line.tether().positions_m().iter().enumerate() {
         assert!(
@@ -154,8 +154,8 @@ fn the_rig_file_tether_is_checked_on_load() {
     let dir = tempfile::tempdir().expect("temp dir");
     for (good, bad, key) in [
         (
-            "element_length_m = 0.08",
-            "element_length_m = -0.08",
+            "element_length_m = 0.065",
+            "element_length_m = -0.065",
             "tether.element_length_m",
         ),
         (

@@ -56,9 +56,9 @@ impl Body {
         let a = [f[0] / self.mass_kg, f[1] / self.mass_kg];
         let alpha = tau / self.inertia_kg_m2;
         let s = &mut self.state;
-        for i in 0..2 {
-            s.position_m[i] += s.velocity_m_s[i] * dt_s + 0.5 * a[i] * dt_s * dt_s;
-            s.velocity_m_s[i] += a[i] * dt_s;
+        for ((x, v), a) in s.position_m.iter_mut().zip(&mut s.velocity_m_s).zip(a) {
+            *x += *v * dt_s + 0.5 * a * dt_s * dt_s;
+            *v += a * dt_s;
         }
         s.heading_rad += s.rate_rad_s * dt_s + 0.5 * alpha * dt_s * dt_s;
         s.rate_rad_s += alpha * dt_s;

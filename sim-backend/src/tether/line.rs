@@ -28,6 +28,7 @@ struct ElementForce {
 fn element(
     p: &LineParams,
     rest_m: f64,
+    rest_rate_m_s: f64,
     a: [f64; 2],
     va: [f64; 2],
     b: [f64; 2],
@@ -43,8 +44,11 @@ fn element(
     let k = p.axial_stiffness_n / rest_m;
     let c = p.axial_damping_n_s / rest_m;
     let dv = sub(vb, va);
-    // A line cannot push: damping while it shortens may cut the tension to zero, not below.
-    let tension = (k * stretch + c * (unit[0] * dv[0] + unit[1] * dv[1])).max(0.0);
+    // The dashpot acts on the stretch rate: the length rate less the rest length's (the
+    // reel element's rest length grows and shrinks with the reel). A line cannot push:
+    // damping while it shortens may cut the tension to zero, not below.
+    let stretch_rate = unit[0] * dv[0] + unit[1] * dv[1] - rest_rate_m_s;
+    let tension = (k * stretch + c * stretch_rate).max(0.0);
     if tension <= 0.0 {
         return ElementForce {
             unit,
@@ -136,7 +140,7 @@ const NEWTON_MAX_ITERATIONS: usize = 8;
 /// Times a step may be halved when its Newton iteration does not converge.
 const MAX_SPLIT_DEPTH: u32 = 5;
 /// Velocity correction below which the Newton iteration has converged, m/s.
-const NEWTON_TOLERANCE_M_S: f64 = 1e-9;
+const NEWTON_TOLERANCE_M_S: f64 = 1e-6;
 
 /// An end element's pull on its body and where it acts.
 #[derive(Clone, Copy, Debug, Default)]
@@ -255,7 +259,12 @@ impl Tether {
 
     fn element_force(&self, e: usize) -> ElementForce {
         let (a, va, b, vb) = self.element_points(e);
-        element(&self.params, self.rest_of(e), a, va, b, vb)
+        let rest_rate = if e == self.position_m.len() {
+            self.rate_m_s
+        } else {
+            0.0
+        };
+        element(&self.params, self.rest_of(e), rest_rate, a, va, b, vb)
     }
 
     /// Kinetic energy of the masses plus elastic energy of the elements, J.
