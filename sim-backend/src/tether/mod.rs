@@ -7,9 +7,9 @@
 //! and torque, plus any release or absorb impulse spread over the step). The reel twin reads
 //! the outer tension and the line's stiffness from [`TetherSet::readout`].
 //!
-//! The line is stiff (E A / dL ~ 1e5 N/m on masses of 0.1 g), so the masses are integrated
-//! with a linearly implicit Euler step, one block-tridiagonal solve per tether per step,
-//! stable at any stiffness and allocation-free.
+//! The line is stiff (E A / dL ~ 2e5 N/m on masses of 0.08 g), so the masses are integrated
+//! by backward Euler, solved by Newton's method with one block-tridiagonal solve per
+//! iteration (a taut line converges in two), stable at any stiffness and allocation-free.
 
 mod line;
 mod solve;
