@@ -178,3 +178,42 @@ fn the_rig_file_tether_is_checked_on_load() {
         assert!(err.contains(key), "error names {key}: {err}");
     }
 }
+
+#[test]
+fn the_outer_tension_read_out_predicts_a_small_pay_out() {
+    // The reel twin steps finer than the tether: it reads the line's stiffness to see the
+    // tension change with its own pay-out between two tether steps.
+    let m = point_model();
+    let ea = m.axial_stiffness_n();
+    let far = at_rest(1.0, 1.0);
+    let reel = at_rest(2.0, 1.0);
+    let length = 1.0 / (1.0 + 2.0 / ea);
+    let mut line = single_tether(&m, &far, &reel, length).expect("builds");
+    for _ in 0..200 {
+        line.step(DT_S, &far, &reel, 0.0).expect("steps");
+    }
+    let before = line.tether().readout();
+    let paid_out = 2e-5;
+    let predicted = before.outer_tension_at(before.deployed_length_m + paid_out, 0.0);
+    line.set_deployed_length(before.deployed_length_m + paid_out, &far, &reel)
+        .expect("sets");
+    for _ in 0..500 {
+        line.step(DT_S, &far, &reel, 0.0).expect("steps");
+    }
+    let after = line.tether().readout().outer_tension_n;
+    let drop = before.outer_tension_n - after;
+    assert!(
+        drop > 0.2,
+        "paying out 20 um must drop the tension by about 0.26 N, got {drop}"
+    );
+    assert!(
+        (predicted - after).abs() < 0.01 * drop,
+        "predicted {predicted} N, settled at {after} N"
+    );
+    // Paying out faster than the line can follow makes the damper give way too.
+    assert!(before.outer_tension_at(before.deployed_length_m, 0.01) < before.outer_tension_n);
+    assert_eq!(
+        before.outer_tension_at(before.deployed_length_m + 1.0, 0.0),
+        0.0
+    );
+}
