@@ -44,3 +44,10 @@ pub trait PositionFeed {
     /// The next arrived fix, oldest first.
     fn next_fix(&mut self) -> Result<Option<PoseFix>, FeedError>;
 }
+
+/// A boxed feed is a feed, so a runner can choose the source at run time.
+impl<T: PositionFeed + ?Sized> PositionFeed for Box<T> {
+    fn next_fix(&mut self) -> Result<Option<PoseFix>, FeedError> {
+        (**self).next_fix()
+    }
+}

@@ -11,13 +11,13 @@ mod record;
 pub mod reel_bench;
 pub mod summary;
 
-use crate::devices::{Lockstep, SimClock, SimFeed, SimGyro, SimValves};
+use crate::devices::{Lockstep, SimClock, SimGyro, SimValves};
 use crate::plant::{PlantError, SimWorld};
 use faults::{FaultPlan, FaultyFeed, FaultyGyro};
 use firmware_host::reference::ReferenceTrajectory;
 use firmware_host::{FlightError, FlightLoop, FlightSoftware, Mode};
 use record::Recorder;
-use rig_api::CycleClock;
+use rig_api::{CycleClock, PositionFeed};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use summary::{ErrorStats, SettleTracker, SimulatorSummary, Summary};
@@ -49,6 +49,14 @@ pub enum RunError {
     /// The flight log could not be written.
     #[error("flight log: {0}")]
     Log(#[from] flight_log::LogError),
+    /// A simulator's position feed could not be set up.
+    #[error("simulator {id}: position feed: {reason}")]
+    Feed {
+        /// Simulator id.
+        id: u8,
+        /// Why.
+        reason: String,
+    },
     /// The scenario asks for something this runner does not fly.
     #[error("{0}")]
     Unsupported(String),
@@ -71,7 +79,13 @@ pub struct RunOutput {
     pub files: Vec<PathBuf>,
 }
 
-type SimLoop = FlightLoop<SimClock, SimValves, FaultyGyro<SimGyro>, FaultyFeed<SimFeed>>;
+type SimLoop =
+    FlightLoop<SimClock, SimValves, FaultyGyro<SimGyro>, FaultyFeed<Box<dyn PositionFeed>>>;
+
+/// Makes each simulator's position feed: the simulated camera-fix model by default, or
+/// another source (the rendered camera through the real vision pipeline, for instance).
+pub type FeedFactory<'a> =
+    &'a mut dyn FnMut(u8, &Lockstep) -> Result<Box<dyn PositionFeed>, String>;
 
 /// One simulator's flight software with its reference and running figures.
 struct Flight {
@@ -96,6 +110,18 @@ pub fn run_scenario(
     loaded: &LoadedScenario,
     out_dir: &Path,
     progress: &mut dyn FnMut(f64),
+) -> Result<RunOutput, RunError> {
+    run_scenario_with_feeds(loaded, out_dir, progress, &mut |id, lockstep| {
+        Ok(Box::new(lockstep.feed(id)))
+    })
+}
+
+/// [`run_scenario`] with each simulator's position feed made by `make_feed`.
+pub fn run_scenario_with_feeds(
+    loaded: &LoadedScenario,
+    out_dir: &Path,
+    progress: &mut dyn FnMut(f64),
+    make_feed: FeedFactory<'_>,
 ) -> Result<RunOutput, RunError> {
     let output_error = |path: &Path| {
         let path = path.to_path_buf();
@@ -130,7 +156,12 @@ pub fn run_scenario(
             lockstep.clock(),
             lockstep.valves(sim.id),
             FaultyGyro::new(lockstep.gyro(sim.id), lockstep.clock(), faults),
-            FaultyFeed::new(lockstep.feed(sim.id), lockstep.clock(), faults),
+            FaultyFeed::new(
+                make_feed(sim.id, &lockstep)
+                    .map_err(|reason| RunError::Feed { id: sim.id, reason })?,
+                lockstep.clock(),
+                faults,
+            ),
             fsw,
         );
         let target = sim.reference.final_pose();
