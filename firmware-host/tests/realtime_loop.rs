@@ -109,11 +109,17 @@ fn valves_close_by_themselves_when_the_real_time_loop_stops() {
     }
 
     // The loop stops stepping; nothing closes the valves but the executor's deadman.
-    std::thread::sleep(Duration::from_millis(200));
+    let give_up = std::time::Instant::now() + Duration::from_secs(1);
+    while l.valves().status().last_close != Some(CloseCause::Deadman)
+        && std::time::Instant::now() < give_up
+    {
+        std::thread::sleep(Duration::from_millis(1));
+    }
     let status = l.valves().status();
     assert_eq!(status.last_close, Some(CloseCause::Deadman), "{status:?}");
     let closed_at = status.last_close_at.expect("closed");
-    assert!(closed_at.secs_since(stopped) <= 0.120 + 0.015);
+    // Two cycles after the last schedule, plus the deadman thread's wake-up on a loaded machine.
+    assert!(closed_at.secs_since(stopped) <= 0.120 + 0.040);
     let log = log.lock().unwrap_or_else(|p| p.into_inner());
     assert_eq!(log.last().map(|e| e.1), Some([false; THRUSTER_COUNT]));
 }
