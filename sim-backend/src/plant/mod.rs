@@ -9,6 +9,7 @@
 
 mod body;
 mod camera;
+mod coupling;
 mod floor;
 mod gyro;
 mod valves;
@@ -17,12 +18,18 @@ pub use body::STANDARD_GRAVITY_M_S2;
 pub use floor::Wall;
 
 use crate::noise::{NoiseStream, StreamKind};
+use crate::reel::TwinTruth;
+use crate::tether::{BodyKinematics, TetherReadout};
 use body::{BodyParams, BodyState, ExternalWrench};
 use camera::CameraFixSource;
 use floor::FloorBounds;
 use gyro::GyroSensor;
+use reel_driver::controller::ControllerCounters;
 use rig_api::{GyroSample, PoseFix, THRUSTER_COUNT, Timestamp, ValveCommand, ValveError};
+use rig_api::{ReelSetpoint, ReelState};
 use testbed_config::LoadedScenario;
+use testbed_config::reel::{ReelGains, ReelRig};
+use testbed_config::tether::TetherModel;
 use valves::{TrueThruster, ValveModel};
 
 /// Why a world could not be built from a scenario.
@@ -142,8 +149,9 @@ impl SimulatorPlant {
     }
 }
 
-/// Every simulator on the floor, on one simulated clock.
-#[derive(Clone, Debug)]
+/// Every simulator on the floor, on one simulated clock, with the formation's tethers and
+/// reels once [`SimWorld::attach_tethers`] has tied them on.
+#[derive(Debug)]
 pub struct SimWorld {
     now_ns: u64,
     step_ns: u64,
@@ -152,6 +160,7 @@ pub struct SimWorld {
     floor: FloorBounds,
     gas_per_impulse_kg_per_ns: f64,
     sims: Vec<SimulatorPlant>,
+    coupling: Option<Box<coupling::TetherCoupling>>,
 }
 
 /// Fastest sensor the plant will sample: one sample per microsecond keeps every sample time
@@ -329,6 +338,7 @@ impl SimWorld {
             floor,
             gas_per_impulse_kg_per_ns: 1.0 / (rig.air.specific_impulse_s * STANDARD_GRAVITY_M_S2),
             sims,
+            coupling: None,
         };
         // Sensors due at the epoch (the first camera frame) see the initial poses.
         world.handle_events_due();
@@ -359,6 +369,7 @@ impl SimWorld {
     pub fn advance_to(&mut self, t: Timestamp) {
         let target_ns = t.as_nanos();
         while self.now_ns < target_ns {
+            self.step_tethers_if_due();
             let next_grid_ns = (self.now_ns / self.step_ns)
                 .saturating_add(1)
                 .saturating_mul(self.step_ns);
@@ -395,6 +406,157 @@ impl SimWorld {
             self.now_ns = next_ns;
             self.handle_events_due();
         }
+    }
+
+    /// At each plant grid point with tethers attached: run the reels and the tethers over the
+    /// coming grid step and set the tethers' pull on the bodies for it. A failed integration
+    /// closes every valve, logs why, and leaves the bodies free of the lines.
+    fn step_tethers_if_due(&mut self) {
+        let Some(c) = self.coupling.as_mut() else {
+            return;
+        };
+        if c.failure.is_some() || self.now_ns < c.next_step_ns {
+            return;
+        }
+        let end_ns = (self.now_ns / self.step_ns + 1) * self.step_ns;
+        c.next_step_ns = end_ns;
+        let dt_s = (end_ns - self.now_ns) as f64 * 1e-9;
+        let mut bodies = [BodyKinematics::default(); 3];
+        for (b, id) in bodies.iter_mut().zip(c.slots) {
+            if let Some(sim) = self.sims.iter().find(|s| s.id == id) {
+                let st = &sim.state;
+                *b = BodyKinematics {
+                    position_m: [st.x_m, st.y_m],
+                    velocity_m_s: [st.vx_m_s, st.vy_m_s],
+                    heading_rad: st.heading_rad,
+                    rate_rad_s: st.rate_rad_s,
+                };
+            }
+        }
+        match c.step(end_ns as f64 * 1e-9, dt_s, &bodies) {
+            Ok(wrenches) => {
+                for (id, force_n, torque_nm) in wrenches {
+                    if let Some(sim) = self.sims.iter_mut().find(|s| s.id == id) {
+                        sim.external = ExternalWrench { force_n, torque_nm };
+                    }
+                }
+            }
+            Err(e) => {
+                let now_ns = self.now_ns;
+                tracing::error!(
+                    error = %e,
+                    t_s = now_ns as f64 * 1e-9,
+                    "tether integration stopped: every valve closed, lines released"
+                );
+                c.failure = Some(e.to_string());
+                for sim in &mut self.sims {
+                    sim.valves.close_all(now_ns);
+                    sim.deadman_at_ns = None;
+                    sim.external = ExternalWrench::default();
+                }
+            }
+        }
+    }
+
+    /// Tie the formation's three tethers on: tether j runs from the reel of `slots[j]` to the
+    /// tie point on `slots[(j + 1) % 3]` with `lengths_m[j]` deployed, straight and moving
+    /// with the bodies, and a reel twin with its tension loop at each reel end (stopped, brake
+    /// on, until commanded). From now on every plant step steps the reels and the lines.
+    pub fn attach_tethers(
+        &mut self,
+        model: &TetherModel,
+        reel_rig: &ReelRig,
+        reel_gains: &ReelGains,
+        slots: [u8; 3],
+        lengths_m: [f64; 3],
+        seed: u64,
+    ) -> Result<(), PlantError> {
+        let mut bodies = [BodyKinematics::default(); 3];
+        for (b, id) in bodies.iter_mut().zip(slots) {
+            let truth = self.truth(id).ok_or(PlantError::Invalid {
+                key: "deployment.simulator_ids".to_string(),
+                reason: format!("simulator {id} is not in the scenario"),
+            })?;
+            *b = BodyKinematics::from(&truth);
+        }
+        let mut c = coupling::TetherCoupling::new(
+            model, reel_rig, reel_gains, slots, &bodies, lengths_m, seed,
+        )
+        .map_err(|e| invalid("tether", e.to_string()))?;
+        c.next_step_ns = self.now_ns;
+        self.coupling = Some(Box::new(c));
+        Ok(())
+    }
+
+    /// Set a simulator's velocity and rate now (a formation that starts already spun up).
+    /// Non-finite values are refused (false), as is an unknown simulator.
+    pub fn set_body_motion(
+        &mut self,
+        simulator: u8,
+        vx_m_s: f64,
+        vy_m_s: f64,
+        rate_rad_s: f64,
+    ) -> bool {
+        if !(vx_m_s.is_finite() && vy_m_s.is_finite() && rate_rad_s.is_finite()) {
+            tracing::error!(simulator, "non-finite body motion refused");
+            return false;
+        }
+        match self.sim_mut(simulator) {
+            Some(sim) => {
+                sim.state.vx_m_s = vx_m_s;
+                sim.state.vy_m_s = vy_m_s;
+                sim.state.rate_rad_s = rate_rad_s;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Hand tether j's reel a set-point (false without tethers or for another j).
+    pub fn command_reel(&mut self, tether: usize, setpoint: &ReelSetpoint) -> bool {
+        self.coupling
+            .as_deref_mut()
+            .is_some_and(|c| coupling::command_reel(c, tether, setpoint))
+    }
+
+    /// Tether j's reel measurement since the last call, as the reel loop reported it.
+    pub fn take_reel_state(&mut self, tether: usize) -> Option<ReelState> {
+        coupling::reel_state(self.coupling.as_deref_mut()?, tether)
+    }
+
+    /// Tether j's reel, its true state (tension, length, rate).
+    pub fn reel_truth(&self, tether: usize) -> Option<TwinTruth> {
+        Some(self.coupling.as_deref()?.reel(tether)?.truth())
+    }
+
+    /// Slack and over-tension events tether j's reel loop detected.
+    pub fn reel_counters(&self, tether: usize) -> Option<ControllerCounters> {
+        coupling::reel_counters(self.coupling.as_deref()?, tether)
+    }
+
+    /// Tether j's newest read-out (tensions, deployed length, masses, slack elements).
+    pub fn tether_readout(&self, tether: usize) -> Option<TetherReadout> {
+        self.coupling.as_deref()?.readout(tether)
+    }
+
+    /// Times tether j's end elements went from taut to slack.
+    pub fn tether_slack_events(&self, tether: usize) -> Option<u32> {
+        Some(self.coupling.as_deref()?.slack_events(tether))
+    }
+
+    /// Energy in the three lines, J (None without tethers).
+    pub fn tether_energy_j(&self) -> Option<f64> {
+        Some(self.coupling.as_deref()?.energy_j())
+    }
+
+    /// Why the tethers stopped, if their integration failed.
+    pub fn tether_failure(&self) -> Option<&str> {
+        self.coupling.as_deref()?.failure.as_deref()
+    }
+
+    /// The simulator ids by tether slot, once tethers are attached.
+    pub fn tether_slots(&self) -> Option<[u8; 3]> {
+        self.coupling.as_deref().map(|c| c.slots)
     }
 
     /// Everything due at `now`: deadman trips, valve level changes, sensor samples.

@@ -1,0 +1,179 @@
+//! The formation's tethers and reels coupled into the plant: each plant step the reels run to
+//! the end of the step against the line's outer tension, the tethers follow the reels'
+//! lengths, and the tethers' pull acts on the bodies over the step.
+
+use crate::reel::{LockstepReel, OuterLoad, ReelTwin};
+use crate::tether::{BodyKinematics, BodyLoad, TetherError, TetherReadout, TetherSet};
+use reel_driver::controller::ControllerCounters;
+use rig_api::{Reel, ReelMode, ReelSetpoint, ReelState};
+use std::sync::{Arc, Mutex};
+use testbed_config::reel::{ReelGains, ReelRig};
+use testbed_config::tether::TetherModel;
+
+/// The newest read-out of one tether, shared with its reel twin's outer load.
+type SharedReadout = Arc<Mutex<TetherReadout>>;
+
+/// The reel end of a tether as the reel twin sees it: the tether's newest outer tension,
+/// corrected to first order for the twin's own length and rate between two tether steps.
+#[derive(Debug)]
+struct TetherEnd {
+    readout: SharedReadout,
+}
+
+impl OuterLoad for TetherEnd {
+    fn tension_n(&mut self, _time_s: f64, length_m: f64, rate_m_s: f64) -> f64 {
+        // Only the plant thread touches the lock, so it is never contended.
+        match self.readout.lock() {
+            Ok(r) => r.outer_tension_at(length_m, rate_m_s),
+            Err(_) => 0.0,
+        }
+    }
+}
+
+/// Tethers, reels and their bookkeeping.
+#[derive(Debug)]
+pub(crate) struct TetherCoupling {
+    /// Simulator ids by tether slot: tether j runs from slots[j] to slots[(j + 1) % 3].
+    pub(crate) slots: [u8; 3],
+    tethers: TetherSet,
+    reels: [LockstepReel; 3],
+    readouts: [SharedReadout; 3],
+    /// When the next tether step is due, ns.
+    pub(crate) next_step_ns: u64,
+    /// Why the coupling stopped, once it has.
+    pub(crate) failure: Option<String>,
+    slack: [bool; 3],
+    slack_events: [u32; 3],
+}
+
+/// One body's wrench from the tethers for the coming step.
+pub(crate) type SlotWrench = (u8, [f64; 2], f64);
+
+impl TetherCoupling {
+    pub(crate) fn new(
+        model: &TetherModel,
+        reel_rig: &ReelRig,
+        reel_gains: &ReelGains,
+        slots: [u8; 3],
+        bodies: &[BodyKinematics; 3],
+        lengths_m: [f64; 3],
+        seed: u64,
+    ) -> Result<Self, TetherError> {
+        let tethers = TetherSet::new(model, bodies, lengths_m)?;
+        let readouts: [SharedReadout; 3] =
+            std::array::from_fn(|j| Arc::new(Mutex::new(tethers.readout(j).unwrap_or_default())));
+        let reels = std::array::from_fn(|j| {
+            let load = Box::new(TetherEnd {
+                readout: Arc::clone(&readouts[j]),
+            });
+            // Each reel's gauge noise has its own stream, apart from every plant stream.
+            let twin = ReelTwin::new(
+                reel_rig,
+                lengths_m[j],
+                reel_gains.inner.setpoint_n,
+                load,
+                seed ^ (0x7e7e_0000 + j as u64),
+            );
+            let mut reel = LockstepReel::new(twin, reel_rig, reel_gains);
+            // Braked until the flight software commands it: the laid-out line keeps its
+            // length instead of running free off an unpowered spool.
+            let braked = ReelSetpoint {
+                mode: ReelMode::Brake,
+                tension_n: reel_rig.limits.tension_min_n,
+                speed_m_s: 0.0,
+            };
+            if reel.command(&braked).is_err() {
+                tracing::error!(tether = j, "reel refused the brake");
+            }
+            reel
+        });
+        Ok(TetherCoupling {
+            slots,
+            tethers,
+            reels,
+            readouts,
+            next_step_ns: 0,
+            failure: None,
+            slack: [false; 3],
+            slack_events: [0; 3],
+        })
+    }
+
+    /// One tether step of `dt_s` ending at `end_s`, from the bodies at its start. Returns the
+    /// wrench on each body for the step, or the reason the integration stopped.
+    pub(crate) fn step(
+        &mut self,
+        end_s: f64,
+        dt_s: f64,
+        bodies: &[BodyKinematics; 3],
+    ) -> Result<[SlotWrench; 3], TetherError> {
+        let mut rates = [0.0; 3];
+        for (j, reel) in self.reels.iter_mut().enumerate() {
+            reel.advance_to(end_s);
+            let deployed = self.tethers.readout(j).map_or(0.0, |r| r.deployed_length_m);
+            // The line pays out exactly what the reel's drum did over the step.
+            rates[j] = (reel.truth().length_m - deployed) / dt_s;
+        }
+        let loads: [BodyLoad; 3] = self.tethers.step(dt_s, bodies, rates)?;
+        for j in 0..3 {
+            if let Some(r) = self.tethers.readout(j) {
+                let slack = r.outer_tension_n <= 0.0 || r.far_tension_n <= 0.0;
+                if slack && !self.slack[j] {
+                    self.slack_events[j] += 1;
+                    tracing::warn!(tether = j, t_s = end_s, "tether went slack");
+                }
+                self.slack[j] = slack;
+                if let Ok(mut shared) = self.readouts[j].lock() {
+                    *shared = r;
+                }
+            }
+        }
+        Ok(std::array::from_fn(|j| {
+            let (force, torque) = loads[j].wrench_over(dt_s);
+            (self.slots[j], force, torque)
+        }))
+    }
+
+    pub(crate) fn reel_mut(&mut self, j: usize) -> Option<&mut LockstepReel> {
+        self.reels.get_mut(j)
+    }
+
+    pub(crate) fn reel(&self, j: usize) -> Option<&LockstepReel> {
+        self.reels.get(j)
+    }
+
+    pub(crate) fn readout(&self, j: usize) -> Option<TetherReadout> {
+        self.tethers.readout(j)
+    }
+
+    pub(crate) fn slack_events(&self, j: usize) -> u32 {
+        self.slack_events.get(j).copied().unwrap_or(0)
+    }
+
+    pub(crate) fn energy_j(&self) -> f64 {
+        self.tethers.energy_j()
+    }
+}
+
+/// The plant's handle on one reel: commands and measurements as the flight software's
+/// reel seam sees them.
+pub(crate) fn command_reel(
+    coupling: &mut TetherCoupling,
+    j: usize,
+    setpoint: &ReelSetpoint,
+) -> bool {
+    match coupling.reel_mut(j) {
+        Some(reel) => reel.command(setpoint).is_ok(),
+        None => false,
+    }
+}
+
+/// The reel's newest measurement since the last call.
+pub(crate) fn reel_state(coupling: &mut TetherCoupling, j: usize) -> Option<ReelState> {
+    coupling.reel_mut(j)?.state().ok().flatten()
+}
+
+/// Slack and over-tension events the reel's own loop detected.
+pub(crate) fn reel_counters(coupling: &TetherCoupling, j: usize) -> Option<ControllerCounters> {
+    coupling.reel(j).map(LockstepReel::counters)
+}
