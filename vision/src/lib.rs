@@ -11,6 +11,7 @@
 //! - [`output`]: MAVLink 2 ODOMETRY to each simulator over UDP.
 //! - [`receiver`]: the simulator's end of that stream, as a `rig_api::PositionFeed`.
 //! - [`calibration`]: intrinsics and floor registration files.
+//! - [`hil`]: camera in the loop, rendered frames through the tracker into lockstep runs.
 #![warn(missing_docs)]
 
 pub mod calibration;
@@ -18,6 +19,7 @@ pub mod detect;
 pub mod error;
 pub mod frame;
 pub mod geometry;
+pub mod hil;
 pub mod kalman;
 pub mod output;
 pub mod pose;

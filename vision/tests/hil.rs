@@ -1,0 +1,181 @@
+//! Camera in the loop: rendered frames through the tracker into the flight software.
+
+mod common;
+
+use rig_api::{CycleClock, PoseFix, PositionFeed, Timestamp};
+use sim_backend::devices::Lockstep;
+use sim_backend::plant::SimWorld;
+use std::cell::RefCell;
+use std::path::PathBuf;
+use std::rc::Rc;
+use testbed_config::LoadedScenario;
+use vision::hil::{CameraFeed, HilCamera, HilError, HilSettings, run_hil};
+
+fn station_keep() -> LoadedScenario {
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/station-keep.toml");
+    testbed_config::load_scenario(&path).expect("station-keep loads")
+}
+
+/// Every fix simulator 1's feed gives while the plant runs `seconds` with its valves shut,
+/// with the simulated time each arrived at, and the world's truth at the end.
+fn fixes_at_rest(seconds: f64) -> (Vec<(Timestamp, PoseFix)>, sim_backend::plant::BodyTruth) {
+    let loaded = station_keep();
+    let lockstep = Lockstep::new(SimWorld::new(&loaded).expect("world builds"));
+    let camera = HilCamera::new(
+        &lockstep,
+        &common::config(),
+        loaded.rig.camera.latency_ms,
+        loaded.scenario.seed,
+        &HilSettings::default(),
+    )
+    .expect("camera builds");
+    let mut feed = CameraFeed::new(Rc::new(RefCell::new(camera)), lockstep.clock(), 1);
+    let mut clock = lockstep.clock();
+    let cycle_ns = u64::from(loaded.rig.timing.control_cycle_ms) * 1_000_000;
+    let mut got = Vec::new();
+    let mut t = 0u64;
+    while (t as f64) * 1e-9 < seconds {
+        t += cycle_ns;
+        clock.sleep_until(Timestamp(t));
+        while let Some(fix) = feed.next_fix().expect("feed never fails") {
+            got.push((clock.now(), fix));
+        }
+    }
+    let truth = lockstep.world().truth(1).expect("simulator 1");
+    (got, truth)
+}
+
+#[test]
+fn fixes_arrive_a_latency_after_capture_on_the_frame_grid_at_the_true_pose() {
+    let loaded = station_keep();
+    let vision = common::config();
+    let (fixes, truth) = fixes_at_rest(1.5);
+    let period_s = 1.0 / vision.camera.frame_rate_hz;
+    let latency_s = loaded.rig.camera.latency_ms * 1e-3;
+    // Every frame captured up to 1.5 s less the latency has arrived, none lost.
+    let expected = ((1.5 - latency_s) / period_s).floor() as usize;
+    assert!(
+        fixes.len() >= expected,
+        "{} fixes, expected {expected}",
+        fixes.len()
+    );
+    let mut last_capture = None;
+    for (k, (arrived, fix)) in fixes.iter().enumerate() {
+        let capture_s = fix.capture_time.as_secs_f64();
+        assert!(
+            (capture_s - k as f64 * period_s).abs() < 1e-6,
+            "fix {k} captured at {capture_s} s, not on the frame grid"
+        );
+        assert!(
+            arrived.as_secs_f64() >= capture_s + latency_s - 1e-6,
+            "fix {k} delivered before its latency"
+        );
+        assert!(last_capture < Some(fix.capture_time), "oldest first");
+        last_capture = Some(fix.capture_time);
+        assert!(fix.sigma_pos_m > 0.0 && fix.sigma_pos_m < 0.003);
+        assert!(fix.sigma_heading_rad > 0.0 && fix.sigma_heading_rad < 0.01);
+    }
+    // With the valves shut the simulator only creeps on the floor's slope: the late fixes
+    // sit on the true pose to the tracker's accuracy.
+    let (_, last) = fixes.last().expect("fixes");
+    let err = (last.x_m - truth.x_m).hypot(last.y_m - truth.y_m);
+    assert!(err < 0.002, "last fix {err} m from the truth");
+    let heading_err = vision::kalman::wrap(last.heading_rad - truth.heading_rad);
+    assert!(
+        heading_err.abs() < 0.005,
+        "heading off by {heading_err} rad"
+    );
+}
+
+#[test]
+fn camera_in_the_loop_repeats_bit_for_bit() {
+    let bits = |v: &[(Timestamp, PoseFix)]| -> Vec<[u64; 7]> {
+        v.iter()
+            .map(|(t, f)| {
+                [
+                    t.0,
+                    f.capture_time.0,
+                    f.x_m.to_bits(),
+                    f.y_m.to_bits(),
+                    f.heading_rad.to_bits(),
+                    f.sigma_pos_m.to_bits(),
+                    f.sigma_heading_rad.to_bits(),
+                ]
+            })
+            .collect()
+    };
+    let (a, _) = fixes_at_rest(0.6);
+    let (b, _) = fixes_at_rest(0.6);
+    assert!(!a.is_empty());
+    assert_eq!(bits(&a), bits(&b));
+}
+
+#[test]
+fn a_simulator_without_markers_in_the_vision_config_is_refused() {
+    let loaded = station_keep();
+    let lockstep = Lockstep::new(SimWorld::new(&loaded).expect("world builds"));
+    let mut vision = common::config();
+    vision.simulators.retain(|s| s.id != 1);
+    let err = HilCamera::new(&lockstep, &vision, 50.0, 1, &HilSettings::default())
+        .expect_err("simulator 1 cannot be tracked");
+    assert!(matches!(err, HilError::NoMarkers(1)), "{err}");
+    let err = HilCamera::new(
+        &lockstep,
+        &common::config(),
+        f64::NAN,
+        1,
+        &HilSettings::default(),
+    )
+    .expect_err("latency must be a number");
+    assert!(matches!(err, HilError::BadSetting(_)), "{err}");
+}
+
+/// The workspace issue's station-keep figures with rendered frames -> tracker -> flight
+/// software. The full 120 s takes minutes of rendering (`vision hil`, README); the suite flies
+/// the first 32 s, measuring the 12 s after the scenario's 20 s settling time.
+#[test]
+fn station_keep_holds_its_figures_with_the_camera_in_the_loop() {
+    opencv::core::set_num_threads(1).expect("opencv threads");
+    let mut loaded = station_keep();
+    loaded.scenario.duration_s = 32.0;
+    let out = tempfile::tempdir().expect("temp dir");
+    let output = run_hil(
+        &loaded,
+        &common::config(),
+        &HilSettings::default(),
+        out.path(),
+        &mut |_| {},
+    )
+    .expect("run completes");
+    let sim = &output.run.summary.simulators[0];
+    eprintln!(
+        "camera in the loop, 32 s: pos rms {:.5} m, max {:.5} m, heading rms {:.5} rad; {} frames",
+        sim.pos_err_rms_m, sim.pos_err_max_m, sim.heading_err_rms_rad, output.camera.frames
+    );
+    assert!(sim.pos_err_rms_m <= 0.005, "{}", sim.pos_err_rms_m);
+    assert!(sim.pos_err_max_m <= 0.015, "{}", sim.pos_err_max_m);
+    assert!(
+        sim.heading_err_rms_rad <= 0.005,
+        "{}",
+        sim.heading_err_rms_rad
+    );
+    assert_eq!(sim.floor_contacts, 0);
+    assert!(sim.safe_mode.is_none(), "{:?}", sim.safe_mode);
+    // The flight software flew on the tracker's fixes, not on anything else.
+    let c = &output.camera;
+    assert_eq!(c.frames_failed, 0);
+    assert_eq!(c.per_simulator.len(), 1);
+    let (id, queued, missed) = c.per_simulator[0];
+    assert_eq!(id, 1);
+    assert_eq!(missed, 0, "every frame gave simulator 1 a pose");
+    assert_eq!(queued, c.frames);
+    // All but those still in flight at the end, and any the estimator's gate refused.
+    assert!(
+        sim.fixes_used as f64 >= 0.95 * queued as f64,
+        "{} used of {queued}",
+        sim.fixes_used
+    );
+    assert!(out.path().join("summary.json").is_file());
+    assert!(out.path().join("log.mcap").is_file());
+}
