@@ -44,6 +44,8 @@ pub(crate) struct TetherCoupling {
     pub(crate) failure: Option<String>,
     slack: [bool; 3],
     slack_events: [u32; 3],
+    /// Longest joint step of the reels and the lines, s (the reel twin's step).
+    substep_s: f64,
 }
 
 /// One body's wrench from the tethers for the coming step.
@@ -59,6 +61,13 @@ impl TetherCoupling {
         lengths_m: [f64; 3],
         seed: u64,
     ) -> Result<Self, TetherError> {
+        let substep_ms = reel_rig.twin.integration_step_ms;
+        if !(substep_ms.is_finite() && substep_ms > 0.0) {
+            return Err(TetherError::Invalid {
+                key: "reel.twin.integration_step_ms",
+                reason: format!("must be a positive step, got {substep_ms}"),
+            });
+        }
         let tethers = TetherSet::new(model, bodies, lengths_m)?;
         let readouts: [SharedReadout; 3] =
             std::array::from_fn(|j| Arc::new(Mutex::new(tethers.readout(j).unwrap_or_default())));
@@ -96,25 +105,64 @@ impl TetherCoupling {
             failure: None,
             slack: [false; 3],
             slack_events: [0; 3],
+            substep_s: reel_rig.twin.integration_step_ms * 1e-3,
         })
     }
 
-    /// One tether step of `dt_s` ending at `end_s`, from the bodies at its start. Returns the
-    /// wrench on each body for the step, or the reason the integration stopped.
+    /// The tethers and reels over one plant step of `dt_s` ending at `end_s`, from the bodies
+    /// at its start. Returns the mean wrench on each body over the step, or the reason the
+    /// integration stopped.
+    ///
+    /// The reels and the lines advance together in sub-steps no longer than the reel twin's
+    /// own step: the drum on a short line is a stiff spring-mass (hundreds of rad/s), and
+    /// handing the twin a line that moves only once per plant step let the reel's tension
+    /// loop run away. Between sub-steps the bodies are carried on at their velocity and rate.
     pub(crate) fn step(
         &mut self,
         end_s: f64,
         dt_s: f64,
         bodies: &[BodyKinematics; 3],
     ) -> Result<[SlotWrench; 3], TetherError> {
-        let mut rates = [0.0; 3];
-        for (j, reel) in self.reels.iter_mut().enumerate() {
-            reel.advance_to(end_s);
-            let deployed = self.tethers.readout(j).map_or(0.0, |r| r.deployed_length_m);
-            // The line pays out exactly what the reel's drum did over the step.
-            rates[j] = (reel.truth().length_m - deployed) / dt_s;
+        let substeps = (dt_s / self.substep_s).ceil().max(1.0);
+        let h = dt_s / substeps;
+        let start_s = end_s - dt_s;
+        let mut total = [([0.0; 2], 0.0); 3];
+        for i in 0..substeps as u32 {
+            let lead_s = f64::from(i) * h;
+            let moved: [BodyKinematics; 3] = std::array::from_fn(|j| {
+                let b = bodies[j];
+                BodyKinematics {
+                    position_m: [
+                        b.position_m[0] + b.velocity_m_s[0] * lead_s,
+                        b.position_m[1] + b.velocity_m_s[1] * lead_s,
+                    ],
+                    heading_rad: b.heading_rad + b.rate_rad_s * lead_s,
+                    ..b
+                }
+            });
+            let sub_end_s = start_s + lead_s + h;
+            let mut rates = [0.0; 3];
+            for (j, reel) in self.reels.iter_mut().enumerate() {
+                reel.advance_to(sub_end_s);
+                let deployed = self.tethers.readout(j).map_or(0.0, |r| r.deployed_length_m);
+                // The line pays out exactly what the reel's drum did over the sub-step.
+                rates[j] = (reel.truth().length_m - deployed) / h;
+            }
+            let loads: [BodyLoad; 3] = self.tethers.step(h, &moved, rates)?;
+            for (sum, load) in total.iter_mut().zip(&loads) {
+                let (force, torque) = load.wrench_over(h);
+                sum.0[0] += force[0] / substeps;
+                sum.0[1] += force[1] / substeps;
+                sum.1 += torque / substeps;
+            }
+            for j in 0..3 {
+                if let Some(r) = self.tethers.readout(j) {
+                    if let Ok(mut shared) = self.readouts[j].lock() {
+                        *shared = r;
+                    }
+                }
+            }
         }
-        let loads: [BodyLoad; 3] = self.tethers.step(dt_s, bodies, rates)?;
         for j in 0..3 {
             if let Some(r) = self.tethers.readout(j) {
                 let slack = r.outer_tension_n <= 0.0 || r.far_tension_n <= 0.0;
@@ -123,13 +171,10 @@ impl TetherCoupling {
                     tracing::warn!(tether = j, t_s = end_s, "tether went slack");
                 }
                 self.slack[j] = slack;
-                if let Ok(mut shared) = self.readouts[j].lock() {
-                    *shared = r;
-                }
             }
         }
         Ok(std::array::from_fn(|j| {
-            let (force, torque) = loads[j].wrench_over(dt_s);
+            let (force, torque) = total[j];
             (self.slots[j], force, torque)
         }))
     }

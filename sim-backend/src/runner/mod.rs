@@ -6,6 +6,7 @@
 //! real time and the same scenario and seed give the same output, bit for bit.
 
 mod faults;
+pub mod formation;
 mod plots;
 mod record;
 pub mod reel_bench;
@@ -60,6 +61,9 @@ pub enum RunError {
     /// The scenario asks for something this runner does not fly.
     #[error("{0}")]
     Unsupported(String),
+    /// A formation deployment could not be planned or set up on the floor.
+    #[error("formation: {0}")]
+    Formation(String),
     /// A plot could not be drawn.
     #[error("plot {path}: {reason}")]
     Plot {
@@ -135,11 +139,7 @@ pub fn run_scenario_with_feeds(
         )));
     }
     if scenario.deployment.is_some() {
-        return Err(RunError::Unsupported(format!(
-            "scenario `{}` is a formation deployment; the lockstep runner flies single \
-             simulators on position references so far. Plan it with `formation-planner`.",
-            scenario.name
-        )));
+        return formation::run_formation(loaded, out_dir, progress);
     }
     std::fs::create_dir_all(out_dir).map_err(output_error(out_dir))?;
 
@@ -291,6 +291,8 @@ pub fn run_scenario_with_feeds(
         cycles,
         overruns,
         simulators,
+        formation: None,
+        formation_comparison: None,
     };
 
     let series = recorder.finish()?;

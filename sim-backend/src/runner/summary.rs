@@ -26,6 +26,13 @@ pub struct Summary {
     pub overruns: u64,
     /// One entry per simulator.
     pub simulators: Vec<SimulatorSummary>,
+    /// Formation deployments only: the figures of the flown deployment.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub formation: Option<super::formation::FormationFigures>,
+    /// Formation deployments only: the same figures for the other deployment kind, flown on
+    /// the same floor for the Deployment I versus II comparison.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub formation_comparison: Option<super::formation::FormationFigures>,
 }
 
 /// One simulator's figures.

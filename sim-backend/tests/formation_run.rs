@@ -1,0 +1,83 @@
+//! The three tethered simulators flown in lockstep on a floor deployment: the scenario is
+//! planned, each flight software arms on its profile and flies its thrusters and reel, and
+//! the run writes the formation figures, the log and the plots.
+
+use sim_backend::runner::{RunError, run_scenario};
+use std::path::PathBuf;
+
+fn floor_deploy_2() -> testbed_config::LoadedScenario {
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/floor-deploy-2.toml");
+    testbed_config::load_scenario(&path).expect("scenario loads")
+}
+
+#[test]
+fn the_spun_up_formation_holds_its_slots_and_tension_on_the_floor() {
+    let mut loaded = floor_deploy_2();
+    // The spin before the deployment and the start of its torque ramp (t_sd = 5 s).
+    loaded.scenario.duration_s = 8.0;
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = run_scenario(&loaded, dir.path(), &mut |_| {}).expect("formation runs");
+    let f = out.summary.formation.clone().expect("formation figures");
+    assert_eq!(f.deployment, "II");
+    for s in &out.summary.simulators {
+        assert_eq!(s.safe_mode, None, "simulator {} went safe", s.id);
+        assert_eq!(s.floor_contacts, 0);
+    }
+    assert_eq!(f.slack_events, 0, "a tether went slack: {f:?}");
+    assert!(f.min_floor_margin_m > 0.2, "{f:?}");
+    assert!(f.air_used_fraction < 0.05, "{f:?}");
+    // The bodies stay on their slots while the lines carry the centripetal load.
+    assert!(f.theta_err_rms_rad < 0.02, "{f:?}");
+    assert!(f.heading_err_rms_rad < 0.05, "{f:?}");
+    assert!(f.max_radius_m < 0.6, "{f:?}");
+    // The reels hold the tension near its command (1.63 N) within the reel's range.
+    assert!(f.tension_err_rms_n < 1.0, "{f:?}");
+    let comparison = out
+        .summary
+        .formation_comparison
+        .clone()
+        .expect("comparison");
+    assert_eq!(comparison.deployment, "I");
+    for name in [
+        "summary.json",
+        "log.mcap",
+        "formation_trajectory.png",
+        "formation_theta.png",
+        "formation_errors.png",
+        "formation_tension.png",
+        "formation_thrust.png",
+        "formation_comparison.png",
+    ] {
+        assert!(dir.path().join(name).is_file(), "{name} not written");
+    }
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("summary.json")).expect("summary"),
+    )
+    .expect("summary parses");
+    for key in [
+        "theta_err_rms_rad",
+        "pos_err_rms_m",
+        "tension_err_rms_N",
+        "max_thrust_per_sim_N",
+        "slack_events",
+        "min_floor_margin_m",
+        "air_used_fraction",
+    ] {
+        assert!(
+            json["formation"].get(key).is_some(),
+            "formation.{key} missing"
+        );
+    }
+}
+
+#[test]
+fn a_simulator_off_its_slot_is_refused_before_anything_flies() {
+    let mut loaded = floor_deploy_2();
+    loaded.scenario.simulators[1].initial.x_m += 0.1;
+    let dir = tempfile::tempdir().expect("temp dir");
+    match run_scenario(&loaded, dir.path(), &mut |_| {}) {
+        Err(RunError::Formation(reason)) => assert!(reason.contains("slot"), "{reason}"),
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+}
