@@ -179,3 +179,83 @@ fn station_keep_holds_its_figures_with_the_camera_in_the_loop() {
     assert!(out.path().join("summary.json").is_file());
     assert!(out.path().join("log.mcap").is_file());
 }
+
+#[test]
+fn a_simulator_pushed_out_of_its_search_region_gets_no_false_fix_and_is_found_again() {
+    let loaded = station_keep();
+    let lockstep = Lockstep::new(SimWorld::new(&loaded).expect("world builds"));
+    let camera = HilCamera::new(
+        &lockstep,
+        &common::config(),
+        loaded.rig.camera.latency_ms,
+        loaded.scenario.seed,
+        &HilSettings::default(),
+    )
+    .expect("camera builds");
+    let camera = Rc::new(RefCell::new(camera));
+    let mut feed = CameraFeed::new(Rc::clone(&camera), lockstep.clock(), 1);
+    let mut clock = lockstep.clock();
+    let cycle_ns = u64::from(loaded.rig.timing.control_cycle_ms) * 1_000_000;
+    // (cycle end, truth then): what the renderer draws for every capture in that cycle.
+    let mut truths = Vec::new();
+    let mut fixes = Vec::new();
+    let jump_cycle = 10;
+    for k in 1..=40u64 {
+        // One cycle at 8 m/s carries the simulator about 0.5 m, far out of its 50 mm search
+        // region, as if pushed while the camera was not looking.
+        let moving = k == jump_cycle;
+        assert!(
+            lockstep
+                .world_mut()
+                .set_body_motion(1, if moving { 8.0 } else { 0.0 }, 0.0, 0.0)
+        );
+        clock.sleep_until(Timestamp(k * cycle_ns));
+        truths.push((
+            k * cycle_ns,
+            lockstep.world().truth(1).expect("simulator 1"),
+        ));
+        while let Some(fix) = feed.next_fix().expect("feed never fails") {
+            fixes.push(fix);
+        }
+    }
+    let jumped_at_ns = (jump_cycle - 1) * cycle_ns;
+    let before = fixes
+        .iter()
+        .filter(|f| f.capture_time.0 <= jumped_at_ns)
+        .count();
+    let after: Vec<&PoseFix> = fixes
+        .iter()
+        .filter(|f| f.capture_time.0 > jumped_at_ns)
+        .collect();
+    assert!(before > 10, "{before} fixes before the jump");
+    assert!(!after.is_empty(), "found again at its new place");
+    // Every fix is where the simulator was drawn, never at its old place or in between.
+    for fix in &fixes {
+        let (end_ns, truth) = truths
+            .iter()
+            .find(|(end, _)| *end >= fix.capture_time.0)
+            .expect("a cycle holds every capture");
+        let back_s = (end_ns - fix.capture_time.0) as f64 * 1e-9;
+        let x = truth.x_m - truth.vx_m_s * back_s;
+        let err = (fix.x_m - x).hypot(fix.y_m - truth.y_m);
+        assert!(
+            err < 0.002,
+            "fix captured at {:?} is {err} m from the drawn pose",
+            fix.capture_time
+        );
+    }
+    // The frame that caught it mid-jump gave no fix; the tracker's full-frame search then
+    // found it at its new place.
+    let first_after = after[0].capture_time.0;
+    let period_ns = 1e9 / common::config().camera.frame_rate_hz;
+    let skipped = ((first_after - jumped_at_ns) as f64 / period_ns).floor();
+    assert!(skipped >= 1.0, "no frame without a fix across the jump");
+    let stats = camera.borrow().stats();
+    assert!(stats.per_simulator[0].2 >= 1, "{stats:?}");
+    let last = fixes.last().expect("fixes");
+    let (_, end) = truths.last().expect("truths");
+    assert!(
+        (last.x_m - end.x_m).abs() < 0.002 && end.x_m - truths[0].1.x_m > 0.3,
+        "tracking the new place"
+    );
+}
