@@ -216,3 +216,23 @@ fn close_all_is_confirmed_and_bad_schedules_are_refused() {
         Err(ValveError::InvalidSchedule(_))
     ));
 }
+
+#[test]
+fn a_schedule_not_yet_started_does_not_open_after_close_all() {
+    let (mut exec, log, epoch) = executor(false);
+    let mut full = ValveCommand::all_closed(0, epoch.now());
+    full.on_time = [CYCLE; THRUSTER_COUNT];
+    // Hand over and close at once, before the thread may have picked the schedule up.
+    exec.apply(&full).expect("accepted");
+    exec.close_all("test").expect("confirmed");
+    let closed = epoch.now();
+    std::thread::sleep(Duration::from_millis(30));
+    let opened_after = entries(&log)
+        .iter()
+        .any(|e| e.0 > closed && e.1.iter().any(|v| *v));
+    assert!(!opened_after, "a valve opened after close_all returned");
+    assert_eq!(
+        entries(&log).last().map(|e| e.1),
+        Some([false; THRUSTER_COUNT])
+    );
+}

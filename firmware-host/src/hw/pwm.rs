@@ -188,6 +188,8 @@ impl<L: OutputLines + 'static> ValveBank for PwmExecutor<L> {
     fn close_all(&mut self, reason: &str) -> Result<(), ValveError> {
         tracing::warn!(reason, "closing every valve");
         let mut shared = self.channel.lock();
+        // A schedule handed over but not yet started must not open the valves after the close.
+        shared.pending = None;
         shared.close_requests += 1;
         let wanted = shared.close_requests;
         self.channel.wake.notify_all();
