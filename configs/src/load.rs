@@ -30,7 +30,7 @@ pub struct LoadedScenario {
     pub sources: Vec<SourceFile>,
 }
 
-fn read(path: &Path) -> Result<SourceFile, ConfigError> {
+pub(crate) fn read(path: &Path) -> Result<SourceFile, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
         file: path.to_path_buf(),
         source,
@@ -42,7 +42,7 @@ fn read(path: &Path) -> Result<SourceFile, ConfigError> {
 }
 
 /// Parse TOML strictly, reporting the key path of a wrong type or an unknown key.
-fn parse<T: DeserializeOwned>(src: &SourceFile) -> Result<T, ConfigError> {
+pub(crate) fn parse<T: DeserializeOwned>(src: &SourceFile) -> Result<T, ConfigError> {
     let parse_error = |key: String, reason: String| ConfigError::Parse {
         file: src.path.clone(),
         problem: Problem { key, reason },
@@ -56,7 +56,7 @@ fn parse<T: DeserializeOwned>(src: &SourceFile) -> Result<T, ConfigError> {
     })
 }
 
-fn finish(file: &Path, checker: Checker) -> Result<(), ConfigError> {
+pub(crate) fn finish(file: &Path, checker: Checker) -> Result<(), ConfigError> {
     if checker.problems.is_empty() {
         Ok(())
     } else {

@@ -4,7 +4,7 @@
 //! distortion, exposure and its nominal mount), the AprilTag 36h11 markers on each simulator
 //! and on the floor, the tracker's limits and where each simulator's fixes are sent.
 
-use crate::error::{ConfigError, Problem};
+use crate::error::ConfigError;
 use crate::load::SourceFile;
 use crate::validate::Checker;
 use serde::{Deserialize, Serialize};
@@ -307,23 +307,11 @@ fn check_marker(c: &mut Checker, key: &str, m: &Marker, ids: &mut BTreeSet<u32>)
 /// Load and validate a vision file. Calibration file paths in it are made relative to the
 /// file's folder.
 pub fn load_vision(path: &Path) -> Result<(VisionConfig, SourceFile), ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        file: path.to_path_buf(),
-        source,
-    })?;
-    let src = SourceFile {
-        path: path.to_path_buf(),
-        text,
-    };
-    let mut config = parse_vision(&src)?;
+    let src = crate::load::read(path)?;
+    let mut config: VisionConfig = crate::load::parse(&src)?;
     let mut c = Checker::default();
     config.check(&mut c);
-    if !c.problems.is_empty() {
-        return Err(ConfigError::Invalid {
-            file: path.to_path_buf(),
-            problems: c.problems,
-        });
-    }
+    crate::load::finish(path, c)?;
     let dir = path.parent().unwrap_or(Path::new("."));
     let cam = &mut config.camera;
     for file in [&mut cam.intrinsics_file, &mut cam.floor_registration_file]
@@ -333,20 +321,6 @@ pub fn load_vision(path: &Path) -> Result<(VisionConfig, SourceFile), ConfigErro
         *file = dir.join(&*file);
     }
     Ok((config, src))
-}
-
-fn parse_vision(src: &SourceFile) -> Result<VisionConfig, ConfigError> {
-    let parse_error = |key: String, reason: String| ConfigError::Parse {
-        file: src.path.clone(),
-        problem: Problem { key, reason },
-    };
-    let de = toml::Deserializer::parse(&src.text)
-        .map_err(|e| parse_error(String::new(), e.to_string().trim_end().to_string()))?;
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let key = e.path().to_string();
-        let key = if key == "." { String::new() } else { key };
-        parse_error(key, e.into_inner().to_string().trim_end().to_string())
-    })
 }
 
 #[cfg(test)]
