@@ -27,9 +27,15 @@ fn message(err: &ConfigError) -> String {
 
 #[test]
 fn shipped_files_load() {
-    for s in ["station-keep.toml", "slew.toml"] {
-        let loaded = load_scenario(&configs_dir().join("scenarios").join(s))
-            .unwrap_or_else(|e| panic!("{s}: {e}"));
+    let mut scenarios: Vec<_> = std::fs::read_dir(configs_dir().join("scenarios"))
+        .expect("scenarios folder")
+        .map(|e| e.expect("entry").path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    scenarios.sort();
+    assert!(scenarios.len() >= 6, "{scenarios:?}");
+    for s in &scenarios {
+        let loaded = load_scenario(s).unwrap_or_else(|e| panic!("{}: {e}", s.display()));
         assert_eq!(loaded.sources.len(), 3);
         assert_eq!(loaded.rig.thrusters.len(), 8);
     }
