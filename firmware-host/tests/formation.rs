@@ -4,14 +4,16 @@
 
 mod common;
 
+use common::{Clock, Now};
+
 use common::{CENTRE_M, RADIUS_M, SPIN_RAD_S, slot_one};
 use firmware_host::control::body_to_floor;
 use firmware_host::formation::MissingFormationConfig;
 use firmware_host::{CycleKind, FlightError, FlightLoop, FlightSoftware, Mode, SafeReason};
 use guidance::profile::ProfileError;
 use rig_api::{
-    CycleClock, FeedError, Gyro, GyroSample, PoseFix, PositionFeed, Reel, ReelError, ReelMode,
-    ReelSetpoint, ReelState, SensorError, Timestamp, ValveBank, ValveCommand, ValveError, Wake,
+    FeedError, Gyro, GyroSample, PoseFix, PositionFeed, Reel, ReelError, ReelMode, ReelSetpoint,
+    ReelState, SensorError, Timestamp, ValveBank, ValveCommand, ValveError,
 };
 use std::cell::Cell;
 use std::rc::Rc;
@@ -325,23 +327,6 @@ fn a_good_profile_file_arms_and_each_kind_of_bad_file_is_refused() {
 }
 
 // ---- the loop with a reel ----
-
-type Now = Rc<Cell<Timestamp>>;
-
-struct Clock(Now);
-impl CycleClock for Clock {
-    fn now(&self) -> Timestamp {
-        self.0.get()
-    }
-    fn sleep_until(&mut self, deadline: Timestamp) -> Wake {
-        let overrun = self.0.get() > deadline;
-        self.0.set(self.0.get().max(deadline));
-        Wake {
-            at: self.0.get(),
-            overrun,
-        }
-    }
-}
 
 #[derive(Default)]
 struct Valves {

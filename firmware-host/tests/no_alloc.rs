@@ -6,10 +6,12 @@
 
 mod common;
 
+use common::{Clock, Now};
+
 use firmware_host::{FlightLoop, FlightSoftware, Mode, ReferenceTrajectory};
 use rig_api::{
-    CycleClock, FeedError, Gyro, GyroSample, PoseFix, PositionFeed, Reel, ReelError, ReelMode,
-    ReelSetpoint, ReelState, SensorError, Timestamp, ValveBank, ValveCommand, ValveError, Wake,
+    FeedError, Gyro, GyroSample, PoseFix, PositionFeed, Reel, ReelError, ReelMode, ReelSetpoint,
+    ReelState, SensorError, Timestamp, ValveBank, ValveCommand, ValveError,
 };
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -44,23 +46,6 @@ unsafe impl GlobalAlloc for Counting {
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
-
-type Now = Rc<Cell<Timestamp>>;
-
-struct Clock(Now);
-impl CycleClock for Clock {
-    fn now(&self) -> Timestamp {
-        self.0.get()
-    }
-    fn sleep_until(&mut self, deadline: Timestamp) -> Wake {
-        let overrun = self.0.get() > deadline;
-        self.0.set(self.0.get().max(deadline));
-        Wake {
-            at: self.0.get(),
-            overrun,
-        }
-    }
-}
 
 struct Valves(Option<ValveCommand>);
 impl ValveBank for Valves {

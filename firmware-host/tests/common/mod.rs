@@ -1,4 +1,5 @@
-//! Shared helpers of the integration tests: the shipped rig and gains, a seeded PRNG.
+//! Shared helpers of the integration tests: the shipped rig and gains, a seeded PRNG, a
+//! hand-stepped cycle clock.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -105,4 +106,25 @@ pub fn circle_profile(duration_s: f64, ff_n: f64) -> String {
 /// The test formation's profile, parsed.
 pub fn circle(duration_s: f64, ff_n: f64) -> guidance::profile::Profile {
     guidance::profile::parse_profile(&circle_profile(duration_s, ff_n)).expect("profile parses")
+}
+
+/// The current time of a hand-stepped test, shared by the fake seams.
+pub type Now = std::rc::Rc<std::cell::Cell<rig_api::Timestamp>>;
+
+/// A cycle clock that jumps to each deadline at once (an overrun if the test already moved
+/// time past it).
+pub struct Clock(pub Now);
+
+impl rig_api::CycleClock for Clock {
+    fn now(&self) -> rig_api::Timestamp {
+        self.0.get()
+    }
+    fn sleep_until(&mut self, deadline: rig_api::Timestamp) -> rig_api::Wake {
+        let overrun = self.0.get() > deadline;
+        self.0.set(self.0.get().max(deadline));
+        rig_api::Wake {
+            at: self.0.get(),
+            overrun,
+        }
+    }
 }
