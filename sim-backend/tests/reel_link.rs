@@ -2,12 +2,12 @@
 //! line: corrupted bytes, a wrong CRC, an exception response, a timeout, and a slave that
 //! vanishes and comes back. Each is counted, nothing panics, and the loop keeps its period.
 
+mod reel_support;
+
 use reel_driver::driver::{LinkStats, ReelDriver};
+use reel_support::bench_twin;
 use rig_api::{Reel, ReelMode, ReelSetpoint};
-use sim_backend::reel::load::SpringAnchor;
 use sim_backend::reel::slave::{InjectedFault, ServedTwin};
-use sim_backend::reel::twin::ReelTwin;
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 struct Rig {
@@ -22,18 +22,7 @@ struct Rig {
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn start() -> Rig {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/reel-bench.toml");
-    let loaded = testbed_config::load_scenario(&path).expect("reel-bench.toml loads");
-    let rig = loaded.rig.reel.clone().expect("rig has a reel");
-    let gains = loaded.gains.reel.clone().expect("gains have a reel");
-    let bench = loaded.scenario.reel_bench.clone().expect("bench");
-    let twin = ReelTwin::new(
-        &rig,
-        bench.initial_length_m,
-        gains.inner.setpoint_n,
-        Box::new(SpringAnchor::from_bench(&bench)),
-        7,
-    );
+    let (rig, gains, _bench, twin) = bench_twin(7);
     let serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
     let served =
         ServedTwin::start(twin, rig.link.slave_id, rig.loop_rt_priority).expect("pty slave");

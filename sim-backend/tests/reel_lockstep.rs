@@ -1,23 +1,14 @@
 //! The reel seam's lockstep backend behaves like the driver behind `rig_api::Reel`.
 
+mod reel_support;
+
+use reel_support::bench_twin;
 use rig_api::{Reel, ReelMode, ReelSetpoint};
-use sim_backend::reel::{LockstepReel, ReelTwin, load::SpringAnchor};
-use std::path::Path;
+use sim_backend::reel::LockstepReel;
 
 #[test]
 fn lockstep_reel_holds_the_commanded_tension_and_stops_on_command() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/reel-bench.toml");
-    let loaded = testbed_config::load_scenario(&path).expect("reel-bench.toml loads");
-    let rig = loaded.rig.reel.clone().expect("reel");
-    let gains = loaded.gains.reel.clone().expect("reel gains");
-    let bench = loaded.scenario.reel_bench.clone().expect("bench");
-    let twin = ReelTwin::new(
-        &rig,
-        bench.initial_length_m,
-        gains.inner.setpoint_n,
-        Box::new(SpringAnchor::from_bench(&bench)),
-        11,
-    );
+    let (rig, gains, bench, twin) = bench_twin(11);
     let mut reel = LockstepReel::new(twin, &rig, &gains);
     reel.command(&ReelSetpoint {
         mode: ReelMode::Tension,
