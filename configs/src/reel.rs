@@ -176,6 +176,9 @@ pub struct TensionPidGains {
     pub kd_nm_s_per_n: f64,
     /// Time constant of the derivative's first-order filter, s.
     pub derivative_filter_s: f64,
+    /// Motor B torque against the measured tether rate, N m per m/s. Damps the drum on a soft
+    /// line without the tension derivative, whose loop gain grows with the line's stiffness.
+    pub drum_damping_nm_s_per_m: f64,
     /// Back-calculation anti-windup tracking time constant, s.
     pub anti_windup_tracking_s: f64,
     /// Largest rate of change of the motor B torque command, N m/s.
@@ -416,6 +419,10 @@ impl ReelGains {
         c.non_negative("reel.tension.ki_nm_per_n_s", t.ki_nm_per_n_s);
         c.non_negative("reel.tension.kd_nm_s_per_n", t.kd_nm_s_per_n);
         c.positive("reel.tension.derivative_filter_s", t.derivative_filter_s);
+        c.non_negative(
+            "reel.tension.drum_damping_nm_s_per_m",
+            t.drum_damping_nm_s_per_m,
+        );
         c.positive(
             "reel.tension.anti_windup_tracking_s",
             t.anti_windup_tracking_s,

@@ -155,23 +155,24 @@ fn the_reel_set_point_follows_equation_39_clamped_and_rate_limited() {
     assert_eq!(t.mode, Mode::Init);
     assert_eq!(t.reel_setpoint.map(|s| s.mode), Some(ReelMode::LengthHold));
 
-    // Active, tether 5 cm long: f_d + K_L 0.05 (K_L = 2 N/m in gains.toml), starting from
-    // the measured tension so the first set-point is not rate-limited.
+    // Active, tether 1 cm long: f_d + K_L 0.01 (K_L from gains.toml), starting from the
+    // measured tension so the first set-point is not rate-limited.
+    let k_l = common::gains().reel.expect("reel gains").outer.k_l_n_per_m;
     let now = Timestamp(CYCLE_NS);
     let (angle, _, _) = slot_one(now.as_secs_f64());
     sense(&mut fsw, now, angle, RADIUS_M, angle);
-    fsw.on_reel_state(reel_state(now, l_d + 0.05, f_d));
+    fsw.on_reel_state(reel_state(now, l_d + 0.01, f_d));
     let t = fsw.run_cycle(1, now, false).clone();
     assert_eq!(t.mode, Mode::Active);
     let sp = t.reel_setpoint.expect("set-point");
     assert_eq!(sp.mode, ReelMode::Tension);
-    assert!((sp.tension_n - (f_d + 0.1)).abs() < 1e-9, "{sp:?}");
-    assert_eq!(t.reel_state.map(|r| r.length_m), Some(l_d + 0.05));
+    assert!((sp.tension_n - (f_d + k_l * 0.01)).abs() < 1e-9, "{sp:?}");
+    assert_eq!(t.reel_state.map(|r| r.length_m), Some(l_d + 0.01));
     assert_eq!(t.reel_state_age_s, Some(0.0));
     let f = t.formation.expect("formation telemetry");
     assert_eq!((f.desired_tension_n, f.desired_length_m), (f_d, l_d));
 
-    // 2 m too long asks for f_d + 4 N: rises 5 N/s x 60 ms = 0.3 N per cycle, then stops
+    // 2 m too long asks for far more than T_max: rises 5 N/s x 60 ms = 0.3 N per cycle, then stops
     // at T_max = 4 N.
     let mut previous = sp.tension_n;
     let mut reached_max = false;

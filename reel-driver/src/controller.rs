@@ -394,7 +394,8 @@ impl ReelController {
                     self.limited_setpoint_n + step,
                 );
                 let sp = self.limited_setpoint_n;
-                let ff = (sp - inner_sp) * rig.drum_radius_m;
+                let ff = (sp - inner_sp) * rig.drum_radius_m
+                    - g.tension.drum_damping_nm_s_per_m * reel_in_speed;
                 // Speed governor: the tension loop may not drive the tether faster than the
                 // rig's speed limit either way.
                 let kv = g.speed.kp_nm_s_per_m;
