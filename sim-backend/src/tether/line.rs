@@ -35,7 +35,9 @@ fn element(
     vb: [f64; 2],
 ) -> ElementForce {
     let d = sub(b, a);
-    let len = d[0].hypot(d[1]);
+    // Lengths here are centimetres to metres: the plain root is exact enough and faster than
+    // hypot, which guards against an overflow no line can reach.
+    let len = (d[0] * d[0] + d[1] * d[1]).sqrt();
     let stretch = len - rest_m;
     if stretch <= 0.0 || len <= 0.0 {
         return ElementForce::default();
