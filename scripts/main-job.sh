@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
-# The main job: the lockstep hardware-in-the-loop scenarios on the simulated rig with the
-# flight software in-process, the reel bench, and the offline deployment plan of the paper's
-# orbit case. Results go to out/<scenario>/: summary.json (plan.json for the plan), log.mcap
-# (open in Foxglove Studio) and PNG plots.
+# The main job: the three tethered simulators deploying the spinning formation on the floor
+# (Deployment II, with Deployment I flown for the comparison), the single-simulator lockstep
+# hardware-in-the-loop scenarios, the reel bench, and the offline deployment plan of the
+# paper's orbit case. Results go to out/<scenario>/: summary.json (plan.json for the plan),
+# log.mcap (open in Foxglove Studio) and PNG plots.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 
 cargo build --release --locked -p sim-backend -p guidance
-for scenario in station-keep slew reel-bench; do
+for scenario in floor-deploy-2 station-keep slew reel-bench; do
     target/release/sim-backend run "configs/scenarios/$scenario.toml" --out "out/$scenario"
 done
 target/release/formation-planner configs/scenarios/paper-orbit.toml --out out/paper-orbit

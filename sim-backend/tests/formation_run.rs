@@ -31,8 +31,8 @@ fn the_spun_up_formation_holds_its_slots_and_tension_on_the_floor() {
     assert!(f.theta_err_rms_rad < 0.02, "{f:?}");
     assert!(f.heading_err_rms_rad < 0.05, "{f:?}");
     assert!(f.max_radius_m < 0.6, "{f:?}");
-    // The reels hold the tension near its command (1.63 N) within the reel's range.
-    assert!(f.tension_err_rms_n < 1.0, "{f:?}");
+    // The reels hold the tension at its command (1.63 N).
+    assert!(f.tension_err_rms_n < 0.05, "{f:?}");
     let comparison = out
         .summary
         .formation_comparison

@@ -44,9 +44,16 @@ pub struct FormationFigures {
     /// RMS of the true outer tension against the profile's equilibrium tension f_d, N.
     #[serde(rename = "tension_err_vs_profile_rms_N")]
     pub tension_err_vs_profile_rms_n: f64,
-    /// Largest thrust one simulator delivered in one cycle (the cycle's mean force), N.
+    /// Largest thrust one simulator delivered from the start to the end of the deployment
+    /// (t_sd to t_ea), as the mean force over a window of `THRUST_WINDOW_CYCLES` cycles, N.
+    /// On/off thrusters deliver 0 or 2.22 N at any instant and position and attitude take
+    /// turns, so a cycle's force says little; the window's mean is the paper's continuous
+    /// thrust.
     #[serde(rename = "max_thrust_per_sim_N")]
     pub max_thrust_per_sim_n: f64,
+    /// Largest force one simulator delivered in one cycle over the whole run, N.
+    #[serde(rename = "peak_cycle_thrust_N")]
+    pub peak_cycle_thrust_n: f64,
     /// Times a tether's end element went slack, all tethers.
     pub slack_events: u32,
     /// Slack events the reels' own tension loops detected.
@@ -62,6 +69,10 @@ pub struct FormationFigures {
     /// Tether integration steps that were taken linearised (did not converge).
     pub unconverged_tether_steps: u64,
 }
+
+/// Control cycles in the window over which `max_thrust_per_sim_N` averages the delivered
+/// force: 20 cycles of 60 ms, 1.2 s, ten position cycles.
+pub const THRUST_WINDOW_CYCLES: usize = 20;
 
 /// What one flight of a deployment kind produced.
 #[derive(Debug)]
@@ -283,6 +294,11 @@ pub(crate) fn fly(
     let mut pos_all: Vec<ErrorStats> = vec![ErrorStats::default(); 3];
     let mut head_all: Vec<ErrorStats> = vec![ErrorStats::default(); 3];
     let mut max_thrust: f64 = 0.0;
+    let mut peak_cycle_thrust: f64 = 0.0;
+    // The last THRUST_WINDOW_CYCLES delivered forces of each simulator, and their sum.
+    let mut thrust_windows: Vec<std::collections::VecDeque<[f64; 2]>> =
+        vec![std::collections::VecDeque::with_capacity(THRUST_WINDOW_CYCLES + 1); 3];
+    let mut thrust_sums = [[0.0f64; 2]; 3];
     let mut min_margin = f64::INFINITY;
     let mut max_radius: f64 = 0.0;
     let mut safe: Vec<Option<(String, f64)>> = vec![None; 3];
@@ -328,7 +344,25 @@ pub(crate) fn fly(
                 tension_cmd.add(line.outer_tension_n - cmd);
             }
             tension_prof.add(line.outer_tension_n - want.tension_n);
-            max_thrust = max_thrust.max(thrust);
+            peak_cycle_thrust = peak_cycle_thrust.max(thrust);
+            let force = [tm.delivered.fx_n, tm.delivered.fy_n];
+            let window = &mut thrust_windows[j];
+            let sum = &mut thrust_sums[j];
+            window.push_back(force);
+            sum[0] += force[0];
+            sum[1] += force[1];
+            if window.len() > THRUST_WINDOW_CYCLES {
+                if let Some(old) = window.pop_front() {
+                    sum[0] -= old[0];
+                    sum[1] -= old[1];
+                }
+            }
+            if window.len() == THRUST_WINDOW_CYCLES
+                && (schedule.t_sd_s..=schedule.t_ea_s).contains(&tm.time_s)
+            {
+                let n = THRUST_WINDOW_CYCLES as f64;
+                max_thrust = max_thrust.max((sum[0] / n).hypot(sum[1] / n));
+            }
             max_radius = max_radius.max(radius);
             min_margin = min_margin.min(floor_margin_m(
                 truth.x_m,
@@ -421,6 +455,7 @@ pub(crate) fn fly(
         tension_err_rms_n: tension_cmd.rms(),
         tension_err_vs_profile_rms_n: tension_prof.rms(),
         max_thrust_per_sim_n: max_thrust,
+        peak_cycle_thrust_n: peak_cycle_thrust,
         slack_events,
         reel_slack_events,
         min_floor_margin_m: min_margin,
