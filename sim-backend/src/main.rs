@@ -34,6 +34,13 @@ enum Command {
     /// log.mcap (truth, estimates, commands and valve edges, with the full configuration
     /// attached; opens in Foxglove Studio or PlotJuggler) and PNG plots of tracking error,
     /// thruster activity and the path on the floor.
+    ///
+    /// A scenario with [deployment] (configs/scenarios/floor-deploy-2.toml) flies the three
+    /// tethered simulators through the planned deployment, then the other deployment kind on
+    /// the same floor for comparison; summary.json gains `formation` and
+    /// `formation_comparison`, and the plots show the trajectory, theta, the errors, tension
+    /// against its command, thrust and the Deployment I versus II comparison
+    /// (docs/formation.md). A scenario with [reel_bench] runs the reel bench.
     Run {
         /// The scenario file, e.g. configs/scenarios/station-keep.toml.
         scenario: PathBuf,
