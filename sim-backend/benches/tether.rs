@@ -1,6 +1,6 @@
 //! How fast the three tethers integrate: a spinning triangle of 42 kg simulators on 1 m of
-//! radius, 15 masses per tether, the reels paying out and reeling in slowly, 60 s of
-//! simulated time at the plant's 1 ms step. Prints the median of several runs in ms per
+//! radius, the rig's element length (about 60 masses a tether here), the reels paying out
+//! and in slowly, 60 s of simulated time at the plant's 1 ms step. Prints the median of several runs in ms per
 //! simulated second, and the masses, events and unconverged steps seen.
 //!
 //! `cargo bench -p sim-backend --bench tether`

@@ -154,7 +154,7 @@ fn the_rig_file_tether_is_checked_on_load() {
     let dir = tempfile::tempdir().expect("temp dir");
     for (good, bad, key) in [
         (
-            "element_length_m = 0.065",
+            "element_length_m = 0.0175",
             "element_length_m = -0.065",
             "tether.element_length_m",
         ),

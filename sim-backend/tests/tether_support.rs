@@ -9,11 +9,18 @@ use testbed_config::tether::TetherModel;
 /// The plant's step, s.
 pub const DT_S: f64 = 1e-3;
 
-/// The rig's tether model as loaded from configs/rig.toml.
+/// Element length of these tests' lines, m: 15 masses on 1 m of line, the paper's
+/// discretisation. The rig's own (configs/rig.toml) is finer, for the floor's 0.27 m lines;
+/// the formation tests fly that one.
+pub const ELEMENT_LENGTH_M: f64 = 0.065;
+
+/// The rig's tether model as loaded from configs/rig.toml, with 15 masses a metre.
 pub fn model() -> TetherModel {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/rig.toml");
     let (rig, _) = testbed_config::load_rig(&path).expect("rig.toml loads");
-    rig.tether.expect("rig.toml has a [tether] table")
+    let mut m = rig.tether.expect("rig.toml has a [tether] table");
+    m.element_length_m = ELEMENT_LENGTH_M;
+    m
 }
 
 /// The rig's model with both attachments at the body centres (point bodies).

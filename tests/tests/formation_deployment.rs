@@ -40,14 +40,15 @@ fn deployment_two_on_the_floor_meets_its_bounds_and_the_paper_conclusions_hold()
     assert_eq!(two.slack_events, 0, "{two:?}");
     assert!(two.min_floor_margin_m >= 0.2, "{two:?}");
     assert!(two.air_used_fraction < 1.0, "{two:?}");
-    // It reached the planned end radius and held it.
+    // It reached the planned end radius and held it, on lines of at least 15 elements.
     assert!((two.final_radius_m - 0.8).abs() < 0.01, "{two:?}");
     assert_eq!(two.unconverged_tether_steps, 0, "{two:?}");
+    assert!(two.tether_elements_min >= 15, "{two:?}");
 
     // The paper: Deployment I's thrust is almost constant and smaller; Deployment II's
     // changes sharply. On the floor the planned feed-forward peaks are 0.014 N (I) and
     // 0.074 N (II) per simulator, on top of the feedback both need against the floor's tilt;
-    // the window-mean peak keeps that order (0.28 N against 0.33 N on this seed).
+    // the window-mean peak keeps that order (0.29 N against 0.32 N on this seed).
     assert!(
         one.max_thrust_per_sim_n < two.max_thrust_per_sim_n,
         "I {} N, II {} N",

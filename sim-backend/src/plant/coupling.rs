@@ -3,28 +3,30 @@
 //! lengths, and the tethers' pull acts on the bodies over the step.
 
 use crate::reel::{LockstepReel, OuterLoad, ReelTwin};
-use crate::tether::{BodyKinematics, BodyLoad, TetherError, TetherReadout, TetherSet};
+use crate::tether::{BodyKinematics, BodyLoad, ReelEnd, TetherError, TetherReadout, TetherSet};
 use reel_driver::controller::ControllerCounters;
 use rig_api::{Reel, ReelMode, ReelSetpoint, ReelState};
 use std::sync::{Arc, Mutex};
 use testbed_config::reel::{ReelGains, ReelRig};
 use testbed_config::tether::TetherModel;
 
-/// The newest read-out of one tether, shared with its reel twin's outer load.
-type SharedReadout = Arc<Mutex<TetherReadout>>;
+/// The newest reel end of one tether and its plant time (s), shared with its reel twin's
+/// outer load.
+type SharedReadout = Arc<Mutex<(ReelEnd, f64)>>;
 
 /// The reel end of a tether as the reel twin sees it: the tether's newest outer tension,
-/// corrected to first order for the twin's own length and rate between two tether steps.
+/// carried on to first order with the twin's own length and rate and the bodies' motion
+/// between two tether steps.
 #[derive(Debug)]
 struct TetherEnd {
     readout: SharedReadout,
 }
 
 impl OuterLoad for TetherEnd {
-    fn tension_n(&mut self, _time_s: f64, length_m: f64, rate_m_s: f64) -> f64 {
+    fn tension_n(&mut self, time_s: f64, length_m: f64, rate_m_s: f64) -> f64 {
         // Only the plant thread touches the lock, so it is never contended.
         match self.readout.lock() {
-            Ok(r) => r.outer_tension_at(length_m, rate_m_s),
+            Ok(r) => r.0.outer_tension_after(time_s - r.1, length_m, rate_m_s),
             Err(_) => 0.0,
         }
     }
@@ -61,16 +63,17 @@ impl TetherCoupling {
         lengths_m: [f64; 3],
         seed: u64,
     ) -> Result<Self, TetherError> {
-        let substep_ms = reel_rig.twin.integration_step_ms;
+        let substep_ms = model.integration_step_ms;
         if !(substep_ms.is_finite() && substep_ms > 0.0) {
             return Err(TetherError::Invalid {
-                key: "reel.twin.integration_step_ms",
+                key: "tether.integration_step_ms",
                 reason: format!("must be a positive step, got {substep_ms}"),
             });
         }
         let tethers = TetherSet::new(model, bodies, lengths_m)?;
-        let readouts: [SharedReadout; 3] =
-            std::array::from_fn(|j| Arc::new(Mutex::new(tethers.readout(j).unwrap_or_default())));
+        let readouts: [SharedReadout; 3] = std::array::from_fn(|j| {
+            Arc::new(Mutex::new((tethers.reel_end(j).unwrap_or_default(), 0.0)))
+        });
         let reels = std::array::from_fn(|j| {
             let load = Box::new(TetherEnd {
                 readout: Arc::clone(&readouts[j]),
@@ -105,7 +108,7 @@ impl TetherCoupling {
             failure: None,
             slack: [false; 3],
             slack_events: [0; 3],
-            substep_s: reel_rig.twin.integration_step_ms * 1e-3,
+            substep_s: substep_ms * 1e-3,
         })
     }
 
@@ -113,10 +116,13 @@ impl TetherCoupling {
     /// at its start. Returns the mean wrench on each body over the step, or the reason the
     /// integration stopped.
     ///
-    /// The reels and the lines advance together in sub-steps no longer than the reel twin's
-    /// own step: the drum on a short line is a stiff spring-mass (hundreds of rad/s), and
-    /// handing the twin a line that moves only once per plant step let the reel's tension
-    /// loop run away. Between sub-steps the bodies are carried on at their velocity and rate.
+    /// The reels and the lines advance together in sub-steps no longer than the tether's
+    /// integration step. Within one, each reel twin runs on its own finer step against the
+    /// line's read-out carried on to first order in the drum's length and rate and in the
+    /// bodies' motion along the line (`TetherReadout::outer_tension_after`); without the
+    /// bodies' share a reel paying out saw its tension low by half a step's stretch and held
+    /// the line 0.15 N high at 1 ms steps. Between sub-steps the bodies are carried on at
+    /// their velocity and rate.
     pub(crate) fn step(
         &mut self,
         end_s: f64,
@@ -144,7 +150,10 @@ impl TetherCoupling {
             let mut rates = [0.0; 3];
             for (j, reel) in self.reels.iter_mut().enumerate() {
                 reel.advance_to(sub_end_s);
-                let deployed = self.tethers.readout(j).map_or(0.0, |r| r.deployed_length_m);
+                let deployed = self
+                    .tethers
+                    .tether(j)
+                    .map_or(0.0, |t| t.deployed_length_m());
                 // The line pays out exactly what the reel's drum did over the sub-step.
                 rates[j] = (reel.truth().length_m - deployed) / h;
             }
@@ -156,16 +165,17 @@ impl TetherCoupling {
                 sum.1 += torque / substeps;
             }
             for j in 0..3 {
-                if let Some(r) = self.tethers.readout(j) {
+                if let Some(r) = self.tethers.reel_end(j) {
                     if let Ok(mut shared) = self.readouts[j].lock() {
-                        *shared = r;
+                        *shared = (r, sub_end_s);
                     }
                 }
             }
         }
         for j in 0..3 {
-            if let Some(r) = self.tethers.readout(j) {
-                let slack = r.outer_tension_n <= 0.0 || r.far_tension_n <= 0.0;
+            if let Some(t) = self.tethers.tether(j) {
+                let outer = self.readouts[j].lock().map_or(0.0, |r| r.0.outer_tension_n);
+                let slack = outer <= 0.0 || t.far_tension_n() <= 0.0;
                 if slack && !self.slack[j] {
                     self.slack_events[j] += 1;
                     tracing::warn!(tether = j, t_s = end_s, "tether went slack");

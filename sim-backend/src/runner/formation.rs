@@ -68,6 +68,10 @@ pub struct FormationFigures {
     pub final_radius_m: f64,
     /// Tether integration steps that were taken linearised (did not converge).
     pub unconverged_tether_steps: u64,
+    /// Fewest lumped elements one tether had at a control cycle (masses + 1).
+    pub tether_elements_min: usize,
+    /// Most lumped elements one tether had at a control cycle (masses + 1).
+    pub tether_elements_max: usize,
 }
 
 /// Control cycles in the window over which `max_thrust_per_sim_N` averages the delivered
@@ -300,6 +304,7 @@ pub(crate) fn fly(
         vec![std::collections::VecDeque::with_capacity(THRUST_WINDOW_CYCLES + 1); 3];
     let mut thrust_sums = [[0.0f64; 2]; 3];
     let mut min_margin = f64::INFINITY;
+    let (mut elements_min, mut elements_max) = (usize::MAX, 0usize);
     let mut max_radius: f64 = 0.0;
     let mut safe: Vec<Option<(String, f64)>> = vec![None; 3];
 
@@ -327,6 +332,8 @@ pub(crate) fn fly(
             );
             let radius = (truth.x_m - centre[0]).hypot(truth.y_m - centre[1]);
             let line = world.tether_readout(j).unwrap_or_default();
+            elements_min = elements_min.min(line.masses + 1);
+            elements_max = elements_max.max(line.masses + 1);
             let thrust = tm.delivered.fx_n.hypot(tm.delivered.fy_n);
             let cmd = tm
                 .reel_setpoint
@@ -463,6 +470,8 @@ pub(crate) fn fly(
         max_radius_m: max_radius,
         final_radius_m,
         unconverged_tether_steps,
+        tether_elements_min: if elements_max == 0 { 0 } else { elements_min },
+        tether_elements_max: elements_max,
     };
     Ok(FormationFlight {
         figures,

@@ -89,6 +89,9 @@ pub struct TetherReadout {
     pub outer_stiffness_n_per_m: f64,
     /// Change of outer tension per m/s of pay-out rate while taut, N s/m.
     pub outer_damping_n_s_per_m: f64,
+    /// Rate at which the straight distance between reel exit and tie point grows, m/s (the
+    /// bodies' motion along the line).
+    pub span_rate_m_s: f64,
     /// Masses released since the start.
     pub releases: u64,
     /// Masses absorbed since the start.
@@ -102,8 +105,53 @@ impl TetherReadout {
     /// The outer tension if the reel had paid out `length_m` at `rate_m_s` instead, with the
     /// rest of the line as it is now (first order; never negative), N.
     pub fn outer_tension_at(&self, length_m: f64, rate_m_s: f64) -> f64 {
+        self.reel_end().outer_tension_after(0.0, length_m, rate_m_s)
+    }
+
+    /// The part a reel twin needs.
+    pub fn reel_end(&self) -> ReelEnd {
+        ReelEnd {
+            outer_tension_n: self.outer_tension_n,
+            deployed_length_m: self.deployed_length_m,
+            rate_m_s: self.rate_m_s,
+            outer_stiffness_n_per_m: self.outer_stiffness_n_per_m,
+            outer_damping_n_s_per_m: self.outer_damping_n_s_per_m,
+            span_rate_m_s: self.span_rate_m_s,
+        }
+    }
+}
+
+/// What a reel twin stepping finer than the tether needs of its line: the outer tension and
+/// how it changes with the reel's length and rate and with the bodies' motion (the fields
+/// as in [`TetherReadout`]). One element's worth of work, where a whole read-out visits
+/// every element.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ReelEnd {
+    /// Tension of the element at the reel exit, N.
+    pub outer_tension_n: f64,
+    /// Unstretched line between reel exit and tie point, m.
+    pub deployed_length_m: f64,
+    /// Pay-out rate of the last step, m/s, positive paying out.
+    pub rate_m_s: f64,
+    /// Change of outer tension per metre paid out while taut, N/m.
+    pub outer_stiffness_n_per_m: f64,
+    /// Change of outer tension per m/s of pay-out rate while taut, N s/m.
+    pub outer_damping_n_s_per_m: f64,
+    /// Rate at which the straight distance between reel exit and tie point grows, m/s.
+    pub span_rate_m_s: f64,
+}
+
+impl ReelEnd {
+    /// The outer tension `elapsed_s` after this read-out with the reel at `length_m` and
+    /// `rate_m_s`, the bodies carried on along the line at `span_rate_m_s` (first order;
+    /// never negative), N. Without the bodies' share a reel paying out between two tether
+    /// steps sees the tension fall by what the pay-out takes and not rise by what the
+    /// separating bodies give back, and its loop then holds the line high by half a step's
+    /// worth.
+    pub fn outer_tension_after(&self, elapsed_s: f64, length_m: f64, rate_m_s: f64) -> f64 {
+        let stretch_gain_m = self.span_rate_m_s * elapsed_s.max(0.0);
         (self.outer_tension_n
-            - self.outer_stiffness_n_per_m * (length_m - self.deployed_length_m)
+            - self.outer_stiffness_n_per_m * (length_m - self.deployed_length_m - stretch_gain_m)
             - self.outer_damping_n_s_per_m * (rate_m_s - self.rate_m_s))
             .max(0.0)
     }
@@ -304,35 +352,58 @@ impl Tether {
         (p, h)
     }
 
+    /// Straight distance between reel exit and tie point, m, and its rate, m/s.
+    fn span(&self) -> (f64, f64) {
+        let span = sub(self.reel_end.0, self.far_end.0);
+        let span_m = span[0].hypot(span[1]);
+        let apart = sub(self.reel_end.1, self.far_end.1);
+        let rate = if span_m > 0.0 {
+            (span[0] * apart[0] + span[1] * apart[1]) / span_m
+        } else {
+            0.0
+        };
+        (span_m, rate)
+    }
+
+    /// The reel end now (see [`ReelEnd`]).
+    pub fn reel_end_readout(&self) -> ReelEnd {
+        let outer = self.element_force(self.position_m.len());
+        let length = self.deployed_length_m();
+        let taut = outer.tension_n > 0.0;
+        let per_length = |v: f64| if taut { v / length } else { 0.0 };
+        ReelEnd {
+            outer_tension_n: outer.tension_n,
+            deployed_length_m: length,
+            rate_m_s: self.rate_m_s,
+            outer_stiffness_n_per_m: per_length(self.params.axial_stiffness_n),
+            outer_damping_n_s_per_m: per_length(self.params.axial_damping_n_s),
+            span_rate_m_s: self.span().1,
+        }
+    }
+
+    /// Tension of the element at the tie point on the far simulator now, N.
+    pub fn far_tension_n(&self) -> f64 {
+        self.element_force(0).tension_n
+    }
+
     /// The read-outs now.
     pub fn readout(&self) -> TetherReadout {
         let n = self.position_m.len();
-        let outer = self.element_force(n);
-        let far = self.element_force(0);
+        let end = self.reel_end_readout();
         let slack = (0..=n)
             .filter(|&e| self.element_force(e).tension_n <= 0.0)
             .count();
-        let length = self.deployed_length_m();
-        let taut = outer.tension_n > 0.0;
-        let span = sub(self.reel_end.0, self.far_end.0);
         TetherReadout {
-            outer_tension_n: outer.tension_n,
-            far_tension_n: far.tension_n,
-            deployed_length_m: length,
-            rate_m_s: self.rate_m_s,
-            span_m: span[0].hypot(span[1]),
+            outer_tension_n: end.outer_tension_n,
+            far_tension_n: self.far_tension_n(),
+            deployed_length_m: end.deployed_length_m,
+            rate_m_s: end.rate_m_s,
+            span_m: self.span().0,
             masses: n,
             slack_elements: slack,
-            outer_stiffness_n_per_m: if taut {
-                self.params.axial_stiffness_n / length
-            } else {
-                0.0
-            },
-            outer_damping_n_s_per_m: if taut {
-                self.params.axial_damping_n_s / length
-            } else {
-                0.0
-            },
+            outer_stiffness_n_per_m: end.outer_stiffness_n_per_m,
+            outer_damping_n_s_per_m: end.outer_damping_n_s_per_m,
+            span_rate_m_s: end.span_rate_m_s,
             releases: self.releases,
             absorbs: self.absorbs,
             unconverged_steps: self.unconverged_steps,

@@ -14,7 +14,7 @@
 mod line;
 mod solve;
 
-pub use line::{Tether, TetherReadout};
+pub use line::{ReelEnd, Tether, TetherReadout};
 
 use crate::plant::BodyTruth;
 use testbed_config::tether::TetherModel;
@@ -372,6 +372,11 @@ impl TetherSet {
     /// The read-outs of tether j (0, 1 or 2), or None for another index.
     pub fn readout(&self, j: usize) -> Option<TetherReadout> {
         self.lines.get(j).map(Tether::readout)
+    }
+
+    /// Tether j's reel end (what its reel twin needs; one element's work), or None.
+    pub fn reel_end(&self, j: usize) -> Option<ReelEnd> {
+        self.lines.get(j).map(Tether::reel_end_readout)
     }
 
     /// Tether j itself (its masses, energy and momentum), or None for another index.
