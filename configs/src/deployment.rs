@@ -49,6 +49,14 @@ pub struct Deployment {
     pub lambda_end: f64,
     /// Spin rate before deployment, w_s, rad/s (counter-clockwise positive).
     pub spin_start_rad_s: f64,
+    /// Spin-up before the deployment, s: the spin rises from `spin_up_from_rad_s` to w_s at
+    /// the start radius with a half cosine from t = 0, ending by t_sd. Absent or 0: the run
+    /// starts on the spun-up formation.
+    #[serde(default)]
+    pub spin_up_s: f64,
+    /// The spin the spin-up starts from, rad/s, at least 0 and below w_s.
+    #[serde(default)]
+    pub spin_up_from_rad_s: f64,
     /// Spin rate after deployment, w_e, rad/s.
     pub spin_end_rad_s: f64,
     /// Fraction of the deployment time at constant radius rate (Eq. 43), in [0, 1).
@@ -182,6 +190,31 @@ impl Deployment {
         if let Some(b) = &self.body {
             c.positive(&key("body.mass_kg"), b.mass_kg);
             c.positive(&key("body.inertia_kg_m2"), b.inertia_kg_m2);
+        }
+        if c.finite(&key("spin_up_s"), self.spin_up_s)
+            && self.schedule.t_sd_s.is_finite()
+            && !(0.0..=self.schedule.t_sd_s).contains(&self.spin_up_s)
+        {
+            c.fail(
+                key("spin_up_s"),
+                format!(
+                    "must be between 0 and schedule.t_sd_s ({} s): the spin-up ends before the \
+                     deployment's torque starts, got {}",
+                    self.schedule.t_sd_s, self.spin_up_s
+                ),
+            );
+        }
+        if c.finite(&key("spin_up_from_rad_s"), self.spin_up_from_rad_s)
+            && self.spin_start_rad_s.is_finite()
+            && !(0.0..self.spin_start_rad_s).contains(&self.spin_up_from_rad_s)
+        {
+            c.fail(
+                key("spin_up_from_rad_s"),
+                format!(
+                    "must be at least 0 and below spin_start_rad_s ({} rad/s), got {}",
+                    self.spin_start_rad_s, self.spin_up_from_rad_s
+                ),
+            );
         }
         let times = self.schedule.named();
         let mut all_finite = true;

@@ -31,6 +31,39 @@ impl SpinCommand {
     }
 }
 
+/// The spin-up at a fixed radius: the spin rises from `spin_from_rad_s` to `spin_to_rad_s`
+/// with a half cosine over `duration_s` from t = 0, so the torque (I_vs w') starts and ends
+/// at zero. After `duration_s` it spins at `spin_to_rad_s`.
+pub fn spin_up(
+    body: &BodyMass,
+    radius_m: f64,
+    spin_from_rad_s: f64,
+    spin_to_rad_s: f64,
+    duration_s: f64,
+    t_s: f64,
+) -> SpinCommand {
+    let inertia = body.structure_inertia(radius_m);
+    let rise = spin_to_rad_s - spin_from_rad_s;
+    let (spin, spin_accel) = if duration_s > 0.0 && t_s < duration_s {
+        let x = PI * t_s.max(0.0) / duration_s;
+        (
+            spin_from_rad_s + rise * (1.0 - x.cos()) / 2.0,
+            rise * PI / (2.0 * duration_s) * x.sin(),
+        )
+    } else {
+        (spin_to_rad_s, 0.0)
+    };
+    SpinCommand {
+        radius_m,
+        radius_rate_m_s: 0.0,
+        radius_accel_m_s2: 0.0,
+        spin_rad_s: spin,
+        spin_accel_rad_s2: spin_accel,
+        momentum_nms: inertia * spin,
+        torque_nm: inertia * spin_accel,
+    }
+}
+
 /// The times of the paper's Fig. 11, s.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MomentumSchedule {

@@ -1,7 +1,7 @@
 //! The offline planner: a scenario's deployment turned into per-simulator profiles.
 
 use crate::command::{
-    DeploymentCommand, MomentumProfile, MomentumSchedule, SpinCommand, TensionProfile,
+    DeploymentCommand, MomentumProfile, MomentumSchedule, SpinCommand, TensionProfile, spin_up,
 };
 use crate::desired::FormationGeometry;
 use crate::error::GuidanceError;
@@ -38,6 +38,12 @@ pub struct Formation {
     pub momentum: MomentumProfile,
     /// The Deployment II profile.
     pub tension: TensionProfile,
+    /// Spin-up from rest before the deployment, s (0: none).
+    pub spin_up_s: f64,
+    /// The spin the spin-up starts from, rad/s.
+    pub spin_up_from_rad_s: f64,
+    /// The spin the spin-up ends at, w_s, rad/s.
+    pub spin_start_rad_s: f64,
 }
 
 impl Formation {
@@ -112,12 +118,31 @@ impl Formation {
             planned_rig,
             momentum,
             tension,
+            spin_up_s: d.spin_up_s,
+            spin_up_from_rad_s: d.spin_up_from_rad_s,
+            spin_start_rad_s: d.spin_start_rad_s,
         })
+    }
+
+    /// The structure's command at `t_s`: the spin-up, then the deployment's.
+    pub fn command_at(&self, t_s: f64) -> Result<SpinCommand, GuidanceError> {
+        if t_s < self.spin_up_s {
+            Ok(spin_up(
+                &self.structure.body,
+                self.radius.start_radius_m(),
+                self.spin_up_from_rad_s,
+                self.spin_start_rad_s,
+                self.spin_up_s,
+                t_s,
+            ))
+        } else {
+            self.command.sample(t_s)
+        }
     }
 
     /// The structure's target at `t_s`.
     pub fn target(&self, t_s: f64) -> Result<StructureTarget, GuidanceError> {
-        let cmd: SpinCommand = self.command.sample(t_s)?;
+        let cmd: SpinCommand = self.command_at(t_s)?;
         Ok(StructureTarget::from_command(&cmd, self.structure.r0_m))
     }
 }

@@ -1,7 +1,7 @@
 //! The guidance equations checked against their own definitions: derivatives against finite
 //! differences, integrals against quadrature, and the boundary values the profiles promise.
 
-use guidance::command::{MomentumProfile, MomentumSchedule, TensionProfile};
+use guidance::command::{MomentumProfile, MomentumSchedule, TensionProfile, spin_up};
 use guidance::desired::FormationGeometry;
 use guidance::radius::RadiusProfile;
 use guidance::structure::BodyMass;
@@ -158,6 +158,35 @@ fn deployment_two_follows_eq_54_and_its_torque_is_the_momentum_rate() {
         // Eq. 40 on the command gives back the tension command.
         let f = BODY.equilibrium_tension(c.spin_rad_s, c.radius_m, c.radius_accel_m_s2);
         assert!((f - p.tension(t).0).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn the_spin_up_rises_smoothly_between_its_spins_and_its_torque_is_the_momentum_rate() {
+    let (d, from, to, duration) = (0.55, 0.17, 0.35, 20.0);
+    let at = |t: f64| spin_up(&BODY, d, from, to, duration, t);
+    assert!((at(0.0).spin_rad_s - from).abs() < 1e-12);
+    assert!((at(duration).spin_rad_s - to).abs() < 1e-12);
+    assert!((at(duration + 5.0).spin_rad_s - to).abs() < 1e-12);
+    // The torque starts and ends at zero, peaks at half time with (to - from) pi I / (2 T).
+    assert!(at(0.0).torque_nm.abs() < 1e-12);
+    assert!(at(duration).torque_nm.abs() < 1e-12);
+    let inertia = BODY.structure_inertia(d);
+    let peak = (to - from) * std::f64::consts::PI * inertia / (2.0 * duration);
+    assert!((at(duration / 2.0).torque_nm - peak).abs() < 1e-12);
+    for t in [1.0, 7.5, 10.0, 13.0, 19.0] {
+        let c = at(t);
+        assert_eq!(
+            (c.radius_m, c.radius_rate_m_s, c.radius_accel_m_s2),
+            (d, 0.0, 0.0)
+        );
+        let fd = diff(|s| at(s).momentum_nms, t);
+        assert!(
+            (c.torque_nm - fd).abs() < 1e-6,
+            "t = {t}: {} vs {fd}",
+            c.torque_nm
+        );
+        assert!((c.spin_accel_rad_s2 - diff(|s| at(s).spin_rad_s, t)).abs() < 1e-8);
     }
 }
 

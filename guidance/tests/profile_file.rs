@@ -257,6 +257,18 @@ fn a_bad_deployment_section_is_refused_on_load_naming_the_key() {
     let cases = [
         ("t3_s = 90.0", "t3_s = 80.0", "deployment.schedule.t3_s"),
         ("gamma = 0.8", "gamma = 1.0", "deployment.gamma"),
+        // A spin-up longer than the time before the deployment's torque starts, and one
+        // from faster than the spin it should reach.
+        (
+            "gamma = 0.8",
+            "gamma = 0.8\nspin_up_s = 1000.0",
+            "deployment.spin_up_s",
+        ),
+        (
+            "gamma = 0.8",
+            "gamma = 0.8\nspin_up_from_rad_s = 5.0",
+            "deployment.spin_up_from_rad_s",
+        ),
         (
             "simulator_ids = [1, 2, 3]",
             "simulator_ids = [1, 2, 2]",

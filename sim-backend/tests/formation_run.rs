@@ -12,9 +12,9 @@ fn floor_deploy_2() -> testbed_config::LoadedScenario {
 }
 
 #[test]
-fn the_spun_up_formation_holds_its_slots_and_tension_on_the_floor() {
+fn the_formation_spinning_up_holds_its_slots_and_tension_on_the_floor() {
     let mut loaded = floor_deploy_2();
-    // The spin before the deployment and the start of its torque ramp (t_sd = 5 s).
+    // The first 8 s of the spin-up from 0.17 rad/s (20 s to 0.35 rad/s).
     loaded.scenario.duration_s = 8.0;
     let dir = tempfile::tempdir().expect("temp dir");
     let out = run_scenario(&loaded, dir.path(), &mut |_| {}).expect("formation runs");
@@ -31,7 +31,7 @@ fn the_spun_up_formation_holds_its_slots_and_tension_on_the_floor() {
     assert!(f.theta_err_rms_rad < 0.02, "{f:?}");
     assert!(f.heading_err_rms_rad < 0.05, "{f:?}");
     assert!(f.max_radius_m < 0.6, "{f:?}");
-    // The reels hold the tension at its command (1.63 N).
+    // The reels hold the tension at its command (0.39 N rising with the spin).
     assert!(f.tension_err_rms_n < 0.05, "{f:?}");
     let comparison = out
         .summary

@@ -1,4 +1,4 @@
-//! The whole floor deployment (configs/scenarios/floor-deploy-2.toml, 90 s): three tethered
+//! The whole floor deployment (configs/scenarios/floor-deploy-2.toml, 110 s): three tethered
 //! simulators fly Deployment II in lockstep, and Deployment I on the same floor for the
 //! comparison. The figures the issue bounds, and the paper's two conclusions (SPEC section 6)
 //! as they come out on the floor.
@@ -48,7 +48,7 @@ fn deployment_two_on_the_floor_meets_its_bounds_and_the_paper_conclusions_hold()
     // The paper: Deployment I's thrust is almost constant and smaller; Deployment II's
     // changes sharply. On the floor the planned feed-forward peaks are 0.014 N (I) and
     // 0.074 N (II) per simulator, on top of the feedback both need against the floor's tilt;
-    // the window-mean peak keeps that order (0.29 N against 0.32 N on this seed).
+    // the window-mean peak keeps that order (0.29 N against 0.31 N on this seed).
     assert!(
         one.max_thrust_per_sim_n < two.max_thrust_per_sim_n,
         "I {} N, II {} N",
@@ -57,8 +57,8 @@ fn deployment_two_on_the_floor_meets_its_bounds_and_the_paper_conclusions_hold()
     );
     // The paper: Deployment II tracks its tension command more closely. On the floor both
     // commands run from 1.63 N to 0.78 N nearly alike (the plans differ by under 8 mN), so
-    // the two errors are within a few per cent of each other and their order turns with the
-    // seed; what holds is that II tracks at least as closely, to 5 %.
+    // the two errors agree to within 2 % and their order turns with the seed; what holds is
+    // that II tracks as closely as I, to within 5 %.
     assert!(
         two.tension_err_rms_n <= 1.05 * one.tension_err_rms_n,
         "II {} N, I {} N",

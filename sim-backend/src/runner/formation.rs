@@ -3,8 +3,9 @@
 //! The deployment is planned offline as the ground station does (`guidance::plan::plan`);
 //! each simulator's flight software arms on its own profile (`FlightSoftware::formation`) and
 //! flies it through its thrusters and its reel, whose twin pulls on the lumped-mass tether
-//! in the plant. The run starts on the spun-up formation: every body on its slot, moving with
-//! the structure's spin, the lines at their planned length and tension.
+//! in the plant. Every body starts on its slot moving as the profile's start says (with the
+//! slow spin a spin-up starts from), the lines at their planned length, stretched to the
+//! tension the reel first holds.
 //!
 //! Both deployment kinds are flown, the scenario's own for the figures and `summary.json`,
 //! the other for the Deployment I versus II comparison.
@@ -250,7 +251,10 @@ pub(crate) fn fly(
                 "simulator {id}: the profile's start motion is not usable"
             )));
         }
-        lengths[j] = unstretched_length_m(start.tether_length_m, start.tension_n, ea);
+        // At the tension the reel will first hold: the profile's, or the reel's minimum for
+        // a formation at rest (whose thrusters then make up the difference).
+        let laid_tension_n = start.tension_n.max(reel_rig.limits.tension_min_n);
+        lengths[j] = unstretched_length_m(start.tether_length_m, laid_tension_n, ea);
     }
     world.attach_tethers(model, reel_rig, reel_gains, slots, lengths, scenario.seed)?;
 
