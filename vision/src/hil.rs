@@ -14,7 +14,7 @@
 //! under the tracker's noise.
 //!
 //! Each fix goes through the same ODOMETRY message the UDP link carries
-//! ([`crate::output::odometry`] and [`crate::receiver::pose_fix`]), so the flight software
+//! ([`crate::output::odometry`] and [`ground_link::pose_fix`]), so the flight software
 //! sees what it would over the link, quantisation included. Rendering and tracking run on the
 //! ground-station side of the seam and allocate; the flight software's cycle does not wait on
 //! them in lockstep, since simulated time stands still while they run.
@@ -22,8 +22,8 @@
 use crate::calibration::load_geometry;
 use crate::error::VisionError;
 use crate::output::odometry;
-use crate::receiver::pose_fix;
 use crate::tracker::{FixStatus, Tracker};
+use ground_link::pose_fix;
 use rig_api::{CycleClock, FeedError, PoseFix, PositionFeed, Timestamp};
 use sim_backend::camera::{CameraModel, CameraRenderer, RenderSettings, SimulatorView};
 use sim_backend::devices::{Lockstep, SimClock};

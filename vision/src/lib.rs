@@ -9,7 +9,8 @@
 //! - [`kalman`]: the constant-velocity filter per simulator.
 //! - [`tracker`]: search near predictions, re-acquire lost simulators, reject bad poses.
 //! - [`output`]: MAVLink 2 ODOMETRY to each simulator over UDP.
-//! - [`receiver`]: the simulator's end of that stream, as a `rig_api::PositionFeed`.
+//! - the simulator's end of that stream, as a `rig_api::PositionFeed`, is the OpenCV-free
+//!   `ground_link` crate.
 //! - [`calibration`]: intrinsics and floor registration files.
 //! - [`hil`]: camera in the loop, rendered frames through the tracker into lockstep runs.
 #![warn(missing_docs)]
@@ -23,7 +24,6 @@ pub mod hil;
 pub mod kalman;
 pub mod output;
 pub mod pose;
-pub mod receiver;
 pub mod tracker;
 
 pub use error::VisionError;

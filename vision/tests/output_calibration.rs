@@ -172,9 +172,8 @@ fn receiver_turns_odometry_into_pose_fixes_and_refuses_garbage() {
     let mut r = common::renderer(&cfg, 25);
     let mut t = common::tracker(&cfg);
     let views = common::three();
-    let mut rx =
-        vision::receiver::OdometryReceiver::bind("127.0.0.1:0".parse().expect("addr"), 1, 250)
-            .expect("bind");
+    let mut rx = ground_link::OdometryReceiver::bind("127.0.0.1:0".parse().expect("addr"), 1, 250)
+        .expect("bind");
     let target = rx.local_addr().expect("addr");
     let mut tx = OdometrySender::new(
         "127.0.0.1:0".parse().expect("addr"),

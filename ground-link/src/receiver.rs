@@ -1,5 +1,6 @@
 //! The receiving end of the ODOMETRY stream, as a `rig_api::PositionFeed`: what a simulator
-//! (or a HIL run with the camera in the loop) reads its fixes from.
+//! (or a HIL run with the camera in the loop) reads its fixes from. The stream is unsigned
+//! so far (MAVLink 2 signing is the next step for a shared network).
 
 use mavlink::MavlinkReader;
 use mavlink::dialects::common::MavMessage;

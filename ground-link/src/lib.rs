@@ -1,0 +1,14 @@
+//! The simulators' end of the ground station's position stream: MAVLink 2 ODOMETRY over UDP
+//! from the position-determination service (`vision`), read as a `rig_api::PositionFeed`.
+//!
+//! Kept apart from `vision` so that the on-board program and the lockstep tools can take
+//! fixes from the real service without building OpenCV.
+//!
+//! - [`receiver::OdometryReceiver`]: non-blocking UDP receiver of one simulator's fixes,
+//!   believing one MAVLink system only;
+//! - [`receiver::pose_fix`]: one ODOMETRY message to a `PoseFix`, refusing non-finite or
+//!   negative fields.
+
+pub mod receiver;
+
+pub use receiver::{OdometryReceiver, pose_fix};
