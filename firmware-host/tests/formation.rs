@@ -155,19 +155,21 @@ fn the_reel_set_point_follows_equation_39_clamped_and_rate_limited() {
     assert_eq!(t.mode, Mode::Init);
     assert_eq!(t.reel_setpoint.map(|s| s.mode), Some(ReelMode::LengthHold));
 
-    // Active, tether 1 cm long: f_d + K_L 0.01 (K_L from gains.toml), starting from the
-    // measured tension so the first set-point is not rate-limited.
+    // Active, tether 5 mm long: f_d + K_L 0.005 (K_L from gains.toml), starting from the
+    // measured tension so the first set-point is not rate-limited (a step below the rate
+    // limit's 0.3 N a cycle, so a clipped one would show).
     let k_l = common::gains().reel.expect("reel gains").outer.k_l_n_per_m;
+    assert!(k_l * 0.005 < 0.3, "K_L {k_l} N/m: pick a shorter excess");
     let now = Timestamp(CYCLE_NS);
     let (angle, _, _) = slot_one(now.as_secs_f64());
     sense(&mut fsw, now, angle, RADIUS_M, angle);
-    fsw.on_reel_state(reel_state(now, l_d + 0.01, f_d));
+    fsw.on_reel_state(reel_state(now, l_d + 0.005, f_d));
     let t = fsw.run_cycle(1, now, false).clone();
     assert_eq!(t.mode, Mode::Active);
     let sp = t.reel_setpoint.expect("set-point");
     assert_eq!(sp.mode, ReelMode::Tension);
-    assert!((sp.tension_n - (f_d + k_l * 0.01)).abs() < 1e-9, "{sp:?}");
-    assert_eq!(t.reel_state.map(|r| r.length_m), Some(l_d + 0.01));
+    assert!((sp.tension_n - (f_d + k_l * 0.005)).abs() < 1e-9, "{sp:?}");
+    assert_eq!(t.reel_state.map(|r| r.length_m), Some(l_d + 0.005));
     assert_eq!(t.reel_state_age_s, Some(0.0));
     let f = t.formation.expect("formation telemetry");
     assert_eq!((f.desired_tension_n, f.desired_length_m), (f_d, l_d));

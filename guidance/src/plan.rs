@@ -38,7 +38,7 @@ pub struct Formation {
     pub momentum: MomentumProfile,
     /// The Deployment II profile.
     pub tension: TensionProfile,
-    /// Spin-up from rest before the deployment, s (0: none).
+    /// Spin-up (from `spin_up_from_rad_s` to w_s) before the deployment, s (0: none).
     pub spin_up_s: f64,
     /// The spin the spin-up starts from, rad/s.
     pub spin_up_from_rad_s: f64,

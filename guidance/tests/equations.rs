@@ -170,6 +170,7 @@ fn the_spin_up_rises_smoothly_between_its_spins_and_its_torque_is_the_momentum_r
     assert!((at(duration + 5.0).spin_rad_s - to).abs() < 1e-12);
     // The torque starts and ends at zero, peaks at half time with (to - from) pi I / (2 T).
     assert!(at(0.0).torque_nm.abs() < 1e-12);
+    assert!(at(duration - 1e-9).torque_nm.abs() < 1e-9);
     assert!(at(duration).torque_nm.abs() < 1e-12);
     let inertia = BODY.structure_inertia(d);
     let peak = (to - from) * std::f64::consts::PI * inertia / (2.0 * duration);

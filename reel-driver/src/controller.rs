@@ -383,7 +383,10 @@ impl ReelController {
                         Loop::Speed => self.speed.last_output(),
                         _ => (self.limited_setpoint_n - inner_sp) * rig.drum_radius_m,
                     };
-                    let ff = (self.limited_setpoint_n - inner_sp) * rig.drum_radius_m;
+                    // The same feed-forward as the update below, damping included, so a
+                    // moving drum does not see a step in torque at the hand-over.
+                    let ff = (self.limited_setpoint_n - inner_sp) * rig.drum_radius_m
+                        - g.tension.drum_damping_nm_s_per_m * reel_in_speed;
                     self.tension
                         .preload(previous, ff, self.limited_setpoint_n, m.outer_tension_n);
                     self.active = Loop::Tension;

@@ -55,6 +55,9 @@ fn the_formation_spinning_up_holds_its_slots_and_tension_on_the_floor() {
         &std::fs::read_to_string(dir.path().join("summary.json")).expect("summary"),
     )
     .expect("summary parses");
+    // The keys are written whatever the run's length (8 s ends before t_sd, so the position
+    // error and the thrust window are still empty here: tests/tests/formation_deployment.rs
+    // judges their values over the whole deployment).
     for key in [
         "theta_err_rms_rad",
         "pos_err_rms_m",

@@ -217,3 +217,56 @@ fn the_outer_tension_read_out_predicts_a_small_pay_out() {
         0.0
     );
 }
+
+#[test]
+fn the_reel_end_carries_the_tension_on_with_the_bodies_moving_apart() {
+    // Between two tether steps the reel twin sees the line through its reel end: the
+    // bodies separating along the line stretch it by span rate x elapsed time.
+    let m = point_model();
+    let ea = m.axial_stiffness_n();
+    let far = at_rest(1.0, 1.0);
+    let mut reel = at_rest(2.0, 1.0);
+    let length = 1.0 / (1.0 + 2.0 / ea);
+    let mut line = single_tether(&m, &far, &reel, length).expect("builds");
+    for _ in 0..200 {
+        line.step(DT_S, &far, &reel, 0.0).expect("steps");
+    }
+    // The reel body drifts away at 1 mm/s along the line.
+    let speed = 1e-3;
+    reel.velocity_m_s = [speed, 0.0];
+    for _ in 0..50 {
+        line.step(DT_S, &far, &reel, 0.0).expect("steps");
+        reel.position_m[0] += speed * DT_S;
+    }
+    let before = line.tether().readout();
+    assert!(
+        (before.span_rate_m_s - speed).abs() < 1e-9,
+        "span rate {}",
+        before.span_rate_m_s
+    );
+    let ahead_s = 0.01;
+    let predicted = before
+        .reel_end()
+        .outer_tension_after(ahead_s, before.deployed_length_m, 0.0);
+    let steps = (ahead_s / DT_S).round() as usize;
+    for _ in 0..steps {
+        line.step(DT_S, &far, &reel, 0.0).expect("steps");
+        reel.position_m[0] += speed * DT_S;
+    }
+    let after = line.tether().readout().outer_tension_n;
+    let rise = after - before.outer_tension_n;
+    // E A / L x 1 mm/s x 10 ms: about 0.13 N.
+    assert!(
+        rise > 0.1,
+        "the separating bodies must stretch the line, rise {rise} N"
+    );
+    assert!(
+        (predicted - after).abs() < 0.05 * rise,
+        "predicted {predicted} N, reached {after} N (rise {rise} N)"
+    );
+    // Without the bodies' share the prediction would miss the whole rise.
+    let stale = before
+        .reel_end()
+        .outer_tension_after(0.0, before.deployed_length_m, 0.0);
+    assert!((stale - after).abs() > 0.9 * rise);
+}

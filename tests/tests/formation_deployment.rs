@@ -1,7 +1,7 @@
 //! The whole floor deployment (configs/scenarios/floor-deploy-2.toml, 110 s): three tethered
 //! simulators fly Deployment II in lockstep, and Deployment I on the same floor for the
-//! comparison. The figures the issue bounds, and the paper's two conclusions (SPEC section 6)
-//! as they come out on the floor.
+//! comparison. The acceptance bounds on its figures, and the paper's two conclusions (its
+//! section V) as they come out on the floor.
 
 use sim_backend::runner::formation::FormationFigures;
 use sim_backend::runner::run_scenario;
@@ -33,15 +33,17 @@ fn deployment_two_on_the_floor_meets_its_bounds_and_the_paper_conclusions_hold()
         ("II", "I")
     );
 
-    // Deployment II against the issue's bounds.
+    // Deployment II against the acceptance bounds.
     assert!(two.tension_err_rms_n <= 0.1, "{two:?}");
     assert!(two.theta_err_rms_rad <= 0.0175, "{two:?}");
     assert!(two.pos_err_rms_m <= 0.02, "{two:?}");
     assert_eq!(two.slack_events, 0, "{two:?}");
     assert!(two.min_floor_margin_m >= 0.2, "{two:?}");
     assert!(two.air_used_fraction < 1.0, "{two:?}");
-    // It reached the planned end radius and held it, on lines of at least 15 elements.
+    // It reached the planned end radius without overshooting it much, and held it, on lines
+    // of at least 15 elements.
     assert!((two.final_radius_m - 0.8).abs() < 0.01, "{two:?}");
+    assert!(two.max_radius_m < 0.83, "{two:?}");
     assert_eq!(two.unconverged_tether_steps, 0, "{two:?}");
     assert!(two.tether_elements_min >= 15, "{two:?}");
 

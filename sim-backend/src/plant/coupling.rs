@@ -119,7 +119,7 @@ impl TetherCoupling {
     /// The reels and the lines advance together in sub-steps no longer than the tether's
     /// integration step. Within one, each reel twin runs on its own finer step against the
     /// line's read-out carried on to first order in the drum's length and rate and in the
-    /// bodies' motion along the line (`TetherReadout::outer_tension_after`); without the
+    /// bodies' motion along the line (`ReelEnd::outer_tension_after`); without the
     /// bodies' share a reel paying out saw its tension low by half a step's stretch and held
     /// the line 0.15 N high at 1 ms steps. Between sub-steps the bodies are carried on at
     /// their velocity and rate.

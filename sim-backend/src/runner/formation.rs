@@ -251,8 +251,8 @@ pub(crate) fn fly(
                 "simulator {id}: the profile's start motion is not usable"
             )));
         }
-        // At the tension the reel will first hold: the profile's, or the reel's minimum for
-        // a formation at rest (whose thrusters then make up the difference).
+        // At the tension the reel will first hold: the profile's, never below the reel's
+        // minimum set-point.
         let laid_tension_n = start.tension_n.max(reel_rig.limits.tension_min_n);
         lengths[j] = unstretched_length_m(start.tether_length_m, laid_tension_n, ea);
     }
@@ -335,9 +335,12 @@ pub(crate) fn fly(
                 angle_of(want.position_m[0], want.position_m[1]) - angle_of(truth.x_m, truth.y_m),
             );
             let radius = (truth.x_m - centre[0]).hypot(truth.y_m - centre[1]);
-            let line = world.tether_readout(j).unwrap_or_default();
-            elements_min = elements_min.min(line.masses + 1);
-            elements_max = elements_max.max(line.masses + 1);
+            let readout = world.tether_readout(j);
+            if let Some(r) = &readout {
+                elements_min = elements_min.min(r.masses + 1);
+                elements_max = elements_max.max(r.masses + 1);
+            }
+            let line = readout.unwrap_or_default();
             let thrust = tm.delivered.fx_n.hypot(tm.delivered.fy_n);
             let cmd = tm
                 .reel_setpoint
