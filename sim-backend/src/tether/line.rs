@@ -528,16 +528,7 @@ impl Tether {
         let mass = self.params.element_mass_kg;
         let mut converged = false;
         for iteration in 0..NEWTON_MAX_ITERATIONS {
-            for i in 0..n {
-                let (x0, v0, dv) = (
-                    self.start_position_m[i],
-                    self.start_velocity_m_s[i],
-                    self.delta_v[i],
-                );
-                let v = [v0[0] + dv[0], v0[1] + dv[1]];
-                self.velocity_m_s[i] = v;
-                self.position_m[i] = [x0[0] + h * v[0], x0[1] + h * v[1]];
-            }
+            self.apply_delta_v(h);
             self.system.reset(n);
             for (d, (r, dv)) in self
                 .system
@@ -613,17 +604,19 @@ impl Tether {
             self.delta_v.extend_from_slice(&self.first_delta_v);
             self.unconverged_steps += 1;
         }
-        for i in 0..n {
-            let (x0, v0, dv) = (
-                self.start_position_m[i],
-                self.start_velocity_m_s[i],
-                self.delta_v[i],
-            );
-            let v = [v0[0] + dv[0], v0[1] + dv[1]];
-            self.velocity_m_s[i] = v;
-            self.position_m[i] = [x0[0] + h * v[0], x0[1] + h * v[1]];
-        }
+        self.apply_delta_v(h);
         Ok(())
+    }
+
+    /// The masses at the end of a step of `h` from the step's start with the velocity change
+    /// `delta_v` (backward Euler: the new velocity carries the position).
+    fn apply_delta_v(&mut self, h: f64) {
+        let start = self.start_position_m.iter().zip(&self.start_velocity_m_s);
+        let state = self.position_m.iter_mut().zip(self.velocity_m_s.iter_mut());
+        for (((x0, v0), dv), (x, v)) in start.zip(&self.delta_v).zip(state) {
+            *v = [v0[0] + dv[0], v0[1] + dv[1]];
+            *x = [x0[0] + h * v[0], x0[1] + h * v[1]];
+        }
     }
 
     /// Release or absorb masses while the reel element is outside its band (SPEC Eq. 8-10),
