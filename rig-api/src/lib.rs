@@ -1,13 +1,17 @@
 //! Hardware seams of the formation-flying testbed.
 //!
-//! Every piece of hardware the on-board program touches sits behind one trait here. Each trait
-//! has a real backend (GPIO, serial, Modbus RTU, MAVLink) and a simulated one in `sim-backend`,
-//! so the same control code runs on the rig, in real-time hardware-in-the-loop and in lockstep
-//! simulation. This crate holds traits and plain data only: no I/O, no allocation, no threads.
+//! Every piece of hardware the on-board program touches sits behind one trait here, with a
+//! simulated backend in `sim-backend`, so the same control code runs on the rig and in lockstep
+//! simulation. The real backends: the valves on GPIO and the clock in `firmware-host`, the reel
+//! over Modbus RTU in `reel-driver`, the position feed over MAVLink in `ground-link`; the
+//! gyro's serial driver is not written yet. [`planar`] holds the planar maths every side
+//! shares. This crate holds traits, plain data and pure functions only: no I/O, no allocation,
+//! no threads.
 #![warn(missing_docs)]
 
 pub mod clock;
 pub mod gyro;
+pub mod planar;
 pub mod position;
 pub mod reel;
 pub mod time;
