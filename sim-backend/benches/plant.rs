@@ -4,7 +4,7 @@
 //! `cargo bench -p sim-backend --bench plant`
 
 use rig_api::{THRUSTER_COUNT, Timestamp, ValveCommand};
-use sim_backend::plant::SimWorld;
+use sim_backend::plant::Plant;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -21,7 +21,7 @@ fn main() {
     };
     let mut times = Vec::new();
     for _ in 0..7 {
-        let Ok(mut world) = SimWorld::new(&loaded) else {
+        let Ok(mut world) = Plant::new(&loaded) else {
             eprintln!("the plant did not build");
             std::process::exit(1);
         };

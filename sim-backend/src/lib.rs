@@ -1,6 +1,8 @@
 //! The simulated rig.
 //!
 //! - [`plant`]: rigid bodies on the floor, thrusters with valve delays, disturbances, gas use.
+//! - [`tether`]: the lumped-mass tether model, knowing only the points it is tied to.
+//! - [`world`]: the plant with the formation's tethers and reels tied to it.
 //! - [`devices`]: simulated backends of every `rig-api` seam, driven by the plant.
 //! - [`noise`]: the seeded random processes behind every sensor model.
 //! - [`reel`]: the tether reel's simulated twin, in process or served as a Modbus RTU slave.
@@ -15,3 +17,4 @@ pub mod plant;
 pub mod reel;
 pub mod runner;
 pub mod tether;
+pub mod world;

@@ -207,7 +207,7 @@ fn print_summary(s: &Summary) {
                 .map(|t| format!("{t:.1} s"))
                 .unwrap_or_else(|| "never".into()),
             sim.valve_open_s,
-            sim.impulse_ns,
+            sim.impulse_n_s,
             sim.air_used_fraction * 100.0,
             sim.floor_contacts,
             sim.safe_mode

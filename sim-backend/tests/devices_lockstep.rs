@@ -8,7 +8,7 @@ use core::time::Duration;
 use plant_support::{MS, pulse, quiet, station_keep};
 use rig_api::{CycleClock, Gyro, PositionFeed, Timestamp, ValveBank, ValveError};
 use sim_backend::devices::Lockstep;
-use sim_backend::plant::SimWorld;
+use sim_backend::world::SimWorld;
 
 fn lockstep() -> Lockstep {
     Lockstep::new(SimWorld::new(&quiet(2.5, 1.5, 0.0)).expect("world builds"))
@@ -24,7 +24,7 @@ fn the_clock_advances_the_world_to_each_deadline_without_overrun() {
         assert_eq!(wake.at, deadline);
         assert!(!wake.overrun);
         assert_eq!(clock.now(), deadline);
-        assert_eq!(rig.world().now(), deadline);
+        assert_eq!(rig.world().expect("world free").now(), deadline);
     }
     let wake = clock.sleep_until(Timestamp(60 * MS));
     assert!(wake.overrun, "a deadline in the past is reported");
@@ -48,21 +48,62 @@ fn deadman_closes_the_bank_when_schedules_stop_and_records_it_once() {
         valves.apply(&pulse(c, c * cycle_ns, &[2], 60)).expect("ok");
     }
     clock.sleep_until(Timestamp(10 * cycle_ns));
-    assert_eq!(rig.world().stats(1).expect("sim").deadman_trips, 0);
+    assert_eq!(
+        rig.world()
+            .expect("world free")
+            .plant()
+            .stats(1)
+            .expect("sim")
+            .deadman_trips,
+        0
+    );
     // The last schedule (cycle 9) closed its valve at its end by itself.
-    assert_eq!(rig.world().valve_levels(1), Some([false; 8]));
+    assert_eq!(
+        rig.world().expect("world free").plant().valve_levels(1),
+        Some([false; 8])
+    );
 
     // A schedule arriving exactly at the deadline still counts as in time.
     let last = 9 * cycle_ns;
     clock.sleep_until(Timestamp(last + deadman_cycles * cycle_ns));
-    assert_eq!(rig.world().stats(1).expect("sim").deadman_trips, 0);
+    assert_eq!(
+        rig.world()
+            .expect("world free")
+            .plant()
+            .stats(1)
+            .expect("sim")
+            .deadman_trips,
+        0
+    );
     // One step later it trips, once.
     clock.sleep_until(Timestamp(last + deadman_cycles * cycle_ns + MS));
-    assert_eq!(rig.world().stats(1).expect("sim").deadman_trips, 1);
+    assert_eq!(
+        rig.world()
+            .expect("world free")
+            .plant()
+            .stats(1)
+            .expect("sim")
+            .deadman_trips,
+        1
+    );
     clock.sleep_until(Timestamp(last + 20 * cycle_ns));
-    assert_eq!(rig.world().stats(1).expect("sim").deadman_trips, 1);
-    assert_eq!(rig.world().valve_levels(1), Some([false; 8]));
-    assert_eq!(rig.world().thrust_levels(1), Some([false; 8]));
+    assert_eq!(
+        rig.world()
+            .expect("world free")
+            .plant()
+            .stats(1)
+            .expect("sim")
+            .deadman_trips,
+        1
+    );
+    assert_eq!(
+        rig.world().expect("world free").plant().valve_levels(1),
+        Some([false; 8])
+    );
+    assert_eq!(
+        rig.world().expect("world free").plant().thrust_levels(1),
+        Some([false; 8])
+    );
 }
 
 #[test]
@@ -74,13 +115,25 @@ fn a_schedule_started_ahead_closes_at_its_own_end_and_the_deadman_follows() {
     // whatever else happens, and the deadman then records the silence.
     valves.apply(&pulse(0, 60 * MS, &[0, 1], 60)).expect("ok");
     clock.sleep_until(Timestamp(90 * MS));
-    assert!(rig.world().valve_levels(1).expect("sim")[0]);
+    assert!(
+        rig.world()
+            .expect("world free")
+            .plant()
+            .valve_levels(1)
+            .expect("sim")[0]
+    );
     clock.sleep_until(Timestamp(120 * MS));
-    assert!(!rig.world().valve_levels(1).expect("sim")[0]);
+    assert!(
+        !rig.world()
+            .expect("world free")
+            .plant()
+            .valve_levels(1)
+            .expect("sim")[0]
+    );
     clock.sleep_until(Timestamp(200 * MS));
-    let w = rig.world();
-    assert_eq!(w.stats(1).expect("sim").deadman_trips, 1);
-    assert!((w.stats(1).expect("sim").valve_open_s - 0.120).abs() < 1e-12);
+    let w = rig.world().expect("world free");
+    assert_eq!(w.plant().stats(1).expect("sim").deadman_trips, 1);
+    assert!((w.plant().stats(1).expect("sim").valve_open_s - 0.120).abs() < 1e-12);
 }
 
 #[test]
@@ -91,7 +144,13 @@ fn malformed_schedules_are_refused_with_the_valves_closed() {
     clock.sleep_until(Timestamp(120 * MS));
     valves.apply(&pulse(2, 120 * MS, &[5], 60)).expect("ok");
     clock.sleep_until(Timestamp(130 * MS));
-    assert!(rig.world().valve_levels(1).expect("sim")[5]);
+    assert!(
+        rig.world()
+            .expect("world free")
+            .plant()
+            .valve_levels(1)
+            .expect("sim")[5]
+    );
 
     let mut too_long = pulse(3, 130 * MS, &[5], 0);
     too_long.on_time[5] = Duration::from_millis(61);
@@ -100,7 +159,7 @@ fn malformed_schedules_are_refused_with_the_valves_closed() {
         Err(ValveError::InvalidSchedule(_))
     ));
     assert_eq!(
-        rig.world().valve_levels(1),
+        rig.world().expect("world free").plant().valve_levels(1),
         Some([false; 8]),
         "closed on refusal"
     );
@@ -115,8 +174,19 @@ fn malformed_schedules_are_refused_with_the_valves_closed() {
         valves.apply(&far),
         Err(ValveError::InvalidSchedule(_))
     ));
-    assert_eq!(rig.world().stats(1).expect("sim").rejected_schedules, 3);
-    assert_eq!(rig.world().valve_levels(1), Some([false; 8]));
+    assert_eq!(
+        rig.world()
+            .expect("world free")
+            .plant()
+            .stats(1)
+            .expect("sim")
+            .rejected_schedules,
+        3
+    );
+    assert_eq!(
+        rig.world().expect("world free").plant().valve_levels(1),
+        Some([false; 8])
+    );
 
     let mut nobody = rig.valves(9);
     assert!(matches!(
@@ -133,10 +203,16 @@ fn dropping_or_closing_the_bank_closes_every_valve() {
         let mut valves = rig.valves(1);
         valves.apply(&pulse(0, 0, &[0, 1, 2], 60)).expect("ok");
         clock.sleep_until(Timestamp(10 * MS));
-        assert!(rig.world().valve_levels(1).expect("sim")[0]);
+        assert!(
+            rig.world()
+                .expect("world free")
+                .plant()
+                .valve_levels(1)
+                .expect("sim")[0]
+        );
     }
     assert_eq!(
-        rig.world().valve_levels(1),
+        rig.world().expect("world free").plant().valve_levels(1),
         Some([false; 8]),
         "closed on drop"
     );
@@ -146,10 +222,21 @@ fn dropping_or_closing_the_bank_closes_every_valve() {
     valves.apply(&pulse(1, 60 * MS, &[4], 60)).expect("ok");
     clock.sleep_until(Timestamp(70 * MS));
     valves.close_all("operator abort").expect("ok");
-    assert_eq!(rig.world().valve_levels(1), Some([false; 8]));
+    assert_eq!(
+        rig.world().expect("world free").plant().valve_levels(1),
+        Some([false; 8])
+    );
     // Closing disarms the deadman: a bank closed on purpose is not a deadman trip.
     clock.sleep_until(Timestamp(1000 * MS));
-    assert_eq!(rig.world().stats(1).expect("sim").deadman_trips, 0);
+    assert_eq!(
+        rig.world()
+            .expect("world free")
+            .plant()
+            .stats(1)
+            .expect("sim")
+            .deadman_trips,
+        0
+    );
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! spin with no thruster firing, and the reels read the line's tension.
 
 use rig_api::Timestamp;
-use sim_backend::plant::SimWorld;
+use sim_backend::world::SimWorld;
 use std::path::PathBuf;
 
 const CENTRE_M: [f64; 2] = [2.5, 1.5];
@@ -63,7 +63,11 @@ fn three_simulators_at_equilibrium_tension_spin_and_hold_their_radius_without_th
         let angle = std::f64::consts::TAU * j as f64 / 3.0;
         let (s, c) = angle.sin_cos();
         let v = SPIN_RAD_S * RADIUS_M;
-        assert!(world.set_body_motion(*id, -v * s, v * c, SPIN_RAD_S));
+        assert!(
+            world
+                .plant_mut()
+                .set_body_motion(*id, -v * s, v * c, SPIN_RAD_S)
+        );
     }
     world
         .attach_tethers(&model, &reel_rig, &reel_gains, slots, [length; 3], 7)
@@ -78,10 +82,13 @@ fn three_simulators_at_equilibrium_tension_spin_and_hold_their_radius_without_th
             continue;
         }
         for (j, id) in slots.iter().enumerate() {
-            let t = world.truth(*id).expect("simulator");
+            let t = world.plant().truth(*id).expect("simulator");
             let r = (t.x_m - CENTRE_M[0]).hypot(t.y_m - CENTRE_M[1]);
             worst_radius_m = worst_radius_m.max((r - RADIUS_M).abs());
-            let line = world.tether_readout(j).expect("tether");
+            let line = world
+                .formation()
+                .and_then(|f| f.tether_readout(j))
+                .expect("tether");
             // Past the first second the lines' own release transient has died away.
             if k > 1000 {
                 worst_tension_rel =
@@ -89,7 +96,8 @@ fn three_simulators_at_equilibrium_tension_spin_and_hold_their_radius_without_th
             }
         }
     }
-    assert!(world.tether_failure().is_none());
+    let formation = world.formation().expect("tethers tied on");
+    assert!(formation.failure().is_none());
     assert!(
         worst_radius_m < 0.001,
         "radius wandered {worst_radius_m} m from {RADIUS_M} m"
@@ -100,16 +108,16 @@ fn three_simulators_at_equilibrium_tension_spin_and_hold_their_radius_without_th
         worst_tension_rel * 100.0
     );
     for (j, id) in slots.iter().enumerate() {
-        let t = world.truth(*id).expect("simulator");
+        let t = world.plant().truth(*id).expect("simulator");
         assert!(
             (t.rate_rad_s - SPIN_RAD_S).abs() < 0.01 * SPIN_RAD_S,
             "simulator {id} turns at {} rad/s",
             t.rate_rad_s
         );
-        assert_eq!(world.tether_slack_events(j), Some(0));
-        assert_eq!(world.stats(*id).expect("stats").impulse_ns, 0.0);
+        assert_eq!(formation.slack_events(j), 0);
+        assert_eq!(world.plant().stats(*id).expect("stats").impulse_n_s, 0.0);
         // The reel's gauges see the line: its measured outer tension is near the truth.
-        let reel = world.reel_truth(j).expect("reel");
+        let reel = formation.reel_truth(j).expect("reel");
         assert!(
             (reel.outer_tension_n - tension).abs() < 0.05 * tension,
             "reel {j} outer tension {} N",
@@ -125,8 +133,6 @@ fn three_simulators_at_equilibrium_tension_spin_and_hold_their_radius_without_th
 #[test]
 fn a_world_without_tethers_reports_none() {
     let loaded = scenario();
-    let mut world = SimWorld::new(&loaded).expect("world builds");
-    assert!(world.tether_readout(0).is_none());
-    assert!(world.take_reel_state(0).is_none());
-    assert!(world.tether_slots().is_none());
+    let world = SimWorld::new(&loaded).expect("world builds");
+    assert!(world.formation().is_none());
 }

@@ -2,7 +2,7 @@
 //! planned, each flight software arms on its profile and flies its thrusters and reel, and
 //! the run writes the formation figures, the log and the plots.
 
-use sim_backend::runner::{RunError, run_scenario};
+use sim_backend::runner::{FormationError, RunError, run_scenario};
 use std::path::PathBuf;
 
 fn floor_deploy_2() -> testbed_config::LoadedScenario {
@@ -80,7 +80,10 @@ fn a_simulator_off_its_slot_is_refused_before_anything_flies() {
     loaded.scenario.simulators[1].initial.x_m += 0.1;
     let dir = tempfile::tempdir().expect("temp dir");
     match run_scenario(&loaded, dir.path(), &mut |_| {}) {
-        Err(RunError::Formation(reason)) => assert!(reason.contains("slot"), "{reason}"),
+        Err(RunError::Formation(FormationError::OffSlot { id, off_m, .. })) => {
+            assert_eq!(id, loaded.scenario.simulators[1].id);
+            assert!((off_m - 0.1).abs() < 1e-3, "{off_m}");
+        }
         other => panic!("expected a refusal, got {other:?}"),
     }
 }

@@ -5,11 +5,11 @@ mod plant_support;
 
 use plant_support::{MS, pulse, station_keep};
 use rig_api::Timestamp;
-use sim_backend::plant::SimWorld;
+use sim_backend::plant::Plant;
 
 /// Run 20 s with a fixed valve pattern and record every sample and the final truth as bits.
 fn record(l: &testbed_config::LoadedScenario, simulator: u8) -> Vec<u64> {
-    let mut world = SimWorld::new(l).expect("world builds");
+    let mut world = Plant::new(l).expect("world builds");
     let mut out = Vec::new();
     for cycle in 0..333_u64 {
         let t = cycle * 60 * MS;
@@ -43,7 +43,7 @@ fn record(l: &testbed_config::LoadedScenario, simulator: u8) -> Vec<u64> {
         .map(f64::to_bits),
     );
     let s = world.stats(simulator).expect("sim");
-    out.extend([s.impulse_ns, s.valve_open_s, s.gas_kg].map(f64::to_bits));
+    out.extend([s.impulse_n_s, s.valve_open_s, s.gas_kg].map(f64::to_bits));
     out
 }
 

@@ -5,11 +5,11 @@ mod plant_support;
 
 use plant_support::{MS, equal_delays, pulse, quiet};
 use rig_api::Timestamp;
-use sim_backend::plant::{STANDARD_GRAVITY_M_S2, SimWorld};
+use sim_backend::plant::{Plant, STANDARD_GRAVITY_M_S2};
 
 /// Push along +x with the T1/T2 pair (a pure force) for one cycle, and wait for the thrust
 /// to end.
-fn kicked(world: &mut SimWorld) -> Timestamp {
+fn kicked(world: &mut Plant) -> Timestamp {
     world
         .apply_valves(1, &pulse(0, 0, &[0, 1], 60))
         .expect("ok");
@@ -22,7 +22,7 @@ fn kicked(world: &mut SimWorld) -> Timestamp {
 fn with_no_forces_the_body_keeps_its_velocity_and_energy() {
     let mut l = quiet(1.0, 1.5, 0.0);
     equal_delays(&mut l);
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     let t0 = kicked(&mut world);
     let a = world.truth(1).expect("sim");
     assert!(a.vx_m_s > 0.0 && a.vy_m_s == 0.0 && a.rate_rad_s == 0.0);
@@ -40,7 +40,7 @@ fn with_no_forces_the_body_keeps_its_velocity_and_energy() {
 fn floor_tilt_gives_constant_acceleration_down_the_slope() {
     let mut l = quiet(2.5, 1.5, 0.0);
     l.rig.plant.floor_tilt_mrad = [0.15, -0.10];
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     let t = 10.0;
     world.advance_to(Timestamp::from_secs_f64(t));
     let s = world.truth(1).expect("sim");
@@ -59,7 +59,7 @@ fn linear_drag_decays_velocity_with_time_constant_mass_over_drag() {
     let mut l = quiet(1.0, 1.5, 0.0);
     l.rig.plant.linear_drag_n_per_m_s = 0.05;
     equal_delays(&mut l);
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     let t0 = kicked(&mut world);
     let v0 = world.truth(1).expect("sim").vx_m_s;
     let coast_s = 200.0;
@@ -80,7 +80,7 @@ fn angular_drag_decays_spin_with_time_constant_inertia_over_drag() {
     let mut l = quiet(2.5, 1.5, 0.0);
     l.rig.plant.angular_drag_nm_per_rad_s = 0.01;
     equal_delays(&mut l);
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     // T1 and T4 together: a pure torque.
     world
         .apply_valves(1, &pulse(0, 0, &[0, 3], 60))
@@ -103,7 +103,7 @@ fn angular_drag_decays_spin_with_time_constant_inertia_over_drag() {
 #[test]
 fn an_external_wrench_accelerates_the_body_as_newton_says() {
     let l = quiet(2.5, 1.5, 30.0);
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     assert!(world.set_external_wrench(1, 0.42, -0.21, 0.023));
     assert!(!world.set_external_wrench(1, f64::NAN, 0.0, 0.0));
     assert!(!world.set_external_wrench(7, 1.0, 0.0, 0.0));

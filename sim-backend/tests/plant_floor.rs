@@ -4,10 +4,10 @@ mod plant_support;
 
 use plant_support::{MS, equal_delays, pulse, quiet};
 use rig_api::Timestamp;
-use sim_backend::plant::SimWorld;
+use sim_backend::plant::Plant;
 
 /// Fire a pure-force pair every cycle for `cycles` cycles starting at the world's now.
-fn push(world: &mut SimWorld, valves: &[usize], cycles: u64) {
+fn push(world: &mut Plant, valves: &[usize], cycles: u64) {
     let start = world.now().as_nanos();
     for c in 0..cycles {
         let t = start + c * 60 * MS;
@@ -22,7 +22,7 @@ fn a_touch_stops_the_body_at_the_wall_and_counts_once() {
     let mut l = quiet(0.45, 1.5, 0.0);
     equal_delays(&mut l);
     let half = l.rig.body.half_size_m;
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     // T3 and T4 push along -x. 0.15 m at 0.106 m/s^2 takes about 1.7 s; keep pushing for 4 s.
     push(&mut world, &[2, 3], 67);
     let t = world.truth(1).expect("sim");
@@ -49,7 +49,7 @@ fn a_rotated_footprint_reaches_further() {
     equal_delays(&mut l);
     let reach = l.rig.body.half_size_m * std::f64::consts::SQRT_2;
     let width = l.rig.floor.width_y_m;
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     // At 45 degrees, +y in the floor is between body +x and body +y: fire T1+T2 (+x body) and
     // T5+T6 (+y body).
     push(&mut world, &[0, 1, 4, 5], 40);
@@ -67,7 +67,7 @@ fn a_rotated_footprint_reaches_further() {
 fn tilt_holding_a_body_against_the_wall_is_one_contact() {
     let mut l = quiet(4.6, 1.5, 0.0);
     l.rig.plant.floor_tilt_mrad = [20.0, 0.0];
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     world.advance_to(Timestamp::from_secs_f64(30.0));
     let t = world.truth(1).expect("sim");
     assert_eq!(t.x_m, l.rig.floor.length_x_m - l.rig.body.half_size_m);

@@ -6,7 +6,7 @@ mod plant_support;
 
 use plant_support::{MS, equal_delays, pulse, quiet};
 use rig_api::{PoseFix, Timestamp};
-use sim_backend::plant::SimWorld;
+use sim_backend::plant::Plant;
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
@@ -19,7 +19,7 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 fn gyro_rate_noise_matches_the_angle_random_walk() {
     let l = quiet(2.5, 1.5, 0.0);
     let g = &l.rig.gyro;
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     let dt_s = 1.0 / g.sample_rate_hz;
     let mut rates = Vec::new();
     let mut last_counter = 0;
@@ -54,7 +54,7 @@ fn gyro_turn_on_bias_spread_matches_the_configuration() {
     let biases: Vec<f64> = (0..400_u64)
         .map(|seed| {
             l.scenario.seed = seed;
-            SimWorld::new(&l)
+            Plant::new(&l)
                 .expect("world builds")
                 .gyro_bias_rad_s(1)
                 .expect("sim")
@@ -78,7 +78,7 @@ fn gyro_quantisation_is_visible_and_heading_keeps_the_remainder() {
     g.turn_on_bias_deg_per_h = 0.0;
     g.rate_quantum_deg_s = 0.05;
     let q = g.rate_quantum_deg_s.to_radians();
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     // Spin up with the T1/T4 torque pair, then coast at a steady rate.
     world
         .apply_valves(1, &pulse(0, 0, &[0, 3], 60))
@@ -113,7 +113,7 @@ fn gyro_quantisation_is_visible_and_heading_keeps_the_remainder() {
 }
 
 /// Step the world 1 ms at a time, recording each fix with the time it was first seen.
-fn collect_fixes(world: &mut SimWorld, seconds: u64) -> Vec<(Timestamp, PoseFix)> {
+fn collect_fixes(world: &mut Plant, seconds: u64) -> Vec<(Timestamp, PoseFix)> {
     let mut seen = Vec::new();
     for k in 1..=seconds * 1000 {
         let now = Timestamp(k * MS);
@@ -130,7 +130,7 @@ fn camera_fixes_arrive_latency_after_capture_at_the_frame_rate() {
     let l = quiet(2.5, 1.5, 20.0);
     let cam = &l.rig.camera;
     let latency_ns = (cam.latency_ms * 1e6).round() as u64;
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     let seen = collect_fixes(&mut world, 60);
     let period_s = 1.0 / cam.rate_hz;
     for (arrived, fix) in &seen {
@@ -170,7 +170,7 @@ fn camera_noise_and_dropouts_match_the_configuration() {
     let mut l = quiet(2.5, 1.5, 179.5);
     l.rig.camera.dropout_probability = 0.2;
     let cam = l.rig.camera.clone();
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     let seen = collect_fixes(&mut world, 600);
     let truth = world.truth(1).expect("sim");
     let dx: Vec<f64> = seen.iter().map(|(_, f)| f.x_m - truth.x_m).collect();
@@ -224,7 +224,7 @@ fn gyro_heading_drifts_as_bias_times_time_plus_the_angle_random_walk() {
     let residuals: Vec<f64> = (0..300_u64)
         .map(|seed| {
             l.scenario.seed = seed;
-            let mut world = SimWorld::new(&l).expect("world builds");
+            let mut world = Plant::new(&l).expect("world builds");
             let bias0 = world.gyro_bias_rad_s(1).expect("sim");
             world.advance_to(Timestamp::from_secs_f64(t_s));
             let g = world.take_gyro(1).expect("sample");

@@ -6,7 +6,7 @@
 mod plant_support;
 
 use plant_support::{MS, pulse, quiet};
-use sim_backend::plant::SimWorld;
+use sim_backend::plant::Plant;
 
 /// Expected floor-frame force direction and torque sign of thruster `i` at `heading_rad`.
 fn expected(l: &testbed_config::LoadedScenario, i: usize, heading_rad: f64) -> ([f64; 2], f64) {
@@ -27,7 +27,7 @@ fn sign_check(heading_deg: f64) {
     let heading_rad = heading_deg.to_radians();
     for i in 0..l.rig.thrusters.len() {
         let th = &l.rig.thrusters[i];
-        let mut world = SimWorld::new(&l).expect("world builds");
+        let mut world = Plant::new(&l).expect("world builds");
         world
             .apply_valves(1, &pulse(0, 0, &[i], cycle_ms))
             .expect("schedule accepted");
@@ -109,7 +109,7 @@ fn opposed_pairs_give_pure_forces_and_pure_torques() {
             if !force_pair && !torque_pair {
                 continue;
             }
-            let mut world = SimWorld::new(&l).expect("world builds");
+            let mut world = Plant::new(&l).expect("world builds");
             world
                 .apply_valves(1, &pulse(0, 0, &[a, b], 60))
                 .expect("ok");

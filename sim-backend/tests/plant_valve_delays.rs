@@ -6,7 +6,7 @@ mod plant_support;
 
 use plant_support::{MS, pulse, quiet, station_keep};
 use rig_api::Timestamp;
-use sim_backend::plant::{STANDARD_GRAVITY_M_S2, SimWorld};
+use sim_backend::plant::{Plant, STANDARD_GRAVITY_M_S2};
 
 fn ms_to_ns(ms: f64) -> u64 {
     (ms * 1e6).round() as u64
@@ -20,7 +20,7 @@ fn thrust_starts_and_stops_at_the_delayed_edges() {
     let (od, cd) = (ms_to_ns(th.open_delay_ms), ms_to_ns(th.close_delay_ms));
     let start = 60 * MS;
     let on = 20 * MS;
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     world.advance_to(Timestamp(start));
     world
         .apply_valves(1, &pulse(1, start, &[valve], 20))
@@ -73,7 +73,7 @@ fn pulse_impulse_velocity_and_gas_match_the_delayed_on_time() {
     for valve in 0..l.rig.thrusters.len() {
         for on_ms in [8_u64, 13, 37, 60] {
             let th = &l.rig.thrusters[valve];
-            let mut world = SimWorld::new(&l).expect("world builds");
+            let mut world = Plant::new(&l).expect("world builds");
             world
                 .apply_valves(1, &pulse(0, 0, &[valve], on_ms))
                 .expect("accepted");
@@ -82,13 +82,13 @@ fn pulse_impulse_velocity_and_gas_match_the_delayed_on_time() {
             let thrust_s = (on_ms as f64 + th.close_delay_ms - th.open_delay_ms) * 1e-3;
             let impulse = th.thrust_n * thrust_s;
             assert!(
-                (stats.impulse_ns - impulse).abs() < 1e-12,
+                (stats.impulse_n_s - impulse).abs() < 1e-12,
                 "{}: {on_ms} ms pulse gave {} N s, expected {impulse}",
                 th.name,
-                stats.impulse_ns
+                stats.impulse_n_s
             );
             assert!((stats.valve_open_s - on_ms as f64 * 1e-3).abs() < 1e-12);
-            let g = stats.impulse_ns / (l.rig.air.specific_impulse_s * STANDARD_GRAVITY_M_S2);
+            let g = stats.impulse_n_s / (l.rig.air.specific_impulse_s * STANDARD_GRAVITY_M_S2);
             assert!((stats.gas_kg - g).abs() < 1e-15);
             let t = world.truth(1).expect("sim");
             let dv = t.vx_m_s.hypot(t.vy_m_s);
@@ -111,12 +111,12 @@ fn with_equal_delays_the_impulse_is_thrust_times_on_time() {
         th.open_delay_ms = 5.0;
         th.close_delay_ms = 5.0;
     }
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     world
         .apply_valves(1, &pulse(0, 0, &[4], 17))
         .expect("accepted");
     world.advance_to(Timestamp(100 * MS));
-    let impulse = world.stats(1).expect("sim").impulse_ns;
+    let impulse = world.stats(1).expect("sim").impulse_n_s;
     assert!((impulse - l.rig.thrusters[4].thrust_n * 0.017).abs() < 1e-12);
 }
 
@@ -127,14 +127,14 @@ fn true_thrust_scale_changes_the_plant_not_the_command() {
         .true_thrust_scale
         .clone()
         .expect("station-keep sets true thrust scales");
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     world
         .apply_valves(1, &pulse(0, 0, &[6], 40))
         .expect("accepted");
     world.advance_to(Timestamp(120 * MS));
     let th = &l.rig.thrusters[6];
     let want = th.thrust_n * scale[6] * (40.0 + th.close_delay_ms - th.open_delay_ms) * 1e-3;
-    let got = world.stats(1).expect("sim").impulse_ns;
+    let got = world.stats(1).expect("sim").impulse_n_s;
     assert!((got - want).abs() < 1e-12, "{got} vs {want}");
 }
 
@@ -142,7 +142,7 @@ fn true_thrust_scale_changes_the_plant_not_the_command() {
 fn consecutive_full_cycles_keep_the_valve_open_without_a_gap() {
     let l = quiet(2.5, 1.5, 0.0);
     let th = &l.rig.thrusters[0];
-    let mut world = SimWorld::new(&l).expect("world builds");
+    let mut world = Plant::new(&l).expect("world builds");
     for cycle in 0..5_u64 {
         let start = cycle * 60 * MS;
         world.advance_to(Timestamp(start));
@@ -152,7 +152,7 @@ fn consecutive_full_cycles_keep_the_valve_open_without_a_gap() {
     }
     world.advance_to(Timestamp(400 * MS));
     let thrust_s = 0.300 + (th.close_delay_ms - th.open_delay_ms) * 1e-3;
-    let got = world.stats(1).expect("sim").impulse_ns;
+    let got = world.stats(1).expect("sim").impulse_n_s;
     assert!((got - th.thrust_n * thrust_s).abs() < 1e-12, "{got}");
     assert!((world.stats(1).expect("sim").valve_open_s - 0.300).abs() < 1e-12);
 }

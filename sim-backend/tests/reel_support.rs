@@ -2,7 +2,7 @@
 //! configures them.
 #![allow(dead_code)]
 
-use sim_backend::reel::{ReelTwin, load::SpringAnchor};
+use sim_backend::reel::{OuterLoad, ReelTwin, load::SpringAnchor};
 use std::path::Path;
 use testbed_config::reel::{ReelBench, ReelGains, ReelRig};
 
@@ -13,11 +13,11 @@ pub fn bench_twin(seed: u64) -> (ReelRig, ReelGains, ReelBench, ReelTwin) {
     let rig = loaded.rig.reel.clone().expect("rig has a reel");
     let gains = loaded.gains.reel.clone().expect("gains have a reel");
     let bench = loaded.scenario.reel_bench.clone().expect("bench");
-    let twin = ReelTwin::new(
+    let twin: ReelTwin = ReelTwin::new(
         &rig,
         bench.initial_length_m,
         gains.inner.setpoint_n,
-        Box::new(SpringAnchor::from_bench(&bench)),
+        Box::new(SpringAnchor::from_bench(&bench)) as Box<dyn OuterLoad>,
         seed,
     );
     (rig, gains, bench, twin)

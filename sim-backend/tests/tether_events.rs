@@ -131,7 +131,7 @@ fn spin_and_pay_out(seconds: f64) -> (Vec<u64>, [u64; 3], [usize; 3]) {
                 l.force_n[0].to_bits(),
                 l.force_n[1].to_bits(),
                 l.torque_nm.to_bits(),
-                l.impulse_ns[0].to_bits(),
+                l.impulse_n_s[0].to_bits(),
                 l.angular_impulse_nms.to_bits(),
             ]);
         }

@@ -4,7 +4,7 @@
 mod tether_support;
 
 use rig_api::Timestamp;
-use sim_backend::plant::SimWorld;
+use sim_backend::plant::Plant;
 use sim_backend::tether::{BodyKinematics, TetherSet};
 use std::path::PathBuf;
 use tether_support::model;
@@ -25,9 +25,9 @@ fn lines_pull_the_plant_bodies_together_and_keep_their_momentum() {
         sim.initial.heading_deg = angle.to_degrees();
     }
     let ids: Vec<u8> = loaded.scenario.simulators.iter().map(|s| s.id).collect();
-    let mut world = SimWorld::new(&loaded).expect("world builds");
-    let truth = |world: &SimWorld| -> [BodyKinematics; 3] {
-        std::array::from_fn(|j| BodyKinematics::from(&world.truth(ids[j]).expect("simulator")))
+    let mut world = Plant::new(&loaded).expect("world builds");
+    let truth = |world: &Plant| -> [BodyKinematics; 3] {
+        std::array::from_fn(|j| world.truth(ids[j]).expect("simulator").kinematics())
     };
     let m = model();
     let bodies = truth(&world);

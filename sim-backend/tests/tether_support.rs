@@ -74,8 +74,8 @@ impl Body {
     /// Apply an impulse at the centre and an angular impulse, at once.
     pub fn kick(&mut self, load: &BodyLoad) {
         let s = &mut self.state;
-        s.velocity_m_s[0] += load.impulse_ns[0] / self.mass_kg;
-        s.velocity_m_s[1] += load.impulse_ns[1] / self.mass_kg;
+        s.velocity_m_s[0] += load.impulse_n_s[0] / self.mass_kg;
+        s.velocity_m_s[1] += load.impulse_n_s[1] / self.mass_kg;
         s.rate_rad_s += load.angular_impulse_nms / self.inertia_kg_m2;
     }
 

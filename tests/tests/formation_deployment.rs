@@ -3,8 +3,8 @@
 //! comparison. The acceptance bounds on its figures, and the paper's two conclusions (its
 //! section V) as they come out on the floor.
 
-use sim_backend::runner::formation::FormationFigures;
 use sim_backend::runner::run_scenario;
+use sim_backend::runner::summary::FormationFigures;
 use std::path::PathBuf;
 
 fn fly_floor_deploy_2() -> (FormationFigures, FormationFigures) {

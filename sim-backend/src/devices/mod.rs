@@ -2,19 +2,26 @@
 //!
 //! [`Lockstep`] owns one [`SimWorld`] shared by every device handle it gives out: the clock
 //! advances the world to each deadline, the valves feed the plant, the gyro and the position
-//! feed read its sensor models. Everything runs on one thread, so the sharing is an
-//! `Rc<RefCell<_>>`; no borrow is held across calls, and a handle that finds the world busy
-//! reports an error (or, for the clock, logs it) instead of panicking.
+//! feed read its sensor models, the reel drives its tether's reel twin. Everything runs on
+//! one thread, so the sharing is an `Rc<RefCell<_>>`. Every borrow is tried, never forced: a
+//! handle that finds the world busy reports an error (or, for the clock, logs it), and
+//! [`Lockstep::world`] returns [`WorldBusy`], so no access can panic.
 
-use crate::plant::SimWorld;
+use crate::world::SimWorld;
 use rig_api::{
-    CycleClock, FeedError, Gyro, GyroSample, PoseFix, PositionFeed, SensorError, Timestamp,
-    ValveBank, ValveCommand, ValveError, Wake,
+    CycleClock, FeedError, Gyro, GyroSample, PoseFix, PositionFeed, Reel, ReelError, ReelSetpoint,
+    ReelState, SensorError, Timestamp, ValveBank, ValveCommand, ValveError, Wake,
 };
 use std::cell::{Ref, RefCell, RefMut};
 use std::rc::Rc;
 
 type Shared = Rc<RefCell<SimWorld>>;
+
+/// The world was already borrowed by another access in progress (a device call inside a
+/// [`Lockstep::world_mut`] guard, for instance).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("the simulated world is in use by another access")]
+pub struct WorldBusy;
 
 /// One simulated rig in lockstep: hands out the seam backends that share its world.
 #[derive(Debug, Clone)]
@@ -61,16 +68,24 @@ impl Lockstep {
         }
     }
 
-    /// Read the world. Panics if a device call is borrowing it mutably at the same time,
-    /// which single-threaded lockstep code cannot do between calls.
-    pub fn world(&self) -> Ref<'_, SimWorld> {
-        self.world.borrow()
+    /// A simulator's reel seam: the reel twin of tether `tether` (the one this simulator
+    /// reels out), or no reel at all for a simulator flying alone.
+    pub fn reel(&self, tether: Option<usize>) -> SimReel {
+        SimReel {
+            world: Rc::clone(&self.world),
+            tether,
+        }
     }
 
-    /// Change the world (inject a disturbance, read sensors directly). Same borrowing rule as
-    /// [`Lockstep::world`].
-    pub fn world_mut(&self) -> RefMut<'_, SimWorld> {
-        self.world.borrow_mut()
+    /// Read the world; [`WorldBusy`] while a [`Lockstep::world_mut`] guard is held.
+    pub fn world(&self) -> Result<Ref<'_, SimWorld>, WorldBusy> {
+        self.world.try_borrow().map_err(|_| WorldBusy)
+    }
+
+    /// Change the world (inject a disturbance, read sensors directly); [`WorldBusy`] while any
+    /// other guard is held.
+    pub fn world_mut(&self) -> Result<RefMut<'_, SimWorld>, WorldBusy> {
+        self.world.try_borrow_mut().map_err(|_| WorldBusy)
     }
 }
 
@@ -128,7 +143,7 @@ impl ValveBank for SimValves {
             .world
             .try_borrow_mut()
             .map_err(|_| ValveError::Write("simulated world is borrowed".into()))?;
-        w.apply_valves(self.simulator, command)
+        w.plant_mut().apply_valves(self.simulator, command)
     }
 
     fn close_all(&mut self, reason: &str) -> Result<(), ValveError> {
@@ -136,7 +151,7 @@ impl ValveBank for SimValves {
             .world
             .try_borrow_mut()
             .map_err(|_| ValveError::Write("simulated world is borrowed".into()))?;
-        w.close_valves(self.simulator, reason);
+        w.plant_mut().close_valves(self.simulator, reason);
         Ok(())
     }
 }
@@ -144,7 +159,9 @@ impl ValveBank for SimValves {
 impl Drop for SimValves {
     fn drop(&mut self) {
         match self.world.try_borrow_mut() {
-            Ok(mut w) => w.close_valves(self.simulator, "valve bank dropped"),
+            Ok(mut w) => w
+                .plant_mut()
+                .close_valves(self.simulator, "valve bank dropped"),
             Err(_) => tracing::error!(
                 simulator = self.simulator,
                 "valve bank dropped while the world was borrowed; the deadman will close it"
@@ -166,7 +183,7 @@ impl Gyro for SimGyro {
             .world
             .try_borrow_mut()
             .map_err(|_| SensorError::LinkDown("simulated world is borrowed".into()))?;
-        Ok(w.take_gyro(self.simulator))
+        Ok(w.plant_mut().take_gyro(self.simulator))
     }
 }
 
@@ -183,6 +200,47 @@ impl PositionFeed for SimFeed {
             .world
             .try_borrow_mut()
             .map_err(|_| FeedError::LinkDown("simulated world is borrowed".into()))?;
-        Ok(w.take_fix(self.simulator))
+        Ok(w.plant_mut().take_fix(self.simulator))
+    }
+}
+
+/// A simulator's reel seam in the formation: its tether's reel twin and tension loop, stepped
+/// with the plant. A simulator with no tether has no reel: commands are accepted and nothing
+/// is measured, as with no reel fitted.
+#[derive(Debug)]
+pub struct SimReel {
+    world: Shared,
+    tether: Option<usize>,
+}
+
+impl Reel for SimReel {
+    fn command(&mut self, setpoint: &ReelSetpoint) -> Result<(), ReelError> {
+        let Some(tether) = self.tether else {
+            return Ok(());
+        };
+        let mut w = self
+            .world
+            .try_borrow_mut()
+            .map_err(|_| ReelError::LinkDown("simulated world is borrowed".into()))?;
+        match w.formation_mut() {
+            Some(f) => f.command_reel(tether, setpoint),
+            None => Err(ReelError::Controller(format!(
+                "no tethers in the simulated rig for tether {tether}"
+            ))),
+        }
+    }
+
+    fn state(&mut self) -> Result<Option<ReelState>, ReelError> {
+        let Some(tether) = self.tether else {
+            return Ok(None);
+        };
+        let mut w = self
+            .world
+            .try_borrow_mut()
+            .map_err(|_| ReelError::LinkDown("simulated world is borrowed".into()))?;
+        match w.formation_mut() {
+            Some(f) => f.take_reel_state(tether),
+            None => Ok(None),
+        }
     }
 }

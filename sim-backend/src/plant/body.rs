@@ -41,8 +41,10 @@ pub(crate) struct BodyWrench {
 
 /// A force and torque applied from outside (a tether, a push), floor frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub(crate) struct ExternalWrench {
+pub struct ExternalWrench {
+    /// Force, floor frame, N.
     pub force_n: [f64; 2],
+    /// Torque about the body centre, N m.
     pub torque_nm: f64,
 }
 

@@ -6,30 +6,27 @@
 //! valve edge (command edge plus its delay), sensor sample and deadman deadline, so thrust
 //! starts and stops at its exact time and every sensor sees the truth at its exact instant.
 //! Nothing allocates while advancing.
+//!
+//! The plant knows nothing of tethers: whatever else pulls on the bodies (the formation's
+//! lines, in [`crate::world`]) plugs in through [`ExternalLoads`], stepped on the plant's grid.
 
 mod body;
 mod camera;
-mod coupling;
 mod floor;
 mod gyro;
 mod valves;
 
-pub use body::STANDARD_GRAVITY_M_S2;
+pub use body::{ExternalWrench, STANDARD_GRAVITY_M_S2};
 pub use floor::Wall;
 
 use crate::noise::{NoiseStream, StreamKind};
-use crate::reel::TwinTruth;
-use crate::tether::{BodyKinematics, TetherReadout};
-use body::{BodyParams, BodyState, ExternalWrench};
+use body::{BodyParams, BodyState};
 use camera::CameraFixSource;
 use floor::FloorBounds;
 use gyro::GyroSensor;
-use reel_driver::controller::ControllerCounters;
+use rig_api::planar::BodyKinematics;
 use rig_api::{GyroSample, PoseFix, THRUSTER_COUNT, Timestamp, ValveCommand, ValveError};
-use rig_api::{ReelSetpoint, ReelState};
 use testbed_config::LoadedScenario;
-use testbed_config::reel::{ReelGains, ReelRig};
-use testbed_config::tether::TetherModel;
 use valves::{TrueThruster, ValveModel};
 
 /// Why a world could not be built from a scenario.
@@ -92,19 +89,59 @@ pub struct BodyTruth {
     pub in_contact: bool,
 }
 
+impl BodyTruth {
+    /// Position, velocity, heading and rate: what a line tied to the body needs.
+    pub fn kinematics(&self) -> BodyKinematics {
+        BodyKinematics {
+            position_m: [self.x_m, self.y_m],
+            velocity_m_s: [self.vx_m_s, self.vy_m_s],
+            heading_rad: self.heading_rad,
+            rate_rad_s: self.rate_rad_s,
+        }
+    }
+}
+
+/// Something outside the plant that pulls on the bodies, such as the formation's tethers.
+///
+/// The plant calls [`ExternalLoads::step`] once per integration grid step, before it
+/// integrates that step, with every body's state at the step's start; the wrench each body
+/// gets back acts on it, constant, over the step.
+pub trait ExternalLoads {
+    /// Step over `dt_s` ending at `end_s`. `bodies` holds every simulator's id and state in
+    /// scenario order; set `wrenches[i]` for `bodies[i]` (they arrive zeroed). An error stops
+    /// the loads for good: the plant closes every valve, releases the bodies and logs why.
+    fn step(
+        &mut self,
+        end_s: f64,
+        dt_s: f64,
+        bodies: &[(u8, BodyKinematics)],
+        wrenches: &mut [ExternalWrench],
+    ) -> Result<(), LoadsFailed>;
+}
+
+/// Why external loads stopped (the cause is logged where it happened, and kept by the owner).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{what} stopped acting on the bodies")]
+pub struct LoadsFailed {
+    /// Which loads stopped ("the tethers").
+    pub what: &'static str,
+}
+
 /// Gas use and events of one simulator since the start.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct GasStats {
     /// Valve open time as commanded, summed over the valves, s.
     pub valve_open_s: f64,
     /// Impulse actually delivered, the integral of |thrust| over all valves, N s.
-    pub impulse_ns: f64,
+    pub impulse_n_s: f64,
     /// Gas used by the thrusters, kg (impulse / (Isp g0)).
     pub gas_kg: f64,
     /// Times the footprint came into contact with a floor edge.
     pub floor_contacts: u32,
     /// Times the valve deadman closed the bank because schedules stopped.
     pub deadman_trips: u32,
+    /// When the deadman first closed the bank, s (None if it never tripped).
+    pub first_deadman_trip_s: Option<f64>,
     /// Schedules refused as malformed (each also closed the bank).
     pub rejected_schedules: u32,
 }
@@ -149,18 +186,21 @@ impl SimulatorPlant {
     }
 }
 
-/// Every simulator on the floor, on one simulated clock, with the formation's tethers and
-/// reels once [`SimWorld::attach_tethers`] has tied them on.
+/// Every simulator on the floor, on one simulated clock.
 #[derive(Debug)]
-pub struct SimWorld {
+pub struct Plant {
     now_ns: u64,
     step_ns: u64,
     cycle_ns: u64,
     deadman_ns: u64,
     floor: FloorBounds,
-    gas_per_impulse_kg_per_ns: f64,
+    gas_per_impulse_kg_per_n_s: f64,
     sims: Vec<SimulatorPlant>,
-    coupling: Option<Box<coupling::TetherCoupling>>,
+    /// When the external loads are next due, ns; None once they have failed.
+    next_loads_ns: Option<u64>,
+    /// The bodies as handed to the external loads, kept to step without allocating.
+    load_bodies: Vec<(u8, BodyKinematics)>,
+    load_wrenches: Vec<ExternalWrench>,
 }
 
 /// Fastest sensor the plant will sample: one sample per microsecond keeps every sample time
@@ -178,8 +218,8 @@ fn invalid(key: &str, reason: impl Into<String>) -> PlantError {
     }
 }
 
-impl SimWorld {
-    /// Build the world from a loaded scenario: the rig's bodies, thrusters (times each
+impl Plant {
+    /// Build the plant from a loaded scenario: the rig's bodies, thrusters (times each
     /// simulator's true thrust scale), disturbances and sensor models, the simulators at their
     /// initial poses at rest, and every noise stream seeded from the scenario seed.
     pub fn new(loaded: &LoadedScenario) -> Result<Self, PlantError> {
@@ -330,15 +370,18 @@ impl SimWorld {
                 deadman_at_ns: None,
             });
         }
-        let mut world = SimWorld {
+        let bodies = sims.len();
+        let mut world = Plant {
             now_ns: 0,
             step_ns,
             cycle_ns,
             deadman_ns: cycle_ns * u64::from(rig.timing.valve_deadman_cycles),
             floor,
-            gas_per_impulse_kg_per_ns: 1.0 / (rig.air.specific_impulse_s * STANDARD_GRAVITY_M_S2),
+            gas_per_impulse_kg_per_n_s: 1.0 / (rig.air.specific_impulse_s * STANDARD_GRAVITY_M_S2),
             sims,
-            coupling: None,
+            next_loads_ns: Some(0),
+            load_bodies: Vec::with_capacity(bodies),
+            load_wrenches: Vec::with_capacity(bodies),
         };
         // Sensors due at the epoch (the first camera frame) see the initial poses.
         world.handle_events_due();
@@ -367,9 +410,20 @@ impl SimWorld {
     /// sensor sample and applying every valve edge and deadman deadline on the way at its
     /// exact time.
     pub fn advance_to(&mut self, t: Timestamp) {
+        self.advance(t, None);
+    }
+
+    /// [`Plant::advance_to`] with `loads` pulling on the bodies, stepped at every grid point.
+    pub fn advance_with(&mut self, t: Timestamp, loads: &mut dyn ExternalLoads) {
+        self.advance(t, Some(loads));
+    }
+
+    fn advance(&mut self, t: Timestamp, mut loads: Option<&mut dyn ExternalLoads>) {
         let target_ns = t.as_nanos();
         while self.now_ns < target_ns {
-            self.step_tethers_if_due();
+            if let Some(l) = loads.as_deref_mut() {
+                self.step_loads_if_due(l);
+            }
             let next_grid_ns = (self.now_ns / self.step_ns)
                 .saturating_add(1)
                 .saturating_mul(self.step_ns);
@@ -386,8 +440,8 @@ impl SimWorld {
                     .params
                     .rk4_step(&sim.state, &sim.valves.wrench, &sim.external, h_s);
                 sim.stats.valve_open_s += f64::from(sim.valves.commanded_count) * h_s;
-                sim.stats.impulse_ns += sim.valves.thrust_sum_n * h_s;
-                sim.stats.gas_kg = sim.stats.impulse_ns * self.gas_per_impulse_kg_per_ns;
+                sim.stats.impulse_n_s += sim.valves.thrust_sum_n * h_s;
+                sim.stats.gas_kg = sim.stats.impulse_n_s * self.gas_per_impulse_kg_per_n_s;
                 let wall = self.floor.resolve(&mut sim.state);
                 let touching = wall.is_some();
                 if touching && !sim.in_contact {
@@ -408,47 +462,52 @@ impl SimWorld {
         }
     }
 
-    /// At each plant grid point with tethers attached: run the reels and the tethers over the
-    /// coming grid step and set the tethers' pull on the bodies for it. A failed integration
-    /// closes every valve, logs why, and leaves the bodies free of the lines.
-    fn step_tethers_if_due(&mut self) {
-        let Some(c) = self.coupling.as_mut() else {
+    /// At each grid point: step the external loads over the coming grid step and set their
+    /// pull on the bodies for it. Loads that fail close every valve and leave the bodies free.
+    fn step_loads_if_due(&mut self, loads: &mut dyn ExternalLoads) {
+        let Some(due_ns) = self.next_loads_ns else {
             return;
         };
-        if c.failure.is_some() || self.now_ns < c.next_step_ns {
+        if self.now_ns < due_ns {
             return;
         }
         let end_ns = (self.now_ns / self.step_ns + 1) * self.step_ns;
-        c.next_step_ns = end_ns;
-        let dt_s = (end_ns - self.now_ns) as f64 * 1e-9;
-        let mut bodies = [BodyKinematics::default(); 3];
-        for (b, id) in bodies.iter_mut().zip(c.slots) {
-            if let Some(sim) = self.sims.iter().find(|s| s.id == id) {
-                let st = &sim.state;
-                *b = BodyKinematics {
+        self.next_loads_ns = Some(end_ns);
+        self.load_bodies.clear();
+        self.load_wrenches.clear();
+        for sim in &self.sims {
+            let st = &sim.state;
+            self.load_bodies.push((
+                sim.id,
+                BodyKinematics {
                     position_m: [st.x_m, st.y_m],
                     velocity_m_s: [st.vx_m_s, st.vy_m_s],
                     heading_rad: st.heading_rad,
                     rate_rad_s: st.rate_rad_s,
-                };
-            }
+                },
+            ));
+            self.load_wrenches.push(ExternalWrench::default());
         }
-        match c.step(end_ns as f64 * 1e-9, dt_s, &bodies) {
-            Ok(wrenches) => {
-                for (id, force_n, torque_nm) in wrenches {
-                    if let Some(sim) = self.sims.iter_mut().find(|s| s.id == id) {
-                        sim.external = ExternalWrench { force_n, torque_nm };
-                    }
+        let result = loads.step(
+            end_ns as f64 * 1e-9,
+            (end_ns - self.now_ns) as f64 * 1e-9,
+            &self.load_bodies,
+            &mut self.load_wrenches,
+        );
+        match result {
+            Ok(()) => {
+                for (sim, w) in self.sims.iter_mut().zip(&self.load_wrenches) {
+                    sim.external = *w;
                 }
             }
-            Err(e) => {
+            Err(failed) => {
                 let now_ns = self.now_ns;
                 tracing::error!(
-                    error = %e,
+                    %failed,
                     t_s = now_ns as f64 * 1e-9,
-                    "tether integration stopped: every valve closed, lines released"
+                    "every valve closed, the bodies released"
                 );
-                c.failure = Some(e.to_string());
+                self.next_loads_ns = None;
                 for sim in &mut self.sims {
                     sim.valves.close_all(now_ns);
                     sim.deadman_at_ns = None;
@@ -456,36 +515,6 @@ impl SimWorld {
                 }
             }
         }
-    }
-
-    /// Tie the formation's three tethers on: tether j runs from the reel of `slots[j]` to the
-    /// tie point on `slots[(j + 1) % 3]` with `lengths_m[j]` deployed, straight and moving
-    /// with the bodies, and a reel twin with its tension loop at each reel end (stopped, brake
-    /// on, until commanded). From now on every plant step steps the reels and the lines.
-    pub fn attach_tethers(
-        &mut self,
-        model: &TetherModel,
-        reel_rig: &ReelRig,
-        reel_gains: &ReelGains,
-        slots: [u8; 3],
-        lengths_m: [f64; 3],
-        seed: u64,
-    ) -> Result<(), PlantError> {
-        let mut bodies = [BodyKinematics::default(); 3];
-        for (b, id) in bodies.iter_mut().zip(slots) {
-            let truth = self.truth(id).ok_or(PlantError::Invalid {
-                key: "deployment.simulator_ids".to_string(),
-                reason: format!("simulator {id} is not in the scenario"),
-            })?;
-            *b = BodyKinematics::from(&truth);
-        }
-        let mut c = coupling::TetherCoupling::new(
-            model, reel_rig, reel_gains, slots, &bodies, lengths_m, seed,
-        )
-        .map_err(|e| invalid("tether", e.to_string()))?;
-        c.next_step_ns = self.now_ns;
-        self.coupling = Some(Box::new(c));
-        Ok(())
     }
 
     /// Set a simulator's velocity and rate now (a formation that starts already spun up).
@@ -512,53 +541,6 @@ impl SimWorld {
         }
     }
 
-    /// Hand tether j's reel a set-point (false without tethers or for another j).
-    pub fn command_reel(&mut self, tether: usize, setpoint: &ReelSetpoint) -> bool {
-        self.coupling
-            .as_deref_mut()
-            .is_some_and(|c| coupling::command_reel(c, tether, setpoint))
-    }
-
-    /// Tether j's reel measurement since the last call, as the reel loop reported it.
-    pub fn take_reel_state(&mut self, tether: usize) -> Option<ReelState> {
-        coupling::reel_state(self.coupling.as_deref_mut()?, tether)
-    }
-
-    /// Tether j's reel, its true state (tension, length, rate).
-    pub fn reel_truth(&self, tether: usize) -> Option<TwinTruth> {
-        Some(self.coupling.as_deref()?.reel(tether)?.truth())
-    }
-
-    /// Slack and over-tension events tether j's reel loop detected.
-    pub fn reel_counters(&self, tether: usize) -> Option<ControllerCounters> {
-        coupling::reel_counters(self.coupling.as_deref()?, tether)
-    }
-
-    /// Tether j's newest read-out (tensions, deployed length, masses, slack elements).
-    pub fn tether_readout(&self, tether: usize) -> Option<TetherReadout> {
-        self.coupling.as_deref()?.readout(tether)
-    }
-
-    /// Times tether j's end elements went from taut to slack.
-    pub fn tether_slack_events(&self, tether: usize) -> Option<u32> {
-        Some(self.coupling.as_deref()?.slack_events(tether))
-    }
-
-    /// Energy in the three lines, J (None without tethers).
-    pub fn tether_energy_j(&self) -> Option<f64> {
-        Some(self.coupling.as_deref()?.energy_j())
-    }
-
-    /// Why the tethers stopped, if their integration failed.
-    pub fn tether_failure(&self) -> Option<&str> {
-        self.coupling.as_deref()?.failure.as_deref()
-    }
-
-    /// The simulator ids by tether slot, once tethers are attached.
-    pub fn tether_slots(&self) -> Option<[u8; 3]> {
-        self.coupling.as_deref().map(|c| c.slots)
-    }
-
     /// Everything due at `now`: deadman trips, valve level changes, sensor samples.
     fn handle_events_due(&mut self) {
         let now_ns = self.now_ns;
@@ -566,6 +548,9 @@ impl SimWorld {
             if sim.deadman_at_ns.is_some_and(|d| d <= now_ns) {
                 sim.deadman_at_ns = None;
                 sim.stats.deadman_trips += 1;
+                sim.stats
+                    .first_deadman_trip_s
+                    .get_or_insert(now_ns as f64 * 1e-9);
                 sim.valves.close_all(now_ns);
                 tracing::warn!(
                     simulator = sim.id,
@@ -646,13 +631,20 @@ impl SimWorld {
 
     /// Close every valve of a simulator now and log why. The deadman is disarmed until the
     /// next schedule (there is nothing left for it to close). Unknown ids are logged only.
+    /// A close that finds a valve open is logged at info; a close of a closed bank (the
+    /// normal end of a run) at debug.
     pub fn close_valves(&mut self, simulator: u8, reason: &str) {
         let now_ns = self.now_ns;
         match self.sim_mut(simulator) {
             Some(sim) => {
+                let was_open = sim.valves.commanded_count > 0;
                 sim.valves.close_all(now_ns);
                 sim.deadman_at_ns = None;
-                tracing::warn!(simulator, reason, "all valves closed");
+                if was_open {
+                    tracing::info!(simulator, reason, "open valves closed");
+                } else {
+                    tracing::debug!(simulator, reason, "valves closed");
+                }
             }
             None => tracing::error!(simulator, reason, "close requested for unknown simulator"),
         }

@@ -7,7 +7,7 @@
 use crate::reel::load::SpringAnchor;
 use crate::reel::lockstep::LockstepReel;
 use crate::reel::slave::{ServedTwin, SlaveError};
-use crate::reel::twin::{ReelTwin, TwinTruth};
+use crate::reel::twin::{OuterLoad, ReelTwin, TwinTruth};
 use plotters::prelude::*;
 use reel_driver::driver::{DriverError, LinkStats, ReelDriver};
 use rig_api::{Reel, ReelMode, ReelSetpoint};
@@ -179,11 +179,12 @@ pub fn run_bench(
     let duration_s = loaded.scenario.duration_s;
     let cycle_s = loaded.rig.cycle_s();
     let period_s = f64::from(rig.loop_period_ms) * 1e-3;
+    let load: Box<dyn OuterLoad> = Box::new(SpringAnchor::from_bench(bench));
     let mut twin = ReelTwin::new(
         rig,
         bench.initial_length_m,
         gains.inner.setpoint_n,
-        Box::new(SpringAnchor::from_bench(bench)),
+        load,
         crate::noise::NoiseStream::for_stream(
             loaded.scenario.seed,
             bench.simulator,

@@ -2,15 +2,15 @@
 //! simulation clock, behind [`rig_api::Reel`]. The bench uses it in process; a lockstep
 //! flight run can use it with the plant's tether as the [`OuterLoad`](crate::reel::OuterLoad).
 
-use crate::reel::twin::{ReelTwin, TwinTruth};
+use crate::reel::twin::{OuterLoad, ReelTwin, TwinTruth};
 use reel_driver::controller::{ControllerCounters, ReelController, StepResult};
 use rig_api::{Reel, ReelError, ReelMode, ReelSetpoint, ReelState, Timestamp};
 use testbed_config::reel::{ReelGains, ReelRig};
 
 /// The twin with its tension loop, stepped in lockstep.
 #[derive(Debug)]
-pub struct LockstepReel {
-    twin: ReelTwin,
+pub struct LockstepReel<L: OuterLoad = Box<dyn OuterLoad>> {
+    twin: ReelTwin<L>,
     controller: ReelController,
     setpoint: ReelSetpoint,
     period_s: f64,
@@ -19,9 +19,9 @@ pub struct LockstepReel {
     last_step: Option<StepResult>,
 }
 
-impl LockstepReel {
+impl<L: OuterLoad> LockstepReel<L> {
     /// Wrap `twin`; the loop starts in [`ReelMode::Stop`] until commanded.
-    pub fn new(twin: ReelTwin, rig: &ReelRig, gains: &ReelGains) -> Self {
+    pub fn new(twin: ReelTwin<L>, rig: &ReelRig, gains: &ReelGains) -> Self {
         Self {
             twin,
             controller: ReelController::new(rig, gains),
@@ -68,7 +68,7 @@ impl LockstepReel {
     }
 
     /// The twin (truth, recording).
-    pub fn twin_mut(&mut self) -> &mut ReelTwin {
+    pub fn twin_mut(&mut self) -> &mut ReelTwin<L> {
         &mut self.twin
     }
 
@@ -88,7 +88,7 @@ impl LockstepReel {
     }
 }
 
-impl Reel for LockstepReel {
+impl<L: OuterLoad> Reel for LockstepReel<L> {
     fn command(&mut self, setpoint: &ReelSetpoint) -> Result<(), ReelError> {
         self.setpoint = *setpoint;
         Ok(())

@@ -17,6 +17,12 @@ pub trait OuterLoad: Send + std::fmt::Debug {
     fn tension_n(&mut self, time_s: f64, length_m: f64, rate_m_s: f64) -> f64;
 }
 
+impl OuterLoad for Box<dyn OuterLoad> {
+    fn tension_n(&mut self, time_s: f64, length_m: f64, rate_m_s: f64) -> f64 {
+        (**self).tension_n(time_s, length_m, rate_m_s)
+    }
+}
+
 /// Why the twin refused a write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum TwinRefusal {
@@ -56,11 +62,12 @@ struct Shafts {
     length_m: f64,
 }
 
-/// The twin.
+/// The twin, pulled on by its outer load `L` (a boxed load unless the owner needs to reach
+/// its own type, as the formation's tether end does).
 #[derive(Debug)]
-pub struct ReelTwin {
+pub struct ReelTwin<L: OuterLoad = Box<dyn OuterLoad>> {
     rig: ReelRig,
-    load: Box<dyn OuterLoad>,
+    load: L,
     noise: NoiseStream,
     shafts: Shafts,
     outputs: Outputs,
@@ -105,14 +112,14 @@ fn friction_nm(m: &ReelMotor, speed_rad_s: f64) -> f64 {
         + m.coulomb_friction_nm * (speed_rad_s / 0.05).tanh()
 }
 
-impl ReelTwin {
+impl<L: OuterLoad> ReelTwin<L> {
     /// A twin at rest with `initial_length_m` deployed, the inner path at `inner_tension_n`,
     /// brake on and motors off, as the controller powers up.
     pub fn new(
         rig: &ReelRig,
         initial_length_m: f64,
         inner_tension_n: f64,
-        load: Box<dyn OuterLoad>,
+        load: L,
         seed: u64,
     ) -> Self {
         let wound = (rig.tether_total_length_m - initial_length_m).max(0.0);
@@ -145,6 +152,11 @@ impl ReelTwin {
         let outer = twin.load.tension_n(0.0, initial_length_m, 0.0).max(0.0);
         twin.truth = twin.compute_truth(outer, inner);
         twin
+    }
+
+    /// The outer load, to update what it pulls with between steps.
+    pub fn load_mut(&mut self) -> &mut L {
+        &mut self.load
     }
 
     /// The true state now.

@@ -28,11 +28,11 @@ pub struct Summary {
     pub simulators: Vec<SimulatorSummary>,
     /// Formation deployments only: the figures of the flown deployment.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub formation: Option<super::formation::FormationFigures>,
+    pub formation: Option<FormationFigures>,
     /// Formation deployments only: the same figures for the other deployment kind, flown on
     /// the same floor for the Deployment I versus II comparison.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub formation_comparison: Option<super::formation::FormationFigures>,
+    pub formation_comparison: Option<FormationFigures>,
 }
 
 /// One simulator's figures.
@@ -56,7 +56,7 @@ pub struct SimulatorSummary {
     pub valve_open_s: f64,
     /// Impulse the thrusters delivered, N s.
     #[serde(rename = "impulse_Ns")]
-    pub impulse_ns: f64,
+    pub impulse_n_s: f64,
     /// Gas used, kg.
     pub gas_used_kg: f64,
     /// Fraction of a full tank used.
@@ -65,6 +65,8 @@ pub struct SimulatorSummary {
     pub floor_contacts: u32,
     /// Times the valve deadman closed the valves by itself.
     pub deadman_trips: u32,
+    /// When the valve deadman first closed the bank, s (null if it never tripped).
+    pub first_deadman_trip_s: Option<f64>,
     /// Time from which the simulator stayed within the scenario's tolerances of its final
     /// target until the end, s (null if it never settled there).
     pub target_reached_s: Option<f64>,
@@ -79,6 +81,59 @@ pub struct SimulatorSummary {
     /// Camera fixes rejected by the innovation gate.
     pub fixes_rejected: u64,
 }
+
+/// The `formation` object of `summary.json`.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct FormationFigures {
+    /// "I" or "II".
+    pub deployment: String,
+    /// RMS of the true tangential angle error theta (Eq. 37) over the run, all simulators, rad.
+    pub theta_err_rms_rad: f64,
+    /// RMS of the true position error against the profile from the start to the end of the
+    /// deployment (t_sd to t_ed), all simulators, m.
+    pub pos_err_rms_m: f64,
+    /// RMS of the true heading error against the profile over the run, rad.
+    pub heading_err_rms_rad: f64,
+    /// RMS of the true outer tension against the reel's tension set-point (Eq. 39) over the
+    /// cycles the reels hold tension, all tethers, N.
+    #[serde(rename = "tension_err_rms_N")]
+    pub tension_err_rms_n: f64,
+    /// RMS of the true outer tension against the profile's equilibrium tension f_d, N.
+    #[serde(rename = "tension_err_vs_profile_rms_N")]
+    pub tension_err_vs_profile_rms_n: f64,
+    /// Largest thrust one simulator delivered from the start to the end of the deployment
+    /// (t_sd to t_ea), as the mean force over a window of `THRUST_WINDOW_CYCLES` cycles, N.
+    /// On/off thrusters deliver 0 or 2.22 N at any instant and position and attitude take
+    /// turns, so a cycle's force says little; the window's mean is the paper's continuous
+    /// thrust.
+    #[serde(rename = "max_thrust_per_sim_N")]
+    pub max_thrust_per_sim_n: f64,
+    /// Largest force one simulator delivered in one cycle over the whole run, N.
+    #[serde(rename = "peak_cycle_thrust_N")]
+    pub peak_cycle_thrust_n: f64,
+    /// Times a tether's end element went slack, all tethers.
+    pub slack_events: u32,
+    /// Slack events the reels' own tension loops detected.
+    pub reel_slack_events: u32,
+    /// Smallest distance from a footprint (its rotating corners) to a floor edge, m.
+    pub min_floor_margin_m: f64,
+    /// Largest fraction of a tank one simulator used.
+    pub air_used_fraction: f64,
+    /// Largest spin radius a simulator reached, m.
+    pub max_radius_m: f64,
+    /// Final spin radius, mean of the three, m.
+    pub final_radius_m: f64,
+    /// Tether integration steps that were taken linearised (did not converge).
+    pub unconverged_tether_steps: u64,
+    /// Fewest lumped elements one tether had at a control cycle (masses + 1).
+    pub tether_elements_min: usize,
+    /// Most lumped elements one tether had at a control cycle (masses + 1).
+    pub tether_elements_max: usize,
+}
+
+/// Control cycles in the window over which `max_thrust_per_sim_N` averages the delivered
+/// force: 20 cycles of 60 ms, 1.2 s, ten position cycles.
+pub const THRUST_WINDOW_CYCLES: usize = 20;
 
 /// Error statistics accumulated over a run.
 #[derive(Clone, Debug, Default)]

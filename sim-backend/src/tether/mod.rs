@@ -16,7 +16,7 @@ mod solve;
 
 pub use line::{ReelEnd, Tether, TetherReadout};
 
-use crate::plant::BodyTruth;
+pub use rig_api::planar::BodyKinematics;
 use testbed_config::tether::TetherModel;
 
 /// Why the tethers could not be built or stepped.
@@ -52,39 +52,6 @@ pub enum TetherError {
 /// extrapolate the bodies too far).
 pub const MAX_STEP_S: f64 = 0.1;
 
-/// A body's true state, as the tethers need it.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct BodyKinematics {
-    /// Centre position, floor frame, m.
-    pub position_m: [f64; 2],
-    /// Centre velocity, m/s.
-    pub velocity_m_s: [f64; 2],
-    /// Heading, rad, counter-clockwise from the floor's x axis.
-    pub heading_rad: f64,
-    /// Angular rate, rad/s.
-    pub rate_rad_s: f64,
-}
-
-impl From<&BodyTruth> for BodyKinematics {
-    fn from(t: &BodyTruth) -> Self {
-        BodyKinematics {
-            position_m: [t.x_m, t.y_m],
-            velocity_m_s: [t.vx_m_s, t.vy_m_s],
-            heading_rad: t.heading_rad,
-            rate_rad_s: t.rate_rad_s,
-        }
-    }
-}
-
-impl BodyKinematics {
-    fn is_finite(&self) -> bool {
-        self.position_m.iter().all(|v| v.is_finite())
-            && self.velocity_m_s.iter().all(|v| v.is_finite())
-            && self.heading_rad.is_finite()
-            && self.rate_rad_s.is_finite()
-    }
-}
-
 /// What the tethers do to one body over a step, floor frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct BodyLoad {
@@ -94,7 +61,7 @@ pub struct BodyLoad {
     pub torque_nm: f64,
     /// Impulse of the step's release and absorb events, N s (apply as impulse / dt of extra
     /// force over the step).
-    pub impulse_ns: [f64; 2],
+    pub impulse_n_s: [f64; 2],
     /// Angular impulse of those events about the body centre, N m s.
     pub angular_impulse_nms: f64,
 }
@@ -105,8 +72,8 @@ impl BodyLoad {
     pub fn wrench_over(&self, dt_s: f64) -> ([f64; 2], f64) {
         (
             [
-                self.force_n[0] + self.impulse_ns[0] / dt_s,
-                self.force_n[1] + self.impulse_ns[1] / dt_s,
+                self.force_n[0] + self.impulse_n_s[0] / dt_s,
+                self.force_n[1] + self.impulse_n_s[1] / dt_s,
             ],
             self.torque_nm + self.angular_impulse_nms / dt_s,
         )
@@ -132,8 +99,8 @@ impl BodyLoad {
             -m * (after.1[1] - before.1[1]),
         ];
         let gained_h = m * (cross(after.0, after.1) - cross(before.0, before.1));
-        self.impulse_ns[0] += j[0];
-        self.impulse_ns[1] += j[1];
+        self.impulse_n_s[0] += j[0];
+        self.impulse_n_s[1] += j[1];
         // The body's angular momentum about the origin changes by c x J + H.
         self.angular_impulse_nms += -gained_h - cross(centre, j);
     }
@@ -142,8 +109,8 @@ impl BodyLoad {
         self.force_n[0] += o.force_n[0];
         self.force_n[1] += o.force_n[1];
         self.torque_nm += o.torque_nm;
-        self.impulse_ns[0] += o.impulse_ns[0];
-        self.impulse_ns[1] += o.impulse_ns[1];
+        self.impulse_n_s[0] += o.impulse_n_s[0];
+        self.impulse_n_s[1] += o.impulse_n_s[1];
         self.angular_impulse_nms += o.angular_impulse_nms;
     }
 }
@@ -165,11 +132,7 @@ impl Anchor {
 
     /// The body's centre `tau` seconds on, at its current velocity.
     fn centre_at(&self, tau: f64) -> [f64; 2] {
-        let b = &self.body;
-        [
-            b.position_m[0] + b.velocity_m_s[0] * tau,
-            b.position_m[1] + b.velocity_m_s[1] * tau,
-        ]
+        self.body.coasted(tau).position_m
     }
 
     /// Position and velocity of the point `tau` seconds on, the body moving on at its
@@ -177,18 +140,7 @@ impl Anchor {
     /// false stretch rate of about 1e-4 m/s in a spinning line's end damper, but overshoots
     /// when a slack line snaps taut and feeds energy in; the plain extrapolation is kept.)
     fn point_at(&self, tau: f64) -> ([f64; 2], [f64; 2]) {
-        let b = &self.body;
-        let (s, c) = (b.heading_rad + b.rate_rad_s * tau).sin_cos();
-        let a = self.offset_body_m;
-        let r = [c * a[0] - s * a[1], s * a[0] + c * a[1]];
-        let centre = self.centre_at(tau);
-        (
-            [centre[0] + r[0], centre[1] + r[1]],
-            [
-                b.velocity_m_s[0] - b.rate_rad_s * r[1],
-                b.velocity_m_s[1] + b.rate_rad_s * r[0],
-            ],
-        )
+        self.body.coasted(tau).point(self.offset_body_m)
     }
 }
 

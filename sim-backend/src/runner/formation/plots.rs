@@ -160,7 +160,7 @@ pub(crate) fn draw_all(
     out_dir: &Path,
     loaded: &LoadedScenario,
     main: &FormationFlight,
-    other: &FormationFlight,
+    other: Option<&FormationFlight>,
 ) -> Result<Vec<PathBuf>, RunError> {
     let kind = main.figures.deployment.clone();
     let mut files = Vec::new();
@@ -262,6 +262,9 @@ pub(crate) fn draw_all(
             .collect();
         panels(p, &format!("Deployment {kind}: thrust per simulator"), rows)
     })?;
+    let Some(other) = other else {
+        return Ok(files);
+    };
     out("formation_comparison.png", &|p| {
         let (a, b) = if main.figures.deployment == "I" {
             (main, other)

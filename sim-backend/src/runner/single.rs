@@ -1,0 +1,95 @@
+//! Simulators flying alone (a scenario without `[deployment]`): each follows its own
+//! reference trajectory, judged from the scenario's `settle_s` on against that reference and
+//! against its final target's tolerances.
+
+use super::summary::SettleTracker;
+use super::{Judge, RunError, Setup, Tracking};
+use crate::plant::BodyTruth;
+use crate::world::SimWorld;
+use firmware_host::reference::ReferenceTrajectory;
+use firmware_host::{CycleTelemetry, FlightSoftware};
+use rig_api::planar::wrap_angle;
+use testbed_config::LoadedScenario;
+
+/// The free plant and each simulator's flight software on its reference.
+pub(crate) fn setup(loaded: &LoadedScenario) -> Result<Setup<ReferenceJudge>, RunError> {
+    let scenario = &loaded.scenario;
+    let world = SimWorld::new(loaded)?;
+    let mut crew = Vec::with_capacity(scenario.simulators.len());
+    let mut slots = Vec::with_capacity(scenario.simulators.len());
+    for sim in &scenario.simulators {
+        let reference = ReferenceTrajectory::from_config(&sim.reference, &sim.initial);
+        let fsw = FlightSoftware::new(&loaded.rig, &loaded.gains, sim.id, reference.clone())
+            .map_err(|source| RunError::Flight { id: sim.id, source })?;
+        crew.push((sim.id, fsw, None));
+        let target = sim.reference.final_pose();
+        slots.push(Slot {
+            reference,
+            final_target: (target.x_m, target.y_m, target.heading_deg.to_radians()),
+            tracking: Tracking::default(),
+            settle: SettleTracker::default(),
+        });
+    }
+    Ok(Setup {
+        world,
+        crew,
+        judge: ReferenceJudge {
+            slots,
+            settle_s: scenario.settle_s,
+            tol_pos_m: scenario.tolerances.position_m,
+            tol_heading_rad: scenario.tolerances.heading_deg.to_radians(),
+        },
+    })
+}
+
+/// Judges each simulator against its reference trajectory.
+pub(crate) struct ReferenceJudge {
+    slots: Vec<Slot>,
+    settle_s: f64,
+    tol_pos_m: f64,
+    tol_heading_rad: f64,
+}
+
+struct Slot {
+    reference: ReferenceTrajectory,
+    final_target: (f64, f64, f64),
+    tracking: Tracking,
+    settle: SettleTracker,
+}
+
+impl Judge for ReferenceJudge {
+    fn cycle(
+        &mut self,
+        slot: usize,
+        t_s: f64,
+        _tm: Option<&CycleTelemetry>,
+        truth: &BodyTruth,
+        _world: &SimWorld,
+    ) -> (f64, f64) {
+        let Some(s) = self.slots.get_mut(slot) else {
+            return (0.0, 0.0);
+        };
+        let r = s.reference.sample(t_s);
+        let pos_err = (truth.x_m - r.x_m).hypot(truth.y_m - r.y_m);
+        let heading_err = wrap_angle(truth.heading_rad - r.heading_rad);
+        if t_s >= self.settle_s {
+            s.tracking.pos_err.add(pos_err);
+            s.tracking.heading_err.add(heading_err);
+        }
+        let (tx, ty, th) = s.final_target;
+        let inside = (truth.x_m - tx).hypot(truth.y_m - ty) <= self.tol_pos_m
+            && wrap_angle(truth.heading_rad - th).abs() <= self.tol_heading_rad;
+        s.settle.update(t_s, inside);
+        (pos_err, heading_err)
+    }
+
+    fn tracking(&self, slot: usize) -> Tracking {
+        self.slots
+            .get(slot)
+            .map(|s| Tracking {
+                target_reached_s: s.settle.since(),
+                ..s.tracking.clone()
+            })
+            .unwrap_or_default()
+    }
+}

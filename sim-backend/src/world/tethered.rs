@@ -1,0 +1,267 @@
+//! The formation's tethers and reels, pulling on the plant's bodies: each plant step the
+//! reels run to the end of the step against the line's outer tension, the tethers follow the
+//! reels' lengths, and the tethers' pull acts on the bodies over the step.
+
+use crate::plant::{ExternalLoads, ExternalWrench, LoadsFailed};
+use crate::reel::{LockstepReel, OuterLoad, ReelTwin, TwinTruth};
+use crate::tether::{BodyKinematics, BodyLoad, ReelEnd, TetherError, TetherReadout, TetherSet};
+use reel_driver::controller::ControllerCounters;
+use rig_api::{Reel, ReelError, ReelMode, ReelSetpoint, ReelState};
+use testbed_config::reel::{ReelGains, ReelRig};
+use testbed_config::tether::TetherModel;
+
+/// The reel end of a tether as its reel twin sees it: the tether's newest reel-end read-out
+/// and its plant time, carried on to first order with the twin's own length and rate and the
+/// bodies' motion between two tether steps. The formation updates it after every sub-step.
+#[derive(Debug)]
+pub struct TetherEnd {
+    latest: ReelEnd,
+    at_s: f64,
+}
+
+impl OuterLoad for TetherEnd {
+    fn tension_n(&mut self, time_s: f64, length_m: f64, rate_m_s: f64) -> f64 {
+        self.latest
+            .outer_tension_after(time_s - self.at_s, length_m, rate_m_s)
+    }
+}
+
+/// The three tethers with a reel twin and its tension loop at each reel end.
+#[derive(Debug)]
+pub struct TetheredFormation {
+    /// Simulator ids by tether slot: tether j runs from slots[j] to slots[(j + 1) % 3].
+    slots: [u8; 3],
+    tethers: TetherSet,
+    reels: [LockstepReel<TetherEnd>; 3],
+    /// Why the lines stopped, once they have.
+    failure: Option<TetherError>,
+    slack: [bool; 3],
+    slack_events: [u32; 3],
+    /// Longest joint step of the reels and the lines, s (the reel twin's step).
+    substep_s: f64,
+}
+
+/// One body's wrench from the tethers for the coming step: force (N, floor frame), torque
+/// (N m), by tether slot.
+type SlotWrench = ([f64; 2], f64);
+
+impl TetheredFormation {
+    /// Tie the three lines on: tether j runs from the reel of `slots[j]` to the tie point on
+    /// `slots[(j + 1) % 3]` with `lengths_m[j]` deployed, straight and moving with `bodies`
+    /// (by slot), and a reel twin with its tension loop at each reel end (stopped, brake on,
+    /// until commanded).
+    pub fn new(
+        model: &TetherModel,
+        reel_rig: &ReelRig,
+        reel_gains: &ReelGains,
+        slots: [u8; 3],
+        bodies: &[BodyKinematics; 3],
+        lengths_m: [f64; 3],
+        seed: u64,
+    ) -> Result<Self, TetherError> {
+        let substep_ms = model.integration_step_ms;
+        if !(substep_ms.is_finite() && substep_ms > 0.0) {
+            return Err(TetherError::Invalid {
+                key: "tether.integration_step_ms",
+                reason: format!("must be a positive step, got {substep_ms}"),
+            });
+        }
+        let tethers = TetherSet::new(model, bodies, lengths_m)?;
+        let reels = std::array::from_fn(|j| {
+            let load = TetherEnd {
+                latest: tethers.reel_end(j).unwrap_or_default(),
+                at_s: 0.0,
+            };
+            // Each reel's gauge noise has its own stream, apart from every plant stream.
+            let twin = ReelTwin::new(
+                reel_rig,
+                lengths_m[j],
+                reel_gains.inner.setpoint_n,
+                load,
+                seed ^ (0x7e7e_0000 + j as u64),
+            );
+            let mut reel = LockstepReel::new(twin, reel_rig, reel_gains);
+            // Braked until the flight software commands it: the laid-out line keeps its
+            // length instead of running free off an unpowered spool.
+            let braked = ReelSetpoint {
+                mode: ReelMode::Brake,
+                tension_n: reel_rig.limits.tension_min_n,
+                speed_m_s: 0.0,
+            };
+            if reel.command(&braked).is_err() {
+                tracing::error!(tether = j, "reel refused the brake");
+            }
+            reel
+        });
+        Ok(TetheredFormation {
+            slots,
+            tethers,
+            reels,
+            failure: None,
+            slack: [false; 3],
+            slack_events: [0; 3],
+            substep_s: substep_ms * 1e-3,
+        })
+    }
+
+    /// The tethers and reels over one plant step of `dt_s` ending at `end_s`, from the bodies
+    /// at its start. Returns the mean wrench on each body over the step, or the reason the
+    /// integration stopped.
+    ///
+    /// The reels and the lines advance together in sub-steps no longer than the tether's
+    /// integration step. Within one, each reel twin runs on its own finer step against the
+    /// line's read-out carried on to first order in the drum's length and rate and in the
+    /// bodies' motion along the line (`ReelEnd::outer_tension_after`); without the
+    /// bodies' share a reel paying out saw its tension low by half a step's stretch and held
+    /// the line 0.15 N high at 1 ms steps. Between sub-steps the bodies are carried on at
+    /// their velocity and rate.
+    fn step_lines(
+        &mut self,
+        end_s: f64,
+        dt_s: f64,
+        bodies: &[BodyKinematics; 3],
+    ) -> Result<[SlotWrench; 3], TetherError> {
+        let substeps = (dt_s / self.substep_s).ceil().max(1.0);
+        let h = dt_s / substeps;
+        let start_s = end_s - dt_s;
+        let mut total = [([0.0; 2], 0.0); 3];
+        for i in 0..substeps as u32 {
+            let lead_s = f64::from(i) * h;
+            let moved: [BodyKinematics; 3] = std::array::from_fn(|j| bodies[j].coasted(lead_s));
+            let sub_end_s = start_s + lead_s + h;
+            let mut rates = [0.0; 3];
+            for (j, reel) in self.reels.iter_mut().enumerate() {
+                reel.advance_to(sub_end_s);
+                let deployed = self
+                    .tethers
+                    .tether(j)
+                    .map_or(0.0, |t| t.deployed_length_m());
+                // The line pays out exactly what the reel's drum did over the sub-step.
+                rates[j] = (reel.truth().length_m - deployed) / h;
+            }
+            let loads: [BodyLoad; 3] = self.tethers.step(h, &moved, rates)?;
+            for (sum, load) in total.iter_mut().zip(&loads) {
+                let (force, torque) = load.wrench_over(h);
+                sum.0[0] += force[0] / substeps;
+                sum.0[1] += force[1] / substeps;
+                sum.1 += torque / substeps;
+            }
+            for (j, reel) in self.reels.iter_mut().enumerate() {
+                if let Some(r) = self.tethers.reel_end(j) {
+                    *reel.twin_mut().load_mut() = TetherEnd {
+                        latest: r,
+                        at_s: sub_end_s,
+                    };
+                }
+            }
+        }
+        for (j, reel) in self.reels.iter_mut().enumerate() {
+            if let Some(t) = self.tethers.tether(j) {
+                let outer = reel.twin_mut().load_mut().latest.outer_tension_n;
+                let slack = outer <= 0.0 || t.far_tension_n() <= 0.0;
+                if slack && !self.slack[j] {
+                    self.slack_events[j] += 1;
+                    tracing::warn!(tether = j, t_s = end_s, "tether went slack");
+                }
+                self.slack[j] = slack;
+            }
+        }
+        Ok(total)
+    }
+
+    /// The simulator ids by tether slot: tether j runs from `slots()[j]` to `slots()[(j + 1) % 3]`.
+    pub fn slots(&self) -> [u8; 3] {
+        self.slots
+    }
+
+    /// Hand tether j's reel a set-point.
+    pub fn command_reel(
+        &mut self,
+        tether: usize,
+        setpoint: &ReelSetpoint,
+    ) -> Result<(), ReelError> {
+        match self.reels.get_mut(tether) {
+            Some(reel) => reel.command(setpoint),
+            None => Err(ReelError::Controller(format!(
+                "no reel on tether {tether}: the formation has tethers 0, 1 and 2"
+            ))),
+        }
+    }
+
+    /// Tether j's reel measurement since the last call, as the reel loop reported it.
+    pub fn take_reel_state(&mut self, tether: usize) -> Result<Option<ReelState>, ReelError> {
+        match self.reels.get_mut(tether) {
+            Some(reel) => reel.state(),
+            None => Ok(None),
+        }
+    }
+
+    /// Tether j's reel, its true state (tension, length, rate).
+    pub fn reel_truth(&self, tether: usize) -> Option<TwinTruth> {
+        self.reels.get(tether).map(LockstepReel::truth)
+    }
+
+    /// Slack and over-tension events tether j's reel loop detected.
+    pub fn reel_counters(&self, tether: usize) -> Option<ControllerCounters> {
+        self.reels.get(tether).map(LockstepReel::counters)
+    }
+
+    /// Tether j's newest read-out (tensions, deployed length, masses, slack elements).
+    pub fn tether_readout(&self, tether: usize) -> Option<TetherReadout> {
+        self.tethers.readout(tether)
+    }
+
+    /// Times tether j's end elements went from taut to slack.
+    pub fn slack_events(&self, tether: usize) -> u32 {
+        self.slack_events.get(tether).copied().unwrap_or(0)
+    }
+
+    /// Energy in the three lines, J.
+    pub fn energy_j(&self) -> f64 {
+        self.tethers.energy_j()
+    }
+
+    /// Why the lines stopped, if their integration failed.
+    pub fn failure(&self) -> Option<&TetherError> {
+        self.failure.as_ref()
+    }
+}
+
+impl ExternalLoads for TetheredFormation {
+    fn step(
+        &mut self,
+        end_s: f64,
+        dt_s: f64,
+        bodies: &[(u8, BodyKinematics)],
+        wrenches: &mut [ExternalWrench],
+    ) -> Result<(), LoadsFailed> {
+        const FAILED: LoadsFailed = LoadsFailed {
+            what: "the tethers",
+        };
+        if self.failure.is_some() {
+            return Err(FAILED);
+        }
+        let index_of = |id: u8| bodies.iter().position(|(b, _)| *b == id);
+        let mut by_slot = [BodyKinematics::default(); 3];
+        for (b, id) in by_slot.iter_mut().zip(self.slots) {
+            if let Some(i) = index_of(id) {
+                *b = bodies[i].1;
+            }
+        }
+        match self.step_lines(end_s, dt_s, &by_slot) {
+            Ok(per_slot) => {
+                for ((force_n, torque_nm), id) in per_slot.into_iter().zip(self.slots) {
+                    if let Some(w) = index_of(id).and_then(|i| wrenches.get_mut(i)) {
+                        *w = ExternalWrench { force_n, torque_nm };
+                    }
+                }
+                Ok(())
+            }
+            Err(e) => {
+                tracing::error!(error = %e, t_s = end_s - dt_s, "tether integration stopped");
+                self.failure = Some(e);
+                Err(FAILED)
+            }
+        }
+    }
+}
