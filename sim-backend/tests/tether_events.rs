@@ -4,7 +4,9 @@
 mod tether_support;
 
 use sim_backend::tether::{BodyKinematics, TetherSet, single_tether};
-use tether_support::{Body, DT_S, kinematics, model, spinning_triangle, triangle_span};
+use tether_support::{
+    Body, DT_S, kinematics, model, point_model, spinning_triangle, triangle_span,
+};
 
 /// Linear and angular momentum (about the floor origin) of two bodies, the masses in the air
 /// and `on_reel` masses riding on the reel at the reel exit.
@@ -107,6 +109,126 @@ fn releases_and_absorbs_conserve_linear_and_angular_momentum() {
         );
         assert!((line.tether().deployed_length_m() - length).abs() < 1e-9);
     }
+}
+
+/// The events as the plant meets them, inside `step()`: a slack line between two bodies
+/// drifting together reels in and then pays out. A slack line exerts no force, so over each
+/// step the bodies and the masses in the air change their momentum only by the masses that
+/// leave or join the reel, each riding at the reel exit's velocity there. (Turning bodies
+/// whip the slack line taut now and then, and the integrator's end pull is not exactly the
+/// pull its end mass felt in such a step; this keeps to the events.)
+#[test]
+fn paying_out_and_reeling_in_through_step_conserves_momentum() {
+    let m = point_model();
+    let mut far = Body::new(
+        42.0,
+        2.3,
+        BodyKinematics {
+            position_m: [1.0, 1.0],
+            velocity_m_s: [0.05, -0.02],
+            heading_rad: 0.3,
+            rate_rad_s: 0.0,
+        },
+    );
+    let mut reel = Body::new(
+        42.0,
+        2.3,
+        BodyKinematics {
+            position_m: [1.1, 1.05],
+            velocity_m_s: [0.05, -0.02],
+            heading_rad: 2.9,
+            rate_rad_s: 0.0,
+        },
+    );
+    // 3 m of line bunched between bodies 0.11 m apart: its masses sit 2.4 mm apart, so the
+    // reel element stays slack through every absorb as well.
+    let mut line = single_tether(&m, &far.state, &reel.state, 3.0).expect("builds");
+    let element_mass = line.tether().mass_kg();
+    let total = |far: &Body, reel: &Body, line: &sim_backend::tether::Tether| {
+        let (p, h) = line.momentum();
+        (
+            [
+                far.momentum()[0] + reel.momentum()[0] + p[0],
+                far.momentum()[1] + reel.momentum()[1] + p[1],
+            ],
+            far.angular_momentum() + reel.angular_momentum() + h,
+        )
+    };
+    let (mut released, mut absorbed) = (0u64, 0u64);
+    let (mut worst_p, mut worst_h): (f64, f64) = (0.0, 0.0);
+    let (mut linearised, mut pulling, mut event_steps) = (0u64, 0u64, 0u64);
+    for i in 0..1400u32 {
+        // In at 0.3 m/s for 0.7 s, then out at the same rate. (The other order would have
+        // the reel snatch back the masses it has just let fly, snapping the line taut.)
+        let rate = if i < 700 { -0.3 } else { 0.3 };
+        let before = line.tether().readout();
+        let (p0, h0) = total(&far, &reel, line.tether());
+        // The tether carries the bodies on at their rates to the end of the step, where it
+        // hands masses over at the reel exit.
+        let (exit, exit_v) = reel.state.coasted(DT_S).point(m.out_attach_m);
+        let [on_far, on_reel] = line
+            .step(DT_S, &far.state, &reel.state, rate)
+            .expect("steps");
+        let pulled = [&on_far, &on_reel]
+            .iter()
+            .any(|l| l.force_n != [0.0, 0.0] || l.torque_nm != 0.0);
+        far.advance(&on_far, DT_S);
+        reel.advance(&on_reel, DT_S);
+        let after = line.tether().readout();
+        let (p1, h1) = total(&far, &reel, line.tether());
+        if after.unconverged_steps != before.unconverged_steps {
+            linearised += 1;
+            continue;
+        }
+        // An element that snaps taut and slack again within the step exchanges momentum
+        // with a body through the integrator's end pull, which is not exact (see below).
+        let all_slack = |r: &sim_backend::tether::TetherReadout| r.slack_elements == r.masses + 1;
+        if pulled || !(all_slack(&before) && all_slack(&after)) {
+            pulling += 1;
+            continue;
+        }
+        let handed =
+            (after.releases - before.releases) as f64 - (after.absorbs - before.absorbs) as f64;
+        released += after.releases - before.releases;
+        absorbed += after.absorbs - before.absorbs;
+        let dm = element_mass * handed;
+        if after.releases + after.absorbs != before.releases + before.absorbs {
+            event_steps += 1;
+        }
+        for axis in 0..2 {
+            worst_p = worst_p.max((p1[axis] - p0[axis] - dm * exit_v[axis]).abs());
+        }
+        let h_exit = dm * (exit[0] * exit_v[1] - exit[1] * exit_v[0]);
+        worst_h = worst_h.max((h1 - h0 - h_exit).abs());
+    }
+    // Steps whose Newton iteration did not converge (a slack element snapping taut within
+    // the step) are taken linearised, and those do not hand the bodies what the end masses
+    // felt (docs/tether-model.md); they are left out above, and must stay rare. The floor
+    // deployments have none.
+    assert!(
+        linearised + pulling < 700,
+        "{linearised} of 1400 steps taken linearised, {pulling} pulled on a body"
+    );
+    assert!(
+        event_steps >= 4,
+        "only {event_steps} slack steps handed masses over"
+    );
+    assert!(
+        released >= 2 && absorbed >= 2,
+        "{released} released, {absorbed} absorbed"
+    );
+    // One mass carries about 1e-5 N s at these speeds; a handed-over mass whose momentum
+    // went unaccounted would show at that size.
+    assert!(
+        worst_p < 1e-12,
+        "linear momentum off by {worst_p} N s in a step"
+    );
+    // The bodies take their event impulses spread over the step, so their lever arm moves
+    // by v dt within it: 1e-4 m x 1e-5 N s.
+    assert!(
+        worst_h < 1e-8,
+        "angular momentum off by {worst_h} N m s in a step"
+    );
 }
 
 /// A spinning triangle paying out and reeling in on a sinusoid: every load and read-out.

@@ -77,6 +77,26 @@ fn spin(
     run
 }
 
+/// Bodies plus lines neither gained nor lost more than `fraction` of the lines' own energy
+/// at the start.
+fn assert_energy_within(run: &Run, fraction: f64) {
+    let allowed = fraction * run.line_energy_start_j;
+    assert!(
+        run.energy_max_j <= run.energy_start_j + allowed,
+        "energy grew to {} J from {} J ({} J in the lines)",
+        run.energy_max_j,
+        run.energy_start_j,
+        run.line_energy_start_j
+    );
+    assert!(
+        run.energy_end_j >= run.energy_start_j - allowed,
+        "lost too much: {} J of {} J ({} J in the lines)",
+        run.energy_end_j,
+        run.energy_start_j,
+        run.line_energy_start_j
+    );
+}
+
 #[test]
 fn point_bodies_on_equilibrium_tethers_keep_their_radius() {
     let (d, w) = (0.9, 0.3);
@@ -93,20 +113,10 @@ fn point_bodies_on_equilibrium_tethers_keep_their_radius() {
             "tension {t} N, Eq. 40 gives {f} N"
         );
     }
-    // Energy is conserved but for the line's damping: it does not grow (the bound allows
-    // for the integrator's rounding of the spin, about 3e-6 J/s here).
-    assert!(
-        run.energy_max_j <= run.energy_start_j * (1.0 + 1e-4),
-        "{} > {}",
-        run.energy_max_j,
-        run.energy_start_j
-    );
-    assert!(
-        run.energy_end_j > 0.999 * run.energy_start_j,
-        "lost too much: {} of {}",
-        run.energy_end_j,
-        run.energy_start_j
-    );
+    // Energy is conserved but for the line's damping: it does not grow, and little goes.
+    // Both bounds are on the lines' own energy, 1 % of it (measured: 0.1 % gained at most,
+    // 0.4 % lost), since the bodies hold a hundred times more.
+    assert_energy_within(&run, 0.01);
 }
 
 #[test]
@@ -135,7 +145,7 @@ fn bodies_tied_at_their_corners_keep_their_radius_and_heading_rate() {
         "heading rate off by {} rad/s",
         run.max_rate_error_rad_s
     );
-    assert!(run.energy_max_j <= run.energy_start_j * (1.0 + 1e-4));
+    assert_energy_within(&run, 0.01);
 }
 
 #[test]
@@ -148,12 +158,14 @@ fn a_jolted_formation_loses_energy_and_does_not_blow_up() {
     let strained = f + 0.001 * m.axial_stiffness_n();
     let run = spin(&m, d, w, strained, 20.0);
     // The line snaps slack and taut a few times at first; a step that catches an element
-    // going taut may gain a little (well under 1 %), after which damping wins.
+    // going taut may gain a little (0.06 % of the lines' energy measured), after which
+    // damping wins.
     assert!(
-        run.energy_max_j <= run.energy_start_j * 1.005,
-        "energy grew: {} > {}",
+        run.energy_max_j <= run.energy_start_j + 0.01 * run.line_energy_start_j,
+        "energy grew: {} > {} ({} in the lines)",
         run.energy_max_j,
-        run.energy_start_j
+        run.energy_start_j,
+        run.line_energy_start_j
     );
     // Most of the jolt's elastic energy has gone into the line's damper after 20 s.
     assert!(

@@ -71,10 +71,25 @@ fn gyro_loss_trips_safe_mode_and_closes_valves() {
 fn a_stalled_loop_is_caught_by_the_valve_deadman() {
     let loaded = station_keep_with(FaultKind::LoopStall, 20.0);
     let sim = run(&loaded);
+    // The last schedule goes out at the first cycle boundary after the stall begins (the
+    // loop that was waiting for it still runs that cycle); the deadman closes the bank once
+    // `valve_deadman_cycles` cycles pass without another.
+    let timing = &loaded.rig.timing;
+    let cycle_s = f64::from(timing.control_cycle_ms) * 1e-3;
+    let deadman_s = f64::from(timing.valve_deadman_cycles) * cycle_s;
+    let tripped = sim
+        .first_deadman_trip_s
+        .expect("the deadman must close the valves by itself");
     assert!(
-        sim.deadman_trips >= 1,
-        "the deadman must close the valves by itself"
+        tripped >= 20.0 + deadman_s - 1e-6 && tripped <= 20.0 + cycle_s + deadman_s + 1e-6,
+        "deadman tripped at {tripped} s for a loop stalled at 20 s ({deadman_s} s deadman)"
     );
+    assert_eq!(
+        sim.valve_open_after_deadman_s,
+        Some(0.0),
+        "a valve was open after the deadman closed the bank"
+    );
+    assert_eq!(sim.deadman_trips, 1);
     assert_eq!(sim.floor_contacts, 0);
 }
 

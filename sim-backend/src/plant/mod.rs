@@ -142,6 +142,8 @@ pub struct GasStats {
     pub deadman_trips: u32,
     /// When the deadman first closed the bank, s (None if it never tripped).
     pub first_deadman_trip_s: Option<f64>,
+    /// Valve open time as commanded when the deadman first tripped, s.
+    pub valve_open_at_first_deadman_s: f64,
     /// Schedules refused as malformed (each also closed the bank).
     pub rejected_schedules: u32,
 }
@@ -548,9 +550,10 @@ impl Plant {
             if sim.deadman_at_ns.is_some_and(|d| d <= now_ns) {
                 sim.deadman_at_ns = None;
                 sim.stats.deadman_trips += 1;
-                sim.stats
-                    .first_deadman_trip_s
-                    .get_or_insert(now_ns as f64 * 1e-9);
+                if sim.stats.first_deadman_trip_s.is_none() {
+                    sim.stats.first_deadman_trip_s = Some(now_ns as f64 * 1e-9);
+                    sim.stats.valve_open_at_first_deadman_s = sim.stats.valve_open_s;
+                }
                 sim.valves.close_all(now_ns);
                 tracing::warn!(
                     simulator = sim.id,

@@ -387,6 +387,9 @@ impl<J: Judge> Flown<J> {
                     floor_contacts: stats.floor_contacts,
                     deadman_trips: stats.deadman_trips,
                     first_deadman_trip_s: stats.first_deadman_trip_s,
+                    valve_open_after_deadman_s: stats
+                        .first_deadman_trip_s
+                        .map(|_| stats.valve_open_s - stats.valve_open_at_first_deadman_s),
                     target_reached_s: tracking.target_reached_s,
                     safe_mode: f.safe_reason.clone(),
                     safe_mode_at_s: f.safe_at_s,

@@ -67,6 +67,9 @@ pub struct SimulatorSummary {
     pub deadman_trips: u32,
     /// When the valve deadman first closed the bank, s (null if it never tripped).
     pub first_deadman_trip_s: Option<f64>,
+    /// Valve open time commanded after the deadman first tripped, summed over the valves, s
+    /// (null if it never tripped).
+    pub valve_open_after_deadman_s: Option<f64>,
     /// Time from which the simulator stayed within the scenario's tolerances of its final
     /// target until the end, s (null if it never settled there).
     pub target_reached_s: Option<f64>,
