@@ -12,7 +12,7 @@
 //! 6. what quantisation lost (in wrench space, active axes) is carried to the next cycle of
 //!    the same kind. Saturation losses are not carried: the controller sees them as error.
 
-use crate::telemetry::{CycleKind, Wrench};
+use crate::cycle::{CycleKind, Wrench};
 use core::time::Duration;
 use nalgebra::{SMatrix, Vector3};
 use rig_api::THRUSTER_COUNT;

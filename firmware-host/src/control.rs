@@ -5,13 +5,11 @@
 //! by [`CYCLES_PER_KIND`] so the average over a cycle pair is the reference's; the feedback
 //! gains are used as configured (see the convention in `configs/gains.toml`).
 
+use crate::cycle::Estimate;
 use crate::reference::{RefState, wrap_angle};
-use crate::telemetry::Estimate;
 use testbed_config::{AttitudeGains, PositionGains};
 
-/// Cycle kinds that take turns on the thrusters (position, attitude): each controller's
-/// demand acts during one cycle in this many.
-pub const CYCLES_PER_KIND: f64 = 2.0;
+pub use crate::cycle::CYCLES_PER_KIND;
 
 /// Rotate a floor-frame vector into the body frame of a body at `heading_rad`.
 pub fn floor_to_body(v: [f64; 2], heading_rad: f64) -> [f64; 2] {

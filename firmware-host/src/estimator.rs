@@ -8,8 +8,8 @@
 //! the cycle time. A short, fixed-size history of the commanded acceleration per cycle makes
 //! this possible without allocation.
 
+use crate::cycle::Estimate;
 use crate::reference::wrap_angle;
-use crate::telemetry::Estimate;
 use nalgebra::{Matrix2, Vector2};
 use rig_api::{PoseFix, Timestamp};
 use testbed_config::EstimatorGains;

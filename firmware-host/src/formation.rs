@@ -11,7 +11,7 @@
 //! Everything here is pure and allocation-free per cycle; the profile is loaded and checked
 //! once, before the software can arm.
 
-use crate::control::CYCLES_PER_KIND;
+use crate::cycle::CYCLES_PER_KIND;
 use crate::reference::wrap_angle;
 use guidance::profile::ProfileSample;
 use guidance::tracking::tangential_error;

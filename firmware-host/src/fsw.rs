@@ -2,9 +2,8 @@
 //! telemetry out. No I/O, no allocation per cycle.
 
 use crate::allocation::{AllocationError, Allocator};
-use crate::control::{
-    AttitudeController, CYCLES_PER_KIND, PositionController, body_to_floor, floor_to_body,
-};
+use crate::control::{AttitudeController, PositionController, body_to_floor, floor_to_body};
+use crate::cycle::{CYCLES_PER_KIND, CycleKind, Estimate, Wrench};
 use crate::estimator::Estimator;
 use crate::formation::{
     FormationLaws, FormationTelemetry, MissingFormationConfig, TetherLaw, heading_torque,
@@ -12,7 +11,7 @@ use crate::formation::{
 };
 use crate::reference::{RefState, ReferenceTrajectory};
 use crate::safety::{Mode, SafeReason, SafetyInputs, SafetyLimits, SafetyMonitor};
-use crate::telemetry::{CycleKind, CycleTelemetry, Estimate, Wrench};
+use crate::telemetry::CycleTelemetry;
 use core::time::Duration;
 use guidance::profile::{Profile, ProfileError, ProfileSample, load_profile};
 use rig_api::{GyroSample, PoseFix, ReelMode, ReelSetpoint, ReelState, Timestamp, ValveCommand};

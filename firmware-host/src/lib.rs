@@ -11,6 +11,7 @@
 
 pub mod allocation;
 pub mod control;
+pub mod cycle;
 pub mod estimator;
 mod flight_loop;
 pub mod formation;
@@ -22,8 +23,9 @@ pub mod safety;
 pub mod telemetry;
 
 pub use allocation::{Allocation, AllocationError, Allocator};
+pub use cycle::{CycleKind, Estimate, Wrench};
 pub use flight_loop::{FlightLoop, NoReel};
 pub use fsw::{FlightError, FlightSoftware};
 pub use reference::{RefState, ReferenceTrajectory};
 pub use safety::{Mode, SafeReason};
-pub use telemetry::{CycleKind, CycleTelemetry, Estimate, SeamErrors, Wrench};
+pub use telemetry::{CycleTelemetry, SeamErrors};

@@ -1,7 +1,7 @@
 //! The safety monitor: Init until the sensors speak, Active while they stay fresh and the
 //! body stays clear of the floor edges, Safe (latched, valves closed) on any fault.
 
-use crate::telemetry::Estimate;
+use crate::cycle::Estimate;
 use rig_api::Timestamp;
 use serde::Serialize;
 use testbed_config::Rig;
