@@ -8,13 +8,18 @@
 //! - every cycle, Eq. 39: the tension set-point of the reel, clamped to the reel's limits and
 //!   rate-limited.
 //!
-//! Everything here is pure and allocation-free per cycle; the profile is loaded and checked
-//! once, before the software can arm.
+//! The laws are pure functions; [`FormationMode`] holds them with the profile being flown and
+//! the tether loop's memory, and gives the flight software one call per step of its cycle.
+//! Everything is allocation-free per cycle; the profile is loaded and checked once, before
+//! the software can arm.
 
-use crate::cycle::CYCLES_PER_KIND;
-use crate::reference::wrap_angle;
-use guidance::profile::ProfileSample;
+use crate::control::floor_to_body;
+use crate::cycle::{CYCLES_PER_KIND, CycleKind, Estimate, Wrench};
+use crate::reference::{RefState, wrap_angle};
+use crate::safety::Mode;
+use guidance::profile::{Profile, ProfileSample};
 use guidance::tracking::tangential_error;
+use rig_api::{ReelMode, ReelSetpoint, ReelState};
 use serde::Serialize;
 use testbed_config::{Gains, Rig};
 
@@ -224,6 +229,214 @@ pub struct FormationTelemetry {
     pub centre_m: [f64; 2],
     /// False when the simulator or its slot sat on the centre and no angle was defined.
     pub angle_defined: bool,
+}
+
+/// A reel set-point in a mode that carries no tension or speed.
+fn reel_hold(mode: ReelMode) -> ReelSetpoint {
+    ReelSetpoint {
+        mode,
+        tension_n: 0.0,
+        speed_m_s: 0.0,
+    }
+}
+
+/// The net inward pull of the two tethers on a body of a symmetric triangle, N: each pulls
+/// at 30 degrees from the radial line (SPEC Eq. 40), so together sqrt(3) times one tension.
+/// The measured tension of this body's tether stands for both; without a measurement, the
+/// tension the reel was told to hold; a reel not in Tension mode with no measurement, none.
+fn tether_pull_n(state: Option<&ReelState>, setpoint: Option<&ReelSetpoint>) -> f64 {
+    let tension_n = match (state, setpoint) {
+        (Some(s), _) => s.outer_tension_n.max(0.0),
+        (None, Some(sp)) if sp.mode == ReelMode::Tension => sp.tension_n,
+        _ => 0.0,
+    };
+    3f64.sqrt() * tension_n
+}
+
+/// Formation mode's view of one cycle: the profile sample at the cycle time, the wrench its
+/// law asks for and what the laws saw.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct FormationCycle {
+    /// The profile at the cycle time.
+    pub sample: ProfileSample,
+    /// Eq. 37 (position cycles) or Eq. 38 (attitude cycles) in the body frame; `None`
+    /// without an estimate.
+    pub demand: Option<Wrench>,
+    /// For telemetry.
+    pub seen: FormationTelemetry,
+}
+
+impl FormationCycle {
+    /// The profile sample as the cycle's reference.
+    pub fn reference(&self) -> RefState {
+        let s = &self.sample;
+        RefState {
+            x_m: s.position_m[0],
+            y_m: s.position_m[1],
+            heading_rad: s.heading_rad,
+            vx_m_s: s.velocity_m_s[0],
+            vy_m_s: s.velocity_m_s[1],
+            rate_rad_s: s.rate_rad_s,
+            ..RefState::default()
+        }
+    }
+}
+
+/// Formation mode as flown: the checked profile, the laws, and the tether loop's state.
+#[derive(Debug)]
+pub(crate) struct FormationMode {
+    profile: Profile,
+    laws: FormationLaws,
+    tether: TetherLaw,
+    /// The set-point sent last cycle in Tension mode (the rate limit's memory).
+    last_tension_n: Option<f64>,
+    /// The newest reel measurement accepted.
+    reel_state: Option<ReelState>,
+    /// A measurement handed over since the last cycle.
+    fresh_reel: Option<ReelState>,
+}
+
+impl FormationMode {
+    /// Fly `profile` (already checked for this simulator and rig) with these laws.
+    pub fn new(profile: Profile, laws: FormationLaws, tether: TetherLaw) -> Self {
+        FormationMode {
+            profile,
+            laws,
+            tether,
+            last_tension_n: None,
+            reel_state: None,
+            fresh_reel: None,
+        }
+    }
+
+    /// The profile being flown.
+    pub fn profile(&self) -> &Profile {
+        &self.profile
+    }
+
+    /// Hand over a (finite) reel measurement, used from the next cycle on.
+    pub fn on_reel_state(&mut self, state: ReelState) {
+        self.fresh_reel = Some(state);
+    }
+
+    /// Take the measurement handed over since the last cycle, if any, as the newest.
+    pub fn take_reel_state(&mut self) {
+        if let Some(state) = self.fresh_reel.take() {
+            self.reel_state = Some(state);
+        }
+    }
+
+    /// The newest reel measurement.
+    pub fn reel_state(&self) -> Option<ReelState> {
+        self.reel_state
+    }
+
+    /// Sample the profile at `t_s` and evaluate the cycle's law: Eq. 37 on position cycles,
+    /// Eq. 38 on attitude cycles.
+    pub fn cycle(&self, kind: CycleKind, t_s: f64, estimate: Option<&Estimate>) -> FormationCycle {
+        let sample = self.profile.sample_at(t_s);
+        let mut seen = FormationTelemetry {
+            ff_tangential_n: sample.ff_tangential_n,
+            desired_tension_n: sample.tension_n,
+            desired_length_m: sample.tether_length_m,
+            desired_rate_m_s: sample.tether_rate_m_s,
+            centre_m: sample.centre_m,
+            ..FormationTelemetry::default()
+        };
+        let Some(est) = estimate else {
+            return FormationCycle {
+                sample,
+                demand: None,
+                seen,
+            };
+        };
+        let tangential = tangential_demand(
+            &self.laws,
+            &sample,
+            [est.x_m, est.y_m],
+            [est.vx_m_s, est.vy_m_s],
+        );
+        if let Some(d) = &tangential {
+            seen.theta_rad = d.theta_rad;
+            seen.theta_rate_rad_s = d.theta_rate_rad_s;
+            seen.angle_defined = true;
+        }
+        let (torque, heading_error) =
+            heading_torque(&self.laws, &sample, est.heading_rad, est.rate_rad_s);
+        seen.heading_error_rad = heading_error;
+        let demand = match kind {
+            CycleKind::Position => {
+                // On the centre no tangent exists: no thrust rather than a guessed direction.
+                let floor = tangential.map_or([0.0; 2], |d| d.force_floor_n);
+                let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
+                Wrench {
+                    fx_n,
+                    fy_n,
+                    torque_nm: 0.0,
+                }
+            }
+            CycleKind::Attitude => Wrench {
+                fx_n: 0.0,
+                fy_n: 0.0,
+                torque_nm: torque,
+            },
+        };
+        FormationCycle {
+            sample,
+            demand: Some(demand),
+            seen,
+        }
+    }
+
+    /// This cycle's reel set-point in `mode`: hold the laid-out length until the software
+    /// is active, track Eq. 39 while active, brake once safe.
+    pub fn reel_setpoint(&mut self, mode: Mode, sample: &ProfileSample, dt_s: f64) -> ReelSetpoint {
+        match mode {
+            Mode::Init => {
+                self.last_tension_n = None;
+                reel_hold(ReelMode::LengthHold)
+            }
+            Mode::Active => {
+                let measured = self.reel_state.map(|r| (r.length_m, r.rate_m_s));
+                // The first active cycle starts from the measured tension (bumpless).
+                let previous = self
+                    .last_tension_n
+                    .or(self.reel_state.map(|r| r.outer_tension_n));
+                let tension_n = self.tether.setpoint(sample, measured, previous, dt_s);
+                self.last_tension_n = Some(tension_n);
+                ReelSetpoint {
+                    mode: ReelMode::Tension,
+                    tension_n,
+                    speed_m_s: 0.0,
+                }
+            }
+            Mode::Safe => self.on_safe(),
+        }
+    }
+
+    /// Safe was latched: forget the rate limit's memory and brake the reel.
+    pub fn on_safe(&mut self) -> ReelSetpoint {
+        self.last_tension_n = None;
+        reel_hold(ReelMode::Brake)
+    }
+
+    /// The tethers' pull on the body in the floor frame, N, toward the profile's centre
+    /// (Eq. 40 for a symmetric triangle), from the newest measurement or else `setpoint`;
+    /// `None` on the centre or when the pull is not finite.
+    pub fn tether_force_floor_n(
+        &self,
+        estimate: &Estimate,
+        sample: &ProfileSample,
+        setpoint: Option<&ReelSetpoint>,
+    ) -> Option<[f64; 2]> {
+        let pull = tether_pull_n(self.reel_state.as_ref(), setpoint);
+        let r = [
+            estimate.x_m - sample.centre_m[0],
+            estimate.y_m - sample.centre_m[1],
+        ];
+        let dist = r[0].hypot(r[1]);
+        (dist > 0.0 && pull.is_finite()).then(|| [-(pull * r[0] / dist), -(pull * r[1] / dist)])
+    }
 }
 
 #[cfg(test)]

@@ -6,15 +6,14 @@ use crate::control::{AttitudeController, PositionController, body_to_floor, floo
 use crate::cycle::{CYCLES_PER_KIND, CycleKind, Estimate, Wrench};
 use crate::estimator::Estimator;
 use crate::formation::{
-    FormationLaws, FormationTelemetry, MissingFormationConfig, TetherLaw, heading_torque,
-    tangential_demand,
+    FormationCycle, FormationLaws, FormationMode, MissingFormationConfig, TetherLaw,
 };
 use crate::reference::{RefState, ReferenceTrajectory};
 use crate::safety::{Mode, SafeReason, SafetyInputs, SafetyLimits, SafetyMonitor};
 use crate::telemetry::CycleTelemetry;
 use core::time::Duration;
-use guidance::profile::{Profile, ProfileError, ProfileSample, load_profile};
-use rig_api::{GyroSample, PoseFix, ReelMode, ReelSetpoint, ReelState, Timestamp, ValveCommand};
+use guidance::profile::{Profile, ProfileError, load_profile};
+use rig_api::{GyroSample, PoseFix, ReelSetpoint, ReelState, Timestamp, ValveCommand};
 use std::path::Path;
 use testbed_config::{Gains, Rig};
 
@@ -42,115 +41,29 @@ pub enum FlightError {
     FormationConfig(#[from] MissingFormationConfig),
 }
 
-/// A reel set-point in a mode that carries no tension or speed.
-fn reel_hold(mode: ReelMode) -> ReelSetpoint {
-    ReelSetpoint {
-        mode,
-        tension_n: 0.0,
-        speed_m_s: 0.0,
-    }
+/// One cycle's place on the grid.
+#[derive(Clone, Copy, Debug)]
+struct Tick {
+    cycle: u64,
+    now: Timestamp,
+    kind: CycleKind,
+    overrun: bool,
 }
 
-/// The net inward pull of the two tethers on a body of a symmetric triangle, N: each pulls
-/// at 30 degrees from the radial line (SPEC Eq. 40), so together sqrt(3) times one tension.
-/// The measured tension of this body's tether stands for both; without a measurement, the
-/// tension the reel was told to hold; a reel not in Tension mode with no measurement, none.
-fn tether_pull_n(state: Option<&ReelState>, setpoint: Option<&ReelSetpoint>) -> f64 {
-    let tension_n = match (state, setpoint) {
-        (Some(s), _) => s.outer_tension_n.max(0.0),
-        (None, Some(sp)) if sp.mode == ReelMode::Tension => sp.tension_n,
-        _ => 0.0,
-    };
-    3f64.sqrt() * tension_n
+/// What a cycle flies towards: the reference, and in formation mode the profile's sample and
+/// the law's demand.
+#[derive(Clone, Copy, Debug)]
+struct Target {
+    reference: RefState,
+    formation: Option<FormationCycle>,
 }
 
-/// Formation mode's profile, laws and tether loop state.
-#[derive(Debug)]
-struct Formation {
-    profile: Profile,
-    laws: FormationLaws,
-    tether: TetherLaw,
-    /// The set-point sent last cycle in Tension mode (the rate limit's memory).
-    last_tension_n: Option<f64>,
-    /// The newest reel measurement accepted.
-    reel_state: Option<ReelState>,
-    /// A measurement handed over since the last cycle.
-    fresh_reel: Option<ReelState>,
-}
-
-impl Formation {
-    /// The cycle's wrench demand (Eq. 37 on position cycles, Eq. 38 on attitude cycles) and
-    /// what formation mode saw, for telemetry.
-    fn demand(
-        &self,
-        kind: CycleKind,
-        estimate: Option<&Estimate>,
-        sample: &ProfileSample,
-    ) -> (Option<[f64; 2]>, f64, FormationTelemetry) {
-        let mut seen = FormationTelemetry {
-            ff_tangential_n: sample.ff_tangential_n,
-            desired_tension_n: sample.tension_n,
-            desired_length_m: sample.tether_length_m,
-            desired_rate_m_s: sample.tether_rate_m_s,
-            centre_m: sample.centre_m,
-            ..FormationTelemetry::default()
-        };
-        let Some(est) = estimate else {
-            return (None, 0.0, seen);
-        };
-        let tangential = tangential_demand(
-            &self.laws,
-            sample,
-            [est.x_m, est.y_m],
-            [est.vx_m_s, est.vy_m_s],
-        );
-        if let Some(d) = &tangential {
-            seen.theta_rad = d.theta_rad;
-            seen.theta_rate_rad_s = d.theta_rate_rad_s;
-            seen.angle_defined = true;
-        }
-        let (torque, heading_error) =
-            heading_torque(&self.laws, sample, est.heading_rad, est.rate_rad_s);
-        seen.heading_error_rad = heading_error;
-        match kind {
-            // On the centre no tangent exists: no thrust rather than a guessed direction.
-            CycleKind::Position => (
-                Some(tangential.map_or([0.0; 2], |d| d.force_floor_n)),
-                0.0,
-                seen,
-            ),
-            CycleKind::Attitude => (None, torque, seen),
-        }
-    }
-
-    /// This cycle's reel set-point in `mode`: hold the laid-out length until the software
-    /// is active, track Eq. 39 while active, brake once safe.
-    fn reel_setpoint(&mut self, mode: Mode, sample: &ProfileSample, dt_s: f64) -> ReelSetpoint {
-        match mode {
-            Mode::Init => {
-                self.last_tension_n = None;
-                reel_hold(ReelMode::LengthHold)
-            }
-            Mode::Active => {
-                let measured = self.reel_state.map(|r| (r.length_m, r.rate_m_s));
-                // The first active cycle starts from the measured tension (bumpless).
-                let previous = self
-                    .last_tension_n
-                    .or(self.reel_state.map(|r| r.outer_tension_n));
-                let tension_n = self.tether.setpoint(sample, measured, previous, dt_s);
-                self.last_tension_n = Some(tension_n);
-                ReelSetpoint {
-                    mode: ReelMode::Tension,
-                    tension_n,
-                    speed_m_s: 0.0,
-                }
-            }
-            Mode::Safe => {
-                self.last_tension_n = None;
-                reel_hold(ReelMode::Brake)
-            }
-        }
-    }
+/// What a cycle asked the thrusters for.
+#[derive(Clone, Copy, Debug)]
+struct Thrust {
+    demand: Wrench,
+    valves: ValveCommand,
+    delivered: Wrench,
 }
 
 /// The estimator, controllers, allocation and safety monitor of one simulator.
@@ -171,7 +84,7 @@ pub struct FlightSoftware {
     fixes_dropped: u32,
     bad_input: bool,
     telemetry: CycleTelemetry,
-    formation: Option<Formation>,
+    formation: Option<FormationMode>,
 }
 
 impl FlightSoftware {
@@ -230,14 +143,7 @@ impl FlightSoftware {
         let reference =
             ReferenceTrajectory::hold(start.position_m[0], start.position_m[1], start.heading_rad);
         let mut fsw = Self::new(rig, gains, simulator_id, reference)?;
-        fsw.formation = Some(Formation {
-            profile,
-            laws,
-            tether,
-            last_tension_n: None,
-            reel_state: None,
-            fresh_reel: None,
-        });
+        fsw.formation = Some(FormationMode::new(profile, laws, tether));
         Ok(fsw)
     }
 
@@ -261,7 +167,7 @@ impl FlightSoftware {
 
     /// The formation profile, in formation mode.
     pub fn profile(&self) -> Option<&Profile> {
-        self.formation.as_ref().map(|f| &f.profile)
+        self.formation.as_ref().map(FormationMode::profile)
     }
 
     /// Hand over the newest reel measurement (used at the next cycle). A non-finite one trips
@@ -278,7 +184,7 @@ impl FlightSoftware {
         if !finite {
             self.bad_input = true;
         } else if let Some(f) = self.formation.as_mut() {
-            f.fresh_reel = Some(state);
+            f.on_reel_state(state);
         }
     }
 
@@ -362,14 +268,39 @@ impl FlightSoftware {
         t.valves = ValveCommand::all_closed(t.valves.cycle, t.valves.start);
         t.delivered = Wrench::default();
         if let Some(f) = self.formation.as_mut() {
-            f.last_tension_n = None;
-            t.reel_setpoint = Some(reel_hold(ReelMode::Brake));
+            t.reel_setpoint = Some(f.on_safe());
         }
     }
 
     /// Run cycle `cycle` at time `now` (its deadline) and return its record.
     pub fn run_cycle(&mut self, cycle: u64, now: Timestamp, overrun: bool) -> &CycleTelemetry {
-        let kind = CycleKind::of_cycle(cycle);
+        let tick = Tick {
+            cycle,
+            now,
+            kind: CycleKind::of_cycle(cycle),
+            overrun,
+        };
+        self.take_handed_over_samples();
+        let fixes = self.fuse_fixes(now);
+        let estimate = self.estimate_at(now);
+        self.check_safety(now, estimate.as_ref());
+        let target = self.target(tick, estimate.as_ref());
+        let thrust = self.thrust(tick, estimate.as_ref(), &target);
+        let reel_setpoint = self.reel_setpoint(&target);
+        self.record_accel(
+            now,
+            estimate.as_ref(),
+            &thrust,
+            &target,
+            reel_setpoint.as_ref(),
+        );
+        self.record(tick, estimate, fixes, &target, &thrust, reel_setpoint);
+        &self.telemetry
+    }
+
+    /// Take the gyro sample and reel measurement handed over since the last cycle. A
+    /// non-finite gyro sample is dropped and trips Safe at the safety check.
+    fn take_handed_over_samples(&mut self) {
         if let Some(sample) = self.fresh_gyro.take() {
             if sample.rate_rad_s.is_finite() && sample.heading_rad.is_finite() {
                 self.last_gyro = Some(sample);
@@ -377,18 +308,20 @@ impl FlightSoftware {
                 self.bad_input = true;
             }
         }
-
         if let Some(f) = self.formation.as_mut() {
-            if let Some(state) = f.fresh_reel.take() {
-                f.reel_state = Some(state);
-            }
+            f.take_reel_state();
         }
+    }
 
-        let (used, rejected) = self.fuse_fixes(now);
+    /// Advance the heading filter with the newest gyro rate and predict the state to `now`.
+    fn estimate_at(&mut self, now: Timestamp) -> Option<Estimate> {
         let rate = self.last_gyro.map(|g| g.rate_rad_s);
         self.estimator.propagate_heading(now, rate);
-        let estimate = self.estimator.estimate_at(now);
+        self.estimator.estimate_at(now)
+    }
 
+    /// Latch Safe on bad sensor data, then let the monitor judge the cycle.
+    fn check_safety(&mut self, now: Timestamp, estimate: Option<&Estimate>) {
         if self.bad_input {
             self.bad_input = false;
             if self.safety.mode() != Mode::Safe {
@@ -396,106 +329,113 @@ impl FlightSoftware {
                     .trip(SafeReason::NonFinite, "non-finite sensor data");
             }
         }
-        let mode = self.safety.check(&SafetyInputs {
+        self.safety.check(&SafetyInputs {
             now,
             last_fix: self.estimator.last_fix_time(),
             last_gyro: self.last_gyro.map(|g| g.time),
-            estimate: estimate.as_ref(),
+            estimate,
         });
+    }
 
-        let t_s = now.as_secs_f64();
-        let sample = self.formation.as_ref().map(|f| f.profile.sample_at(t_s));
-        let reference = match &sample {
-            Some(s) => RefState {
-                x_m: s.position_m[0],
-                y_m: s.position_m[1],
-                heading_rad: s.heading_rad,
-                vx_m_s: s.velocity_m_s[0],
-                vy_m_s: s.velocity_m_s[1],
-                rate_rad_s: s.rate_rad_s,
-                ..RefState::default()
+    /// The reference at the cycle time: the profile's sample in formation mode (with the
+    /// law's demand), else the held pose or slew.
+    fn target(&self, tick: Tick, estimate: Option<&Estimate>) -> Target {
+        let t_s = tick.now.as_secs_f64();
+        match &self.formation {
+            Some(f) => {
+                let formation = f.cycle(tick.kind, t_s, estimate);
+                Target {
+                    reference: formation.reference(),
+                    formation: Some(formation),
+                }
+            }
+            None => Target {
+                reference: self.reference.sample(t_s),
+                formation: None,
             },
-            None => self.reference.sample(t_s),
+        }
+    }
+
+    /// While active, the demand of the controller that owns the cycle (or of formation
+    /// mode's law), allocated to a valve schedule; every valve closed otherwise.
+    fn thrust(&mut self, tick: Tick, estimate: Option<&Estimate>, target: &Target) -> Thrust {
+        let mut thrust = Thrust {
+            demand: Wrench::default(),
+            valves: ValveCommand::all_closed(tick.cycle, tick.now),
+            delivered: Wrench::default(),
         };
-        let (formation_force, formation_torque, formation_seen) =
-            match (self.formation.as_ref(), sample.as_ref()) {
-                (Some(f), Some(s)) => {
-                    let (force, torque, seen) = f.demand(kind, estimate.as_ref(), s);
-                    (force, torque, Some(seen))
-                }
-                _ => (None, 0.0, None),
-            };
-        let mut demand = Wrench::default();
-        let mut valves = ValveCommand::all_closed(cycle, now);
-        let mut delivered = Wrench::default();
-        if let (Mode::Active, Some(est)) = (mode, estimate.as_ref()) {
-            let dt_s = CYCLES_PER_KIND * self.cycle_ns as f64 * 1e-9;
-            demand = match kind {
-                CycleKind::Position if formation_seen.is_some() => {
-                    let floor = formation_force.unwrap_or([0.0; 2]);
-                    let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
-                    Wrench {
-                        fx_n,
-                        fy_n,
-                        torque_nm: 0.0,
-                    }
-                }
-                CycleKind::Attitude if formation_seen.is_some() => Wrench {
-                    fx_n: 0.0,
-                    fy_n: 0.0,
-                    torque_nm: formation_torque,
-                },
-                CycleKind::Position => {
-                    let floor = self.position.update(est, &reference, dt_s);
-                    let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
-                    Wrench {
-                        fx_n,
-                        fy_n,
-                        torque_nm: 0.0,
-                    }
-                }
-                CycleKind::Attitude => Wrench {
-                    fx_n: 0.0,
-                    fy_n: 0.0,
-                    torque_nm: self.attitude.update(est, &reference, dt_s),
-                },
-            };
-            if demand.is_finite() {
-                let allocation = self.allocator.allocate(kind, &demand);
-                valves.on_time = allocation.on_time;
-                delivered = allocation.delivered;
+        if let (Mode::Active, Some(est)) = (self.safety.mode(), estimate) {
+            thrust.demand = self.demand(tick.kind, est, target);
+            if thrust.demand.is_finite() {
+                let allocation = self.allocator.allocate(tick.kind, &thrust.demand);
+                thrust.valves.on_time = allocation.on_time;
+                thrust.delivered = allocation.delivered;
             } else {
                 self.safety
                     .trip(SafeReason::NonFinite, "non-finite wrench demand");
             }
         }
-        let mode = self.safety.mode();
-        if mode != Mode::Active {
-            valves = ValveCommand::all_closed(cycle, now);
-            delivered = Wrench::default();
+        if self.safety.mode() != Mode::Active {
+            thrust.valves = ValveCommand::all_closed(tick.cycle, tick.now);
+            thrust.delivered = Wrench::default();
             self.allocator.reset_carry();
         }
+        thrust
+    }
 
+    /// The body-frame wrench the cycle's controller asks for.
+    fn demand(&mut self, kind: CycleKind, est: &Estimate, target: &Target) -> Wrench {
+        if let Some(f) = &target.formation {
+            return f.demand.unwrap_or_default();
+        }
+        let dt_s = CYCLES_PER_KIND * self.cycle_ns as f64 * 1e-9;
+        match kind {
+            CycleKind::Position => {
+                let floor = self.position.update(est, &target.reference, dt_s);
+                let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
+                Wrench {
+                    fx_n,
+                    fy_n,
+                    torque_nm: 0.0,
+                }
+            }
+            CycleKind::Attitude => Wrench {
+                fx_n: 0.0,
+                fy_n: 0.0,
+                torque_nm: self.attitude.update(est, &target.reference, dt_s),
+            },
+        }
+    }
+
+    /// Formation mode's reel set-point for the mode the cycle ends in.
+    fn reel_setpoint(&mut self, target: &Target) -> Option<ReelSetpoint> {
+        let mode = self.safety.mode();
         let cycle_s = self.cycle_ns as f64 * 1e-9;
-        let reel_state = self.formation.as_ref().and_then(|f| f.reel_state);
-        let reel_setpoint = match (self.formation.as_mut(), sample.as_ref()) {
-            (Some(f), Some(s)) => Some(f.reel_setpoint(mode, s, cycle_s)),
+        match (self.formation.as_mut(), &target.formation) {
+            (Some(f), Some(c)) => Some(f.reel_setpoint(mode, &c.sample, cycle_s)),
             _ => None,
-        };
+        }
+    }
 
-        // The estimator predicts delayed fixes with what the thrusters were told to do, and
-        // in formation mode with the tethers' pull too: a constant-velocity model that does
-        // not know the centripetal load lags the circle, which Eq. 37's rate term turns into
-        // a steady offset from the slot.
+    /// Tell the estimator what acts on the body until the next cycle, for predicting delayed
+    /// fixes: what the thrusters were told to do, and in formation mode the tethers' pull
+    /// too (a constant-velocity model that does not know the centripetal load lags the
+    /// circle, which Eq. 37's rate term turns into a steady offset from the slot).
+    fn record_accel(
+        &mut self,
+        now: Timestamp,
+        estimate: Option<&Estimate>,
+        thrust: &Thrust,
+        target: &Target,
+        reel_setpoint: Option<&ReelSetpoint>,
+    ) {
+        let delivered = &thrust.delivered;
         let heading = estimate.map_or(0.0, |e| e.heading_rad);
         let [mut fx, mut fy] = body_to_floor([delivered.fx_n, delivered.fy_n], heading);
-        if let (Some(est), Some(s)) = (estimate.as_ref(), sample.as_ref()) {
-            let pull = tether_pull_n(reel_state.as_ref(), reel_setpoint.as_ref());
-            let r = [est.x_m - s.centre_m[0], est.y_m - s.centre_m[1]];
-            let dist = r[0].hypot(r[1]);
-            if dist > 0.0 && pull.is_finite() {
-                fx -= pull * r[0] / dist;
-                fy -= pull * r[1] / dist;
+        if let (Some(f), Some(est), Some(c)) = (&self.formation, estimate, &target.formation) {
+            if let Some(pull) = f.tether_force_floor_n(est, &c.sample, reel_setpoint) {
+                fx += pull[0];
+                fy += pull[1];
             }
         }
         self.estimator.record_accel(
@@ -503,27 +443,39 @@ impl FlightSoftware {
             Timestamp(now.0.saturating_add(self.cycle_ns)),
             [fx / self.mass_kg, fy / self.mass_kg],
         );
+    }
 
+    /// Write the cycle's record.
+    fn record(
+        &mut self,
+        tick: Tick,
+        estimate: Option<Estimate>,
+        (fixes_used, fixes_rejected): (u32, u32),
+        target: &Target,
+        thrust: &Thrust,
+        reel_setpoint: Option<ReelSetpoint>,
+    ) {
+        let now = tick.now;
+        let reel_state = self.formation.as_ref().and_then(FormationMode::reel_state);
         let t = &mut self.telemetry;
-        t.cycle = cycle;
+        t.cycle = tick.cycle;
         t.time_s = now.as_secs_f64();
-        t.kind = kind;
-        t.mode = mode;
+        t.kind = tick.kind;
+        t.mode = self.safety.mode();
         t.safe_reason = self.safety.reason();
-        t.overrun = overrun;
+        t.overrun = tick.overrun;
         t.estimate = estimate.unwrap_or_default();
-        t.reference = reference;
-        t.demand = demand;
-        t.delivered = delivered;
-        t.valves = valves;
+        t.reference = target.reference;
+        t.demand = thrust.demand;
+        t.delivered = thrust.delivered;
+        t.valves = thrust.valves;
         t.fix_age_s = self.estimator.last_fix_time().map(|f| now.secs_since(f));
-        t.fixes_used = used;
-        t.fixes_rejected = rejected;
-        t.formation = formation_seen;
+        t.fixes_used = fixes_used;
+        t.fixes_rejected = fixes_rejected;
+        t.formation = target.formation.map(|c| c.seen);
         t.reel_setpoint = reel_setpoint;
         t.reel_state = reel_state;
         t.reel_state_age_s = reel_state.map(|r| now.secs_since(r.time));
-        &self.telemetry
     }
 
     /// Fuse the queued fixes in arrival order; returns (used, rejected).
