@@ -6,7 +6,8 @@
 //! gains are used as configured (see the convention in `configs/gains.toml`).
 
 use crate::cycle::Estimate;
-use crate::reference::{RefState, wrap_angle};
+use crate::reference::RefState;
+use rig_api::planar::{rotate, wrap_angle};
 use testbed_config::{AttitudeGains, PositionGains};
 
 pub use crate::cycle::CYCLES_PER_KIND;
@@ -19,8 +20,7 @@ pub fn floor_to_body(v: [f64; 2], heading_rad: f64) -> [f64; 2] {
 
 /// Rotate a body-frame vector into the floor frame.
 pub fn body_to_floor(v: [f64; 2], heading_rad: f64) -> [f64; 2] {
-    let (s, c) = heading_rad.sin_cos();
-    [c * v[0] - s * v[1], s * v[0] + c * v[1]]
+    rotate(heading_rad, v)
 }
 
 /// PD plus integral on position, per floor axis.

@@ -9,8 +9,8 @@
 //! this possible without allocation.
 
 use crate::cycle::Estimate;
-use crate::reference::wrap_angle;
 use nalgebra::{Matrix2, Vector2};
+use rig_api::planar::wrap_angle;
 use rig_api::{PoseFix, Timestamp};
 use testbed_config::EstimatorGains;
 

@@ -15,10 +15,11 @@
 
 use crate::control::floor_to_body;
 use crate::cycle::{CYCLES_PER_KIND, CycleKind, Estimate, Wrench};
-use crate::reference::{RefState, wrap_angle};
+use crate::reference::RefState;
 use crate::safety::Mode;
 use guidance::profile::{Profile, ProfileSample};
 use guidance::tracking::tangential_error;
+use rig_api::planar::wrap_angle;
 use rig_api::{ReelMode, ReelSetpoint, ReelState};
 use serde::Serialize;
 use testbed_config::{Gains, Rig};

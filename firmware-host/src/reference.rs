@@ -1,5 +1,6 @@
 //! The commanded motion of one simulator: a held pose or a minimum-jerk slew.
 
+use rig_api::planar::wrap_angle;
 use serde::Serialize;
 use testbed_config::{Pose, Reference};
 
@@ -114,13 +115,6 @@ impl ReferenceTrajectory {
     }
 }
 
-/// An angle wrapped to (-pi, pi].
-pub fn wrap_angle(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    let w = a.rem_euclid(TAU);
-    if w > PI { w - TAU } else { w }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -208,6 +202,5 @@ mod tests {
         );
         let end = turn.sample(10.0).heading_rad;
         assert!((end - 190f64.to_radians()).abs() < 1e-9, "{end}");
-        assert!((wrap_angle(3.0 * std::f64::consts::PI) - std::f64::consts::PI).abs() < 1e-12);
     }
 }

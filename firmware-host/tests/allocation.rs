@@ -8,6 +8,7 @@ use firmware_host::{Allocator, CycleKind, Wrench};
 use minilp::{ComparisonOp, OptimizationDirection, Problem};
 use nalgebra::Vector3;
 use rig_api::THRUSTER_COUNT;
+use rig_api::planar::SplitMix64;
 
 fn allocator() -> Allocator {
     Allocator::new(&common::rig()).expect("shipped rig allocates")
@@ -80,18 +81,18 @@ fn each_thruster_alone_pushes_and_turns_the_way_its_geometry_says() {
 #[test]
 fn pair_shift_is_exact_non_negative_and_near_the_lp_fuel_optimum() {
     let alloc = allocator();
-    let mut rng = common::Prng(7);
+    let mut rng = SplitMix64::new(7);
     let mut worst = [1.0_f64; 3];
     let mut tested = [0usize; 3];
     for n in 0..3000 {
         let class = n % 3;
         let w = match class {
-            0 => Vector3::new(rng.uniform(-4.4, 4.4), rng.uniform(-4.4, 4.4), 0.0),
-            1 => Vector3::new(0.0, 0.0, rng.uniform(-0.88, 0.88)),
+            0 => Vector3::new(rng.uniform_in(-4.4, 4.4), rng.uniform_in(-4.4, 4.4), 0.0),
+            1 => Vector3::new(0.0, 0.0, rng.uniform_in(-0.88, 0.88)),
             _ => Vector3::new(
-                rng.uniform(-3.0, 3.0),
-                rng.uniform(-3.0, 3.0),
-                rng.uniform(-0.6, 0.6),
+                rng.uniform_in(-3.0, 3.0),
+                rng.uniform_in(-3.0, 3.0),
+                rng.uniform_in(-0.6, 0.6),
             ),
         };
         let (duty, saturated) = alloc.solve_duty(&w);
@@ -155,15 +156,15 @@ fn saturation_scales_down_and_keeps_the_direction() {
 fn on_times_sit_on_the_pwm_grid_and_never_below_the_minimum() {
     let rig = common::rig();
     let mut alloc = allocator();
-    let mut rng = common::Prng(3);
+    let mut rng = SplitMix64::new(3);
     let min_on = Duration::from_millis(u64::from(rig.valves.min_on_time_ms));
     let grid = u128::from(rig.timing.pwm_resolution_ms) * 1_000_000;
     for cycle in 0..2000u64 {
         let kind = CycleKind::of_cycle(cycle);
         let demand = Wrench {
-            fx_n: rng.uniform(-1.0, 1.0),
-            fy_n: rng.uniform(-1.0, 1.0),
-            torque_nm: rng.uniform(-0.2, 0.2),
+            fx_n: rng.uniform_in(-1.0, 1.0),
+            fy_n: rng.uniform_in(-1.0, 1.0),
+            torque_nm: rng.uniform_in(-0.2, 0.2),
         };
         let a = alloc.allocate(kind, &demand);
         for t in a.on_time {
@@ -247,12 +248,12 @@ fn valves_of_different_thrust_still_pair_and_allocate_exactly() {
     }
     let alloc = Allocator::new(&rig).expect("allocates");
     assert_eq!(alloc.opposed_pairs().count(), 4);
-    let mut rng = common::Prng(11);
+    let mut rng = SplitMix64::new(11);
     for n in 0..500 {
         let w = if n % 2 == 0 {
-            Vector3::new(rng.uniform(-4.0, 4.0), rng.uniform(-4.0, 4.0), 0.0)
+            Vector3::new(rng.uniform_in(-4.0, 4.0), rng.uniform_in(-4.0, 4.0), 0.0)
         } else {
-            Vector3::new(0.0, 0.0, rng.uniform(-0.8, 0.8))
+            Vector3::new(0.0, 0.0, rng.uniform_in(-0.8, 0.8))
         };
         let (duty, saturated) = alloc.solve_duty(&w);
         if saturated {

@@ -9,6 +9,7 @@ mod common;
 use common::{CENTRE_M, RADIUS_M, SPIN_RAD_S, slot_one};
 use firmware_host::control::body_to_floor;
 use firmware_host::{FlightSoftware, Mode};
+use rig_api::planar::wrap_angle;
 use rig_api::{GyroSample, PoseFix, Timestamp};
 
 const CYCLE_NS: u64 = 60_000_000;
@@ -91,14 +92,14 @@ fn a_simulator_behind_its_slot_catches_up_and_holds_it() {
         let t_s = (now.as_nanos() + CYCLE_NS) as f64 * 1e-9;
         let (slot_angle, _, _) = slot_one(t_s);
         let angle = (body.p[1] - CENTRE_M[1]).atan2(body.p[0] - CENTRE_M[0]);
-        let theta = firmware_host::reference::wrap_angle(slot_angle - angle);
+        let theta = wrap_angle(slot_angle - angle);
         if cycle == 20_000_000_000 / CYCLE_NS {
             theta_at_20_s = theta;
         }
         if t_s >= 40.0 {
             late_sq += theta * theta;
             late_n += 1;
-            let heading_err = firmware_host::reference::wrap_angle(body.heading - slot_angle);
+            let heading_err = wrap_angle(body.heading - slot_angle);
             late_heading_max = late_heading_max.max(heading_err.abs());
         }
     }

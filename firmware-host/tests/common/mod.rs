@@ -1,5 +1,5 @@
-//! Shared helpers of the integration tests: the shipped rig and gains, a seeded PRNG, a
-//! hand-stepped cycle clock.
+//! Shared helpers of the integration tests: the shipped rig and gains, the test formation
+//! and its profile, a hand-stepped cycle clock. Seeded draws use `rig_api::planar::SplitMix64`.
 #![allow(dead_code)]
 
 use std::path::PathBuf;
@@ -21,24 +21,6 @@ pub fn gains() -> Gains {
     testbed_config::load_gains(&configs().join("gains.toml"))
         .expect("gains.toml loads")
         .0
-}
-
-/// SplitMix64: small, seeded, repeatable.
-pub struct Prng(pub u64);
-
-impl Prng {
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
 }
 
 /// Spin rate of the test formation, rad/s.
