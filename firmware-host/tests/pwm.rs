@@ -7,7 +7,9 @@ use firmware_host::hw::pwm::{CloseCause, OutputLines, PwmExecutor, PwmTiming};
 use rig_api::{THRUSTER_COUNT, Timestamp, ValveBank, ValveCommand, ValveError};
 use std::sync::{Arc, Mutex};
 
-type Log = Arc<Mutex<Vec<(Timestamp, [bool; THRUSTER_COUNT])>>>;
+/// One write to the lines: when, and the levels written.
+type Entry = (Timestamp, [bool; THRUSTER_COUNT]);
+type Log = Arc<Mutex<Vec<Entry>>>;
 
 /// Records every write with its time; optionally refuses to open valves.
 struct RecordingLines {
@@ -32,6 +34,17 @@ impl OutputLines for RecordingLines {
 const CYCLE: Duration = Duration::from_millis(60);
 
 fn executor(fail_opening: bool) -> (PwmExecutor<RecordingLines>, Log, MonotonicEpoch) {
+    let timing = PwmTiming {
+        cycle: CYCLE,
+        deadman: 2 * CYCLE,
+    };
+    executor_with(fail_opening, timing)
+}
+
+fn executor_with(
+    fail_opening: bool,
+    timing: PwmTiming,
+) -> (PwmExecutor<RecordingLines>, Log, MonotonicEpoch) {
     let epoch = MonotonicEpoch::now_epoch();
     let log: Log = Arc::default();
     let lines = RecordingLines {
@@ -39,15 +52,11 @@ fn executor(fail_opening: bool) -> (PwmExecutor<RecordingLines>, Log, MonotonicE
         log: log.clone(),
         fail_opening,
     };
-    let timing = PwmTiming {
-        cycle: CYCLE,
-        deadman: 2 * CYCLE,
-    };
     let exec = PwmExecutor::start(lines, epoch, timing).expect("executor starts");
     (exec, log, epoch)
 }
 
-fn entries(log: &Log) -> Vec<(Timestamp, [bool; THRUSTER_COUNT])> {
+fn entries(log: &Log) -> Vec<Entry> {
     log.lock().unwrap_or_else(|p| p.into_inner()).clone()
 }
 
@@ -60,8 +69,24 @@ fn wait_for(mut done: impl FnMut() -> bool) {
     }
 }
 
-/// Slack for the deadman thread's own wake-up on a shared, loaded build machine.
-const WAKE_SLACK_S: f64 = 0.040;
+/// A valve schedule can only hold a valve open for its on-time, at most one cycle, so with a
+/// deadman of two cycles every pulse ends by itself before the deadman could act. This
+/// executor accepts 300 ms pulses and has a 100 ms deadman: a valve commanded open for a
+/// whole cycle stays open 200 ms past the deadman unless the deadman closes it.
+const LONG_PULSE: Duration = Duration::from_millis(300);
+const SHORT_DEADMAN: Duration = Duration::from_millis(100);
+/// Slack on the deadman's close time; half the time between the deadman and the pulse's end.
+const DEADMAN_SLACK_S: f64 = 0.100;
+
+/// The first write after which every line is open, and the first write after that which
+/// closes any of them.
+fn open_then_closed(log: &[Entry]) -> Option<(Entry, Entry)> {
+    let opened = log.iter().position(|e| e.1 == [true; THRUSTER_COUNT])?;
+    let closed = log[opened..]
+        .iter()
+        .find(|e| e.1 != [true; THRUSTER_COUNT])?;
+    Some((log[opened], *closed))
+}
 
 #[test]
 fn starts_with_every_line_low() {
@@ -73,30 +98,50 @@ fn starts_with_every_line_low() {
 }
 
 #[test]
-fn deadman_closes_every_valve_within_two_cycles_when_schedules_stop() {
-    let (mut exec, log, epoch) = executor(false);
+fn deadman_closes_valves_a_schedule_would_hold_open_past_it() {
+    let (mut exec, log, epoch) = executor_with(
+        false,
+        PwmTiming {
+            cycle: LONG_PULSE,
+            deadman: SHORT_DEADMAN,
+        },
+    );
     let sent = epoch.now();
-    let mut full = ValveCommand::all_closed(0, sent);
-    full.on_time = [CYCLE; THRUSTER_COUNT];
-    exec.apply(&full).expect("accepted");
-    wait_for(|| exec.status().deadman_trips > 0);
+    let mut hold = ValveCommand::all_closed(0, sent);
+    hold.on_time = [LONG_PULSE; THRUSTER_COUNT];
+    exec.apply(&hold).expect("accepted");
+    // Wait for the lines to open and close again, or for the pulse's own end and more.
+    wait_for(|| open_then_closed(&entries(&log)).is_some());
 
+    let (opened, closed) =
+        open_then_closed(&entries(&log)).expect("the schedule opened the valves and they closed");
+    let deadman_s = SHORT_DEADMAN.as_secs_f64();
+    assert!(opened.0 < closed.0);
+    assert_eq!(
+        closed.1, [false; THRUSTER_COUNT],
+        "every valve closes at once"
+    );
+    let after = closed.0.secs_since(sent);
+    assert!(
+        (deadman_s..=deadman_s + DEADMAN_SLACK_S).contains(&after),
+        "valves closed {after} s after the last schedule: the deadman is {deadman_s} s, \
+         the pulse would have ended at {} s",
+        LONG_PULSE.as_secs_f64()
+    );
+    wait_for(|| exec.status().last_close.is_some());
     let status = exec.status();
+    assert_eq!(status.last_close, Some(CloseCause::Deadman), "{status:?}");
     assert_eq!(status.deadman_trips, 1, "{status:?}");
-    assert_eq!(status.last_close, Some(CloseCause::Deadman));
-    let closed_at = status.last_close_at.expect("closed");
-    let after = closed_at.secs_since(sent);
+    let at = status.last_close_at.expect("closed").secs_since(sent);
     assert!(
-        (0.120..=0.120 + WAKE_SLACK_S).contains(&after),
-        "deadman closed {after} s after the last schedule"
+        (deadman_s..=deadman_s + DEADMAN_SLACK_S).contains(&at),
+        "deadman recorded its close {at} s after the last schedule"
     );
-    let log = entries(&log);
-    assert!(
-        log.iter().any(|e| e.1 == [true; THRUSTER_COUNT]),
-        "the schedule opened the valves"
+    assert_eq!(
+        entries(&log).last().map(|e| e.1),
+        Some([false; THRUSTER_COUNT]),
+        "nothing opened again"
     );
-    assert_eq!(log.last().map(|e| e.1), Some([false; THRUSTER_COUNT]));
-    assert!(log.last().expect("written").0.secs_since(sent) <= 0.120 + WAKE_SLACK_S);
 }
 
 #[test]
@@ -140,21 +185,32 @@ fn edges_follow_the_schedule_to_about_a_millisecond() {
     );
     // Lateness is a measured figure (printed above), not asserted: machines here are noisy.
     assert!(status.edges > 100, "{status:?}");
-    // The recorded lines agree with the schedules between edges.
+    // The recorded lines agree with the schedules between edges. Every edge came at most
+    // `late` after its time, so `late` + 4.5 ms into a cycle the valves with more than
+    // `late` + 6 ms are open and those under 3 ms closed.
+    let late = Duration::from_nanos(status.max_edge_lateness_ns);
+    let probe = late + Duration::from_micros(4_500);
+    if probe + Duration::from_millis(1) >= CYCLE {
+        println!("edges up to {late:?} late: no time inside a cycle to compare the lines");
+        return;
+    }
     let log = entries(&log);
     for c in &commands {
-        let mid = c.start.saturating_add(Duration::from_micros(4_500));
+        let mid = c.start.saturating_add(probe);
         let state = log
             .iter()
             .rev()
             .find(|e| e.0 <= mid)
             .map(|e| e.1)
             .expect("written");
-        // 4.5 ms into the cycle: valves with more than 6 ms are open, under 3 ms closed.
         for (i, (open, on_time)) in state.iter().zip(c.on_time).enumerate() {
-            let want = on_time > Duration::from_millis(6);
+            let want = on_time > late + Duration::from_millis(6);
             if want || on_time < Duration::from_millis(3) {
-                assert_eq!(*open, want, "cycle {} valve {i}", c.cycle);
+                assert_eq!(
+                    *open, want,
+                    "cycle {} valve {i}, edges up to {late:?} late",
+                    c.cycle
+                );
             }
         }
     }

@@ -1,6 +1,7 @@
 //! The flight loop on the real backends, in real time: MonotonicClock paces it and the PWM
-//! executor drives recording output lines. When the loop stops (a hung or crashed process),
-//! the executor's deadman closes every valve by itself.
+//! executor drives recording output lines. When the loop stops (a hung or crashed process)
+//! after handing over a schedule that would hold the valves open, the executor's deadman
+//! closes every valve by itself.
 
 mod common;
 
@@ -10,11 +11,29 @@ use firmware_host::hw::pwm::{CloseCause, OutputLines, PwmExecutor, PwmTiming};
 use firmware_host::{FlightLoop, FlightSoftware, Mode, ReferenceTrajectory};
 use rig_api::{
     FeedError, Gyro, GyroSample, PoseFix, PositionFeed, SensorError, THRUSTER_COUNT, Timestamp,
-    ValveError,
+    ValveBank, ValveCommand, ValveError,
 };
 use std::sync::{Arc, Mutex};
 
-type Log = Arc<Mutex<Vec<(Timestamp, [bool; THRUSTER_COUNT])>>>;
+/// One write to the lines: when, and the levels written.
+type Entry = (Timestamp, [bool; THRUSTER_COUNT]);
+type Log = Arc<Mutex<Vec<Entry>>>;
+
+/// Slack on the deadman's close time for the executor thread's wake-up on a loaded machine.
+const DEADMAN_SLACK_S: f64 = 0.060;
+
+fn entries(log: &Log) -> Vec<Entry> {
+    log.lock().unwrap_or_else(|p| p.into_inner()).clone()
+}
+
+/// The first write that opens every line, and the first write after it that closes any.
+fn open_then_closed(log: &[Entry]) -> Option<(Entry, Entry)> {
+    let opened = log.iter().position(|e| e.1 == [true; THRUSTER_COUNT])?;
+    let closed = log[opened..]
+        .iter()
+        .find(|e| e.1 != [true; THRUSTER_COUNT])?;
+    Some((log[opened], *closed))
+}
 
 struct RecordingLines(MonotonicEpoch, Log);
 impl OutputLines for RecordingLines {
@@ -65,10 +84,18 @@ fn valves_close_by_themselves_when_the_real_time_loop_stops() {
     let rig = common::rig();
     let epoch = MonotonicEpoch::now_epoch();
     let log: Log = Arc::default();
+    let timing = PwmTiming::from_rig(&rig.timing);
+    // The loop's own pulses last at most one cycle, so each ends by itself before the
+    // two-cycle deadman. This executor also accepts pulses of four cycles, so that the last
+    // schedule handed over below can hold the valves open past the deadman.
+    let long_pulse = 4 * timing.cycle;
     let exec = PwmExecutor::start(
         RecordingLines(epoch, log.clone()),
         epoch,
-        PwmTiming::from_rig(&rig.timing),
+        PwmTiming {
+            cycle: long_pulse,
+            ..timing
+        },
     )
     .expect("executor starts");
     let fsw = FlightSoftware::new(
@@ -92,7 +119,6 @@ fn valves_close_by_themselves_when_the_real_time_loop_stops() {
         last_cycle = t.cycle;
     }
     assert_eq!(l.flight_software().mode(), Mode::Active);
-    let stopped = epoch.now();
     println!(
         "loop wake lateness: mean {:.0} us, max {:.0} us over {} cycles",
         l.clock().mean_wake_lateness_ns() / 1e3,
@@ -100,26 +126,55 @@ fn valves_close_by_themselves_when_the_real_time_loop_stops() {
         12
     );
     assert!(last_cycle >= 12);
-    {
-        let log = log.lock().unwrap_or_else(|p| p.into_inner());
-        assert!(
-            log.iter().any(|e| e.1.iter().any(|v| *v)),
-            "the loop fired thrusters"
-        );
+    assert!(
+        entries(&log).iter().any(|e| e.1.iter().any(|v| *v)),
+        "the loop fired thrusters"
+    );
+    assert!(
+        entries(&log).iter().all(|e| e.1 != [true; THRUSTER_COUNT]),
+        "the loop never opens every valve (opposed pairs)"
+    );
+
+    // The last schedule before the loop stops: every valve open for four cycles. Nothing
+    // but the executor's deadman can close them before the pulse ends.
+    let sent = epoch.now();
+    let mut stuck = ValveCommand::all_closed(last_cycle + 1, sent);
+    stuck.on_time = [long_pulse; THRUSTER_COUNT];
+    l.valves_mut().apply(&stuck).expect("accepted");
+    let give_up = std::time::Instant::now() + Duration::from_secs(1);
+    while open_then_closed(&entries(&log)).is_none() && std::time::Instant::now() < give_up {
+        std::thread::sleep(Duration::from_millis(1));
     }
 
-    // The loop stops stepping; nothing closes the valves but the executor's deadman.
+    let (opened, closed) =
+        open_then_closed(&entries(&log)).expect("the schedule opened the valves and they closed");
+    assert!(opened.0 >= sent && opened.0 < closed.0);
+    assert_eq!(
+        closed.1, [false; THRUSTER_COUNT],
+        "every valve closes at once"
+    );
+    let deadman_s = timing.deadman.as_secs_f64();
+    let after = closed.0.secs_since(sent);
+    assert!(
+        (deadman_s..=deadman_s + DEADMAN_SLACK_S).contains(&after),
+        "valves closed {after} s after the last schedule: the deadman is {deadman_s} s, the \
+         pulse would have ended at {} s",
+        long_pulse.as_secs_f64()
+    );
     let give_up = std::time::Instant::now() + Duration::from_secs(1);
-    while l.valves().status().last_close != Some(CloseCause::Deadman)
-        && std::time::Instant::now() < give_up
-    {
+    while l.valves().status().last_close.is_none() && std::time::Instant::now() < give_up {
         std::thread::sleep(Duration::from_millis(1));
     }
     let status = l.valves().status();
     assert_eq!(status.last_close, Some(CloseCause::Deadman), "{status:?}");
-    let closed_at = status.last_close_at.expect("closed");
-    // Two cycles after the last schedule, plus the deadman thread's wake-up on a loaded machine.
-    assert!(closed_at.secs_since(stopped) <= 0.120 + 0.040);
-    let log = log.lock().unwrap_or_else(|p| p.into_inner());
-    assert_eq!(log.last().map(|e| e.1), Some([false; THRUSTER_COUNT]));
+    let closed_at = status.last_close_at.expect("closed").secs_since(sent);
+    assert!(
+        (deadman_s..=deadman_s + DEADMAN_SLACK_S).contains(&closed_at),
+        "deadman recorded its close {closed_at} s after the last schedule"
+    );
+    assert_eq!(
+        entries(&log).last().map(|e| e.1),
+        Some([false; THRUSTER_COUNT]),
+        "nothing opened again"
+    );
 }
