@@ -7,6 +7,7 @@ scripts/setup.sh
 
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
-cargo nextest run --workspace --locked --no-fail-fast
-# nextest does not run doctests.
+# nextest does not run doctests, so they run here first; nextest, which runs every other
+# test, comes last so its summary is the suite's closing line.
 cargo test --workspace --locked --doc
+cargo nextest run --workspace --locked --no-fail-fast
