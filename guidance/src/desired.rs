@@ -2,6 +2,7 @@
 
 use crate::structure::BodyMass;
 use crate::virtual_structure::StructureState;
+use rig_api::planar::BodyKinematics;
 use std::f64::consts::TAU;
 
 /// Where the bodies sit on the structure and where the tethers attach to them.
@@ -36,26 +37,6 @@ pub struct DesiredMotion {
     pub tether_rate_m_s: f64,
 }
 
-fn rotate(angle_rad: f64, v: [f64; 2]) -> [f64; 2] {
-    let (s, c) = angle_rad.sin_cos();
-    [c * v[0] - s * v[1], s * v[0] + c * v[1]]
-}
-
-/// A body point's position and velocity in the floor frame.
-fn attach_point(
-    pos: [f64; 2],
-    vel: [f64; 2],
-    heading: f64,
-    rate: f64,
-    a: [f64; 2],
-) -> ([f64; 2], [f64; 2]) {
-    let r = rotate(heading, a);
-    (
-        [pos[0] + r[0], pos[1] + r[1]],
-        [vel[0] - rate * r[1], vel[1] + rate * r[0]],
-    )
-}
-
 impl FormationGeometry {
     /// Body centre, velocity and heading of slot `slot` (0, 1 or 2).
     fn body(&self, s: &StructureState, slot: usize) -> ([f64; 2], [f64; 2], f64) {
@@ -85,8 +66,14 @@ impl FormationGeometry {
         let (pos, vel, heading) = self.body(s, slot);
         let (pos_k, vel_k, heading_k) = self.body(s, next);
         let w = s.spin_rad_s;
-        let (a, va) = attach_point(pos, vel, heading, w, self.tether_out_attach_m);
-        let (b, vb) = attach_point(pos_k, vel_k, heading_k, w, self.tether_in_attach_m);
+        let body = |position_m, velocity_m_s, heading_rad| BodyKinematics {
+            position_m,
+            velocity_m_s,
+            heading_rad,
+            rate_rad_s: w,
+        };
+        let (a, va) = body(pos, vel, heading).point(self.tether_out_attach_m);
+        let (b, vb) = body(pos_k, vel_k, heading_k).point(self.tether_in_attach_m);
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let length = dx.hypot(dy);
         let rate = if length > 0.0 {
