@@ -26,6 +26,17 @@ pub struct SpinCommand {
 
 impl SpinCommand {
     /// Each simulator's share of the structure torque as a tangential force, H_vs' / (3 d), N.
+    ///
+    /// ```
+    /// use guidance::command::spin_up;
+    /// use guidance::structure::BodyMass;
+    /// let body = BodyMass::new(10.0, 0.5).unwrap();
+    /// // Halfway through a 10 s spin-up to 1 rad/s at 1 m: I_vs = 31.5 kg m^2,
+    /// // w' = (pi / 20) rad/s^2, so each body pushes 31.5 (pi / 20) / 3 N.
+    /// let c = spin_up(&body, 1.0, 0.0, 1.0, 10.0, 5.0);
+    /// let expected = 31.5 * std::f64::consts::PI / 20.0 / 3.0;
+    /// assert!((c.tangential_force_per_body_n() - expected).abs() < 1e-12);
+    /// ```
     pub fn tangential_force_per_body_n(&self) -> f64 {
         self.torque_nm / (3.0 * self.radius_m)
     }
@@ -34,6 +45,24 @@ impl SpinCommand {
 /// The spin-up at a fixed radius: the spin rises from `spin_from_rad_s` to `spin_to_rad_s`
 /// with a half cosine over `duration_s` from t = 0, so the torque (I_vs w') starts and ends
 /// at zero. After `duration_s` it spins at `spin_to_rad_s`.
+///
+/// From rest to 1 rad/s over 10 s at 1 m (I_vs = 31.5 kg m^2): halfway, the spin is
+/// 0.5 rad/s, its rate (1 x pi / 20) rad/s^2 at the peak of the half cosine, and the
+/// momentum 31.5 x 0.5 N m s.
+///
+/// ```
+/// use guidance::command::spin_up;
+/// use guidance::structure::BodyMass;
+/// use std::f64::consts::PI;
+/// let body = BodyMass::new(10.0, 0.5).unwrap();
+/// let c = spin_up(&body, 1.0, 0.0, 1.0, 10.0, 5.0);
+/// assert!((c.spin_rad_s - 0.5).abs() < 1e-12);
+/// assert!((c.spin_accel_rad_s2 - PI / 20.0).abs() < 1e-12);
+/// assert!((c.momentum_nms - 15.75).abs() < 1e-12);
+/// assert!((c.torque_nm - 31.5 * PI / 20.0).abs() < 1e-12);
+/// let after = spin_up(&body, 1.0, 0.0, 1.0, 10.0, 11.0);
+/// assert_eq!((after.spin_rad_s, after.torque_nm), (1.0, 0.0));
+/// ```
 pub fn spin_up(
     body: &BodyMass,
     radius_m: f64,
@@ -255,6 +284,34 @@ impl MomentumProfile {
 }
 
 /// Deployment II: the tension profile (Eq. 53-54).
+///
+/// The tension moves from T_s to T_e along a half cosine while the radius follows its
+/// profile, and the spin is whatever that tension holds (Eq. 53). A 10 kg body from 1 m at
+/// 1 rad/s to 2 m at 0.5 rad/s, over 10 s with gamma = 0.5: T_s = 10 / sqrt(3) N,
+/// T_e = 5 / sqrt(3) N; at t = 5 s the tension is their mean, 7.5 / sqrt(3) N, falling at
+/// (T_e - T_s)(pi / 10) / 2, and the radius is 1.5 m with no acceleration, so
+/// w = sqrt(sqrt(3) f / (M d)) = sqrt(7.5 / 15) rad/s.
+///
+/// ```
+/// use guidance::command::TensionProfile;
+/// use guidance::radius::RadiusProfile;
+/// use guidance::structure::BodyMass;
+/// use std::f64::consts::PI;
+/// let s3 = 3f64.sqrt();
+/// let radius = RadiusProfile::new(1.0, 2.0, 0.0, 10.0, 0.5).unwrap();
+/// let p = TensionProfile::new(radius, BodyMass::new(10.0, 0.5).unwrap(), 1.0, 0.5);
+/// assert!((p.start_tension_n() - 10.0 / s3).abs() < 1e-12);
+/// assert!((p.end_tension_n() - 5.0 / s3).abs() < 1e-12);
+/// let (f, f_rate) = p.tension(5.0);
+/// assert!((f - 7.5 / s3).abs() < 1e-12);
+/// assert!((f_rate + 5.0 / s3 * PI / 20.0).abs() < 1e-12);
+/// let c = p.sample(5.0).unwrap();
+/// assert!((c.radius_m - 1.5).abs() < 1e-12);
+/// assert!((c.spin_rad_s - 0.5f64.sqrt()).abs() < 1e-12);
+/// // Before and after, the end tensions hold the end spins.
+/// assert!((p.sample(0.0).unwrap().spin_rad_s - 1.0).abs() < 1e-12);
+/// assert!((p.sample(10.0).unwrap().spin_rad_s - 0.5).abs() < 1e-12);
+/// ```
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TensionProfile {
     radius: RadiusProfile,

@@ -60,6 +60,35 @@ impl FormationGeometry {
     }
 
     /// The desired motion of slot `slot` (0, 1 or 2; slot 0 is the paper's j = 1).
+    ///
+    /// A unit structure spinning at 0.5 rad/s, tethers tied at the body centres: slot 0 sits
+    /// at (1, 0) moving at (0, 0.5), and its tether runs to slot 1 at 120 degrees, a chord of
+    /// sqrt(3) m that a rigid spin neither stretches nor shortens.
+    ///
+    /// ```
+    /// use guidance::desired::FormationGeometry;
+    /// use guidance::virtual_structure::StructureState;
+    /// let geometry = FormationGeometry {
+    ///     r0_m: 1.0,
+    ///     centre_m: [0.0, 0.0],
+    ///     body_heading_offset_rad: 0.0,
+    ///     tether_out_attach_m: [0.0, 0.0],
+    ///     tether_in_attach_m: [0.0, 0.0],
+    /// };
+    /// let state = StructureState {
+    ///     reference_phase_rad: 0.0,
+    ///     phase_rad: 0.0,
+    ///     spin_rad_s: 0.5,
+    ///     scale: 1.0,
+    ///     scale_rate: 0.0,
+    /// };
+    /// let d = geometry.desired(&state, 0);
+    /// assert_eq!(d.position_m, [1.0, 0.0]);
+    /// assert!(d.velocity_m_s[0].abs() < 1e-12 && (d.velocity_m_s[1] - 0.5).abs() < 1e-12);
+    /// assert!((d.tether_length_m - 3f64.sqrt()).abs() < 1e-12);
+    /// assert!(d.tether_rate_m_s.abs() < 1e-12);
+    /// assert_eq!((d.heading_rad, d.rate_rad_s), (0.0, 0.5));
+    /// ```
     pub fn desired(&self, s: &StructureState, slot: usize) -> DesiredMotion {
         let slot = slot % 3;
         let next = (slot + 1) % 3;
@@ -93,6 +122,29 @@ impl FormationGeometry {
 
     /// The tension command that holds the structure in state `s` with scale acceleration
     /// `scale_accel` (Eq. 40), N.
+    ///
+    /// ```
+    /// use guidance::desired::FormationGeometry;
+    /// use guidance::structure::BodyMass;
+    /// use guidance::virtual_structure::StructureState;
+    /// let geometry = FormationGeometry {
+    ///     r0_m: 2.0,
+    ///     centre_m: [0.0, 0.0],
+    ///     body_heading_offset_rad: 0.0,
+    ///     tether_out_attach_m: [0.0, 0.0],
+    ///     tether_in_attach_m: [0.0, 0.0],
+    /// };
+    /// let state = StructureState {
+    ///     reference_phase_rad: 0.0,
+    ///     phase_rad: 0.0,
+    ///     spin_rad_s: 0.5,
+    ///     scale: 0.5 * 3f64.sqrt(),
+    ///     scale_rate: 0.0,
+    /// };
+    /// // Radius 0.5 sqrt(3) x 2 = sqrt(3) m: the 2.5 N of `BodyMass::equilibrium_tension`.
+    /// let body = BodyMass::new(10.0, 0.5).unwrap();
+    /// assert!((geometry.tension(&body, &state, 0.0) - 2.5).abs() < 1e-12);
+    /// ```
     pub fn tension(&self, body: &BodyMass, s: &StructureState, scale_accel: f64) -> f64 {
         body.equilibrium_tension(s.spin_rad_s, s.scale * self.r0_m, scale_accel * self.r0_m)
     }

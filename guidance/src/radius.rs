@@ -33,6 +33,20 @@ pub struct RadiusProfile {
 impl RadiusProfile {
     /// The profile for radius `start_radius_m` -> `end_radius_m` between `t1_s` and `t2_s`,
     /// with `gamma` = (tm2 - tm1) / (t2 - t1) in [0, 1).
+    ///
+    /// The rise takes (1 - gamma)(t2 - t1)/2 and the constant rate is
+    /// a = 2 (d_e - d_s) / ((t2 - t1)(1 + gamma)) (Eq. 43). From 1 m to 2 m over 10 s with
+    /// gamma = 0.5: a rise of 2.5 s and a = 2 / 15 m/s.
+    ///
+    /// ```
+    /// use guidance::radius::RadiusProfile;
+    /// let p = RadiusProfile::new(1.0, 2.0, 0.0, 10.0, 0.5).unwrap();
+    /// assert!((p.ramp_s() - 2.5).abs() < 1e-12);
+    /// assert!((p.peak_rate_m_s() - 2.0 / 15.0).abs() < 1e-12);
+    /// // gamma must be in [0, 1), and t2 after t1.
+    /// assert!(RadiusProfile::new(1.0, 2.0, 0.0, 10.0, 1.0).is_err());
+    /// assert!(RadiusProfile::new(1.0, 2.0, 5.0, 5.0, 0.5).is_err());
+    /// ```
     pub fn new(
         start_radius_m: f64,
         end_radius_m: f64,
@@ -100,7 +114,27 @@ impl RadiusProfile {
         self.ramp_s
     }
 
-    /// The command at time `t_s`.
+    /// The command at time `t_s` (Eq. 42): d_s before t1, d_e after t2.
+    ///
+    /// With the profile above: at the middle of the rise (t = 1.25 s) the rate is a/2 and the
+    /// acceleration (a/2)(pi/2.5); in the hold at t = 5 s the radius is
+    /// 1 + a (2.5/2 + 2.5) = 1.5 m, moving at a.
+    ///
+    /// ```
+    /// use guidance::radius::RadiusProfile;
+    /// use std::f64::consts::PI;
+    /// let p = RadiusProfile::new(1.0, 2.0, 0.0, 10.0, 0.5).unwrap();
+    /// let a = 2.0 / 15.0;
+    /// let rise = p.sample(1.25);
+    /// assert!((rise.rate_m_s - a / 2.0).abs() < 1e-12);
+    /// assert!((rise.accel_m_s2 - a / 2.0 * PI / 2.5).abs() < 1e-12);
+    /// let hold = p.sample(5.0);
+    /// assert!((hold.radius_m - 1.5).abs() < 1e-12);
+    /// assert!((hold.rate_m_s - a).abs() < 1e-12 && hold.accel_m_s2 == 0.0);
+    /// assert_eq!(p.sample(-1.0).radius_m, 1.0);
+    /// assert_eq!(p.sample(12.0).radius_m, 2.0);
+    /// assert_eq!(p.sample(12.0).rate_m_s, 0.0);
+    /// ```
     pub fn sample(&self, t_s: f64) -> RadiusSample {
         let (a, tau) = (self.peak_rate_m_s, self.ramp_s);
         let hold = (self.t2_s - self.t1_s) - 2.0 * tau;
@@ -148,6 +182,17 @@ impl RadiusProfile {
 
     /// The integral of d from t1 to `t_s`, m s (negative before t1). Deployment I's torque is
     /// F1 d(t), so its momentum needs this in closed form.
+    ///
+    /// The rise and fall mirror each other about the middle, so over the whole deployment
+    /// the mean radius is (d_s + d_e)/2: 1.5 m x 10 s = 15 m s here.
+    ///
+    /// ```
+    /// use guidance::radius::RadiusProfile;
+    /// let p = RadiusProfile::new(1.0, 2.0, 0.0, 10.0, 0.5).unwrap();
+    /// assert!((p.integral_from_t1(10.0) - 15.0).abs() < 1e-12);
+    /// assert!((p.integral_from_t1(12.0) - 19.0).abs() < 1e-12);
+    /// assert!((p.integral_from_t1(-2.0) + 2.0).abs() < 1e-12);
+    /// ```
     pub fn integral_from_t1(&self, t_s: f64) -> f64 {
         let (a, tau) = (self.peak_rate_m_s, self.ramp_s);
         let hold = (self.t2_s - self.t1_s) - 2.0 * tau;

@@ -26,6 +26,21 @@ fn cross(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// theta, theta' and the tangent for a body at `position_m` moving at `velocity_m_s`, whose
 /// desired state is `desired_m`, `desired_velocity_m_s`, about `centre_m`. `None` when either
 /// position sits on the centre, where no angle is defined.
+///
+/// A body at (1, 0) that should be at (0, 1) is a quarter turn behind: theta = pi/2, and
+/// the tangent points along +y. If the desired point moves at (-1, 0) (turning at 1 rad/s
+/// about the centre) while the body stands still, theta grows at 1 rad/s.
+///
+/// ```
+/// use guidance::tracking::tangential_error;
+/// use std::f64::consts::FRAC_PI_2;
+/// let e = tangential_error([0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 1.0], [-1.0, 0.0]).unwrap();
+/// assert!((e.theta_rad - FRAC_PI_2).abs() < 1e-12);
+/// assert!((e.theta_rate_rad_s - 1.0).abs() < 1e-12);
+/// assert!(e.tangent[0].abs() < 1e-12 && (e.tangent[1] - 1.0).abs() < 1e-12);
+/// assert_eq!(e.radius_m, 1.0);
+/// assert!(tangential_error([0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 1.0], [0.0, 0.0]).is_none());
+/// ```
 pub fn tangential_error(
     centre_m: [f64; 2],
     position_m: [f64; 2],
