@@ -4,11 +4,9 @@
 //! - [`devices`]: simulated backends of every `rig-api` seam, driven by the plant.
 //! - [`noise`]: the seeded random processes behind every sensor model.
 //! - [`reel`]: the tether reel's simulated twin, in process or served as a Modbus RTU slave.
-//! - [`camera`]: the overhead camera renderer.
 //! - [`runner`]: the lockstep hardware-in-the-loop runner and what it writes.
 #![warn(missing_docs)]
 
-pub mod camera;
 pub mod devices;
 pub mod noise;
 pub mod plant;

@@ -5,8 +5,9 @@
 //! Run: `cargo bench -p vision --bench tracking` (add `-- --sequences N --frames M` to change
 //! the run; defaults 12 x 25; `--rig FILE` for another rig file, `--seed N`).
 
+use camera_sim::{CameraModel, CameraRenderer, RenderSettings, SimulatorView};
 use opencv::core::set_num_threads;
-use sim_backend::camera::{CameraModel, CameraRenderer, RenderSettings, SimulatorView, SplitMix64};
+use rig_api::planar::SplitMix64;
 use std::path::PathBuf;
 use std::time::Instant;
 use vision::{CameraGeometry, Tracker};
@@ -197,7 +198,7 @@ fn main() -> anyhow::Result<()> {
                 if let Some(m) = fix.measured {
                     detected += 1;
                     let e = (m.pose.x_m - truth.x_m).hypot(m.pose.y_m - truth.y_m);
-                    let h = vision::kalman::wrap(m.pose.heading_rad - truth.heading_rad);
+                    let h = rig_api::planar::wrap_angle(m.pose.heading_rad - truth.heading_rad);
                     err_track.add(e, h);
                 }
             }
@@ -210,7 +211,7 @@ fn main() -> anyhow::Result<()> {
             for (fix, truth) in report.fixes.iter().zip(&views) {
                 if let Some(m) = fix.measured {
                     let e = (m.pose.x_m - truth.x_m).hypot(m.pose.y_m - truth.y_m);
-                    let h = vision::kalman::wrap(m.pose.heading_rad - truth.heading_rad);
+                    let h = rig_api::planar::wrap_angle(m.pose.heading_rad - truth.heading_rad);
                     err_full.add(e, h);
                 }
             }

@@ -2,9 +2,9 @@
 
 mod common;
 
+use camera_sim::{CameraModel, CameraRenderer, Occluder, SimulatorView};
 use opencv::core::{CV_8UC1, CV_8UC3, Mat, Scalar};
 use opencv::prelude::*;
-use sim_backend::camera::{CameraModel, CameraRenderer, Occluder, SimulatorView};
 use vision::frame::FrameSource;
 use vision::{FixStatus, FrameReport, MissReason};
 
@@ -25,7 +25,7 @@ fn assert_only_true_poses(report: &FrameReport, truth: &[SimulatorView]) -> usiz
             .find(|v| v.id == fix.simulator)
             .unwrap_or_else(|| panic!("pose for simulator {} that is not in view", fix.simulator));
         let err = (m.pose.x_m - t.x_m).hypot(m.pose.y_m - t.y_m);
-        let dh = vision::kalman::wrap(m.pose.heading_rad - t.heading_rad);
+        let dh = rig_api::planar::wrap_angle(m.pose.heading_rad - t.heading_rad);
         assert!(
             err < 1.5e-3,
             "simulator {} off by {:.1} mm",
@@ -125,7 +125,7 @@ fn corrupt_and_undecodable_frames_give_no_pose() {
     let cfg = common::config();
     let mut t = common::tracker(&cfg);
     // Pure sensor noise of the right size.
-    let mut rng = sim_backend::camera::SplitMix64::new(11);
+    let mut rng = rig_api::planar::SplitMix64::new(11);
     let noise: Vec<u8> = (0..1280 * 960)
         .map(|_| (rng.next_u64() & 0xff) as u8)
         .collect();

@@ -2,8 +2,8 @@
 
 mod common;
 
+use camera_sim::{CameraModel, CameraRenderer, PlanarTarget, RenderSettings, TargetPose};
 use opencv::aruco::{BoardTraitConst, CharucoBoardTraitConst};
-use sim_backend::camera::{CameraModel, CameraRenderer, PlanarTarget, RenderSettings, TargetPose};
 use vision::calibration::{calibrate_intrinsics, charuco_board, load_geometry, write_intrinsics};
 
 const SQUARES_X: i32 = 7;

@@ -55,7 +55,7 @@ fn odometry_reaches_each_simulator_with_pose_time_and_covariance() {
             (f64::from(o.x) - truth.x_m).abs() < 2e-3 && (f64::from(o.y) - truth.y_m).abs() < 2e-3
         );
         let heading = 2.0 * f64::from(o.q[3]).atan2(f64::from(o.q[0]));
-        assert!(vision::kalman::wrap(heading - truth.heading_rad).abs() < 0.005);
+        assert!(rig_api::planar::wrap_angle(heading - truth.heading_rad).abs() < 0.005);
         assert!(
             o.pose_covariance[0] > 0.0 && o.pose_covariance[6] > 0.0 && o.pose_covariance[20] > 0.0
         );
@@ -110,7 +110,7 @@ fn too_few_floor_markers_is_an_error_not_a_pose() {
     // Cover all but two floor markers.
     let covers: Vec<_> = cfg.floor_markers[2..]
         .iter()
-        .map(|m| sim_backend::camera::Occluder {
+        .map(|m| camera_sim::Occluder {
             centre_m: m.position_m,
             radius_m: 0.25,
             height_m: 0.05,

@@ -3,9 +3,9 @@
 
 mod common;
 
+use camera_sim::tag36h11;
 use opencv::aruco;
 use opencv::prelude::*;
-use sim_backend::camera::tag36h11;
 use std::collections::BTreeSet;
 use vision::FixStatus;
 use vision::detect::{DetectorSettings, MarkerDetector};
@@ -29,7 +29,7 @@ fn tag_table_matches_opencv_dictionary_bit_for_bit() {
     }
 }
 
-fn detected_ids(views: &[sim_backend::camera::SimulatorView], seed: u64) -> Vec<u32> {
+fn detected_ids(views: &[camera_sim::SimulatorView], seed: u64) -> Vec<u32> {
     let cfg = common::config();
     let mut r = common::renderer(&cfg, seed);
     let img = common::frame(&mut r, views, &[]);
@@ -87,7 +87,7 @@ fn poses_from_rendered_frames_are_within_a_millimetre() {
             );
             let m = fix.measured.expect("pose").pose;
             let err = (m.x_m - truth.x_m).hypot(m.y_m - truth.y_m);
-            let dh = vision::kalman::wrap(m.heading_rad - truth.heading_rad);
+            let dh = rig_api::planar::wrap_angle(m.heading_rad - truth.heading_rad);
             assert!(err < 1.5e-3, "sim {} off by {:.2} mm", truth.id, err * 1e3);
             assert!(
                 dh.abs().to_degrees() < 0.15,
@@ -113,7 +113,7 @@ fn same_frames_give_the_same_reports_bit_for_bit() {
         for k in 0..4u64 {
             let views: Vec<_> = common::three()
                 .into_iter()
-                .map(|v| sim_backend::camera::SimulatorView {
+                .map(|v| camera_sim::SimulatorView {
                     x_m: v.x_m + 0.003 * k as f64,
                     ..v
                 })

@@ -2,8 +2,8 @@
 //! as OpenCV matrices.
 #![allow(dead_code)]
 
+use camera_sim::{CameraModel, CameraRenderer, Occluder, RenderSettings, SimulatorView};
 use opencv::core::Mat;
-use sim_backend::camera::{CameraModel, CameraRenderer, Occluder, RenderSettings, SimulatorView};
 use std::path::PathBuf;
 use testbed_config::VisionConfig;
 use vision::{CameraGeometry, Tracker};

@@ -1,8 +1,6 @@
 //! The camera renderer: repeatable, geometrically exact, with the noise and blur asked for.
 
-use sim_backend::camera::{
-    CameraModel, CameraRenderer, GreyFrame, Occluder, RenderSettings, SimulatorView,
-};
+use camera_sim::{CameraModel, CameraRenderer, GreyFrame, Occluder, RenderSettings, SimulatorView};
 use std::path::PathBuf;
 use testbed_config::VisionConfig;
 

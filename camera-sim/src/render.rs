@@ -2,8 +2,8 @@
 //! and any occluder, then blur and add sensor noise.
 
 use super::lens::CameraModel;
-use super::rng::SplitMix64;
 use super::tag36h11;
+use rig_api::planar::SplitMix64;
 use testbed_config::vision::{Marker, TAG36H11_CELLS, VisionConfig};
 
 /// Grey levels of the scene's surfaces.

@@ -6,14 +6,17 @@
 //! motion blur; then applies optical blur and seeded sensor noise. Frames carry exact ground
 //! truth for the vision tests and benchmark, and feed the real vision pipeline in
 //! camera-in-the-loop runs. [`PlanarTarget`] draws a calibration board held anywhere in view.
+//!
+//! Sensor noise comes from `rig_api::planar::SplitMix64`, so a seed gives the same frame bit
+//! for bit. The crate depends only on `rig-api` and `testbed-config`: neither the simulator,
+//! nor the flight software, nor OpenCV.
+#![warn(missing_docs)]
 
 mod lens;
 mod render;
-mod rng;
 pub mod tag36h11;
 mod target;
 
 pub use lens::{CameraModel, Lens, Mount};
 pub use render::{CameraRenderer, GreyFrame, Occluder, RenderError, RenderSettings, SimulatorView};
-pub use rng::SplitMix64;
 pub use target::{PlanarTarget, TargetPose};
