@@ -12,7 +12,10 @@
 //! - the simulator's end of that stream, as a `rig_api::PositionFeed`, is the OpenCV-free
 //!   `ground_link` crate.
 //! - [`calibration`]: intrinsics and floor registration files.
-//! - [`hil`]: camera in the loop, rendered frames through the tracker into lockstep runs.
+//!
+//! Camera in the loop (rendered frames through this tracker into lockstep runs) is the
+//! simulator side's `camera-hil` crate; this crate links neither the simulator nor the
+//! flight software.
 #![warn(missing_docs)]
 
 pub mod calibration;
@@ -20,7 +23,6 @@ pub mod detect;
 pub mod error;
 pub mod frame;
 pub mod geometry;
-pub mod hil;
 pub mod kalman;
 pub mod output;
 pub mod pose;

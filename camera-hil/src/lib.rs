@@ -1,6 +1,11 @@
 //! Camera in the loop: lockstep runs where the flight software flies on poses that the real
 //! tracker measured in rendered frames of the simulated floor.
 //!
+//! This is the simulator side of the position-determination seam: it links the lockstep
+//! runner of `sim-backend` (and through it the flight software), the renderer of
+//! `camera-sim` and the tracker of `vision`, so that the ground-station service itself links
+//! none of the simulator.
+//!
 //! One [`HilCamera`] per run renders every frame once, with every simulator of the scenario
 //! in view, tracks it, and queues each simulator's fix; each simulator's [`CameraFeed`] takes
 //! its own fixes from that shared camera once their on-board arrival time has come.
@@ -14,17 +19,15 @@
 //! under the tracker's noise.
 //!
 //! Each fix goes through the same ODOMETRY message the UDP link carries
-//! ([`crate::output::odometry`] and [`ground_link::pose_fix`]), so the flight software
+//! ([`vision::output::odometry`] and [`ground_link::pose_fix`]), so the flight software
 //! sees what it would over the link, quantisation included. Rendering and tracking run on the
 //! ground-station side of the seam and allocate; the flight software's cycle does not wait on
 //! them in lockstep, since simulated time stands still while they run.
+#![warn(missing_docs)]
 
-use crate::calibration::load_geometry;
-use crate::error::VisionError;
-use crate::output::odometry;
-use crate::tracker::{FixStatus, Tracker};
 use camera_sim::{CameraModel, CameraRenderer, RenderSettings, SimulatorView};
 use ground_link::pose_fix;
+use rig_api::planar::BodyKinematics;
 use rig_api::{CycleClock, FeedError, PoseFix, PositionFeed, Timestamp};
 use sim_backend::devices::{Lockstep, SimClock};
 use sim_backend::runner::{RunError, RunOutput, run_scenario_with_feeds};
@@ -34,6 +37,9 @@ use std::path::Path;
 use std::rc::Rc;
 use std::time::Instant;
 use testbed_config::{LoadedScenario, VisionConfig};
+use vision::calibration::load_geometry;
+use vision::output::odometry;
+use vision::{FixStatus, MissReason, Tracker, VisionError};
 
 /// Arrived fixes kept per simulator when its flight software does not take them (a stalled
 /// loop), beyond those in flight; the oldest go first.
@@ -133,8 +139,30 @@ pub struct HilCamera {
     next_frame: u64,
     capacity: usize,
     queues: Vec<SimulatorQueue>,
+    truths: Vec<(u8, BodyKinematics)>,
     views: Vec<SimulatorView>,
     stats: HilStats,
+}
+
+/// Every simulator of the world on `lockstep` with its true planar state now, in the world's
+/// order, written into `out` (cleared first).
+///
+/// The only place this crate reads the simulated world.
+pub fn read_truths(lockstep: &Lockstep, out: &mut Vec<(u8, BodyKinematics)>) {
+    out.clear();
+    let world = lockstep.world();
+    out.extend(world.simulator_ids().filter_map(|id| {
+        let b = world.truth(id)?;
+        Some((
+            id,
+            BodyKinematics {
+                position_m: [b.x_m, b.y_m],
+                velocity_m_s: [b.vx_m_s, b.vy_m_s],
+                heading_rad: b.heading_rad,
+                rate_rad_s: b.rate_rad_s,
+            },
+        ))
+    }));
 }
 
 /// Capture time of frame `k` on the grid, ns.
@@ -152,7 +180,9 @@ impl HilCamera {
         scenario_seed: u64,
         settings: &HilSettings,
     ) -> Result<Self, HilError> {
-        let ids: Vec<u8> = lockstep.world().simulator_ids().collect();
+        let mut truths = Vec::new();
+        read_truths(lockstep, &mut truths);
+        let ids: Vec<u8> = truths.iter().map(|&(id, _)| id).collect();
         // Track only the simulators on the floor in this run: the others would be searched
         // for in every frame and reported lost for the whole run.
         let mut tracked = vision.clone();
@@ -214,6 +244,7 @@ impl HilCamera {
             next_frame: 0,
             capacity,
             queues,
+            truths,
             views: Vec::with_capacity(ids.len()),
             stats: HilStats::default(),
         })
@@ -254,21 +285,20 @@ impl HilCamera {
     fn capture(&mut self, index: u64, t_ns: u64, now: Timestamp) {
         // Carry the present truth back to the capture time (module docs).
         let back_s = now.0.saturating_sub(t_ns) as f64 * 1e-9;
+        read_truths(&self.lockstep, &mut self.truths);
         self.views.clear();
-        {
-            let world = self.lockstep.world();
-            for q in &self.queues {
-                if let Some(b) = world.truth(q.id) {
-                    self.views.push(SimulatorView {
-                        id: q.id,
-                        x_m: b.x_m - b.vx_m_s * back_s,
-                        y_m: b.y_m - b.vy_m_s * back_s,
-                        heading_rad: b.heading_rad - b.rate_rad_s * back_s,
-                        vx_m_s: b.vx_m_s,
-                        vy_m_s: b.vy_m_s,
-                        yaw_rate_rad_s: b.rate_rad_s,
-                    });
-                }
+        for q in &self.queues {
+            if let Some((_, now_truth)) = self.truths.iter().find(|(id, _)| *id == q.id) {
+                let b = now_truth.coasted(-back_s);
+                self.views.push(SimulatorView {
+                    id: q.id,
+                    x_m: b.position_m[0],
+                    y_m: b.position_m[1],
+                    heading_rad: b.heading_rad,
+                    vx_m_s: b.velocity_m_s[0],
+                    vy_m_s: b.velocity_m_s[1],
+                    yaw_rate_rad_s: b.rate_rad_s,
+                });
             }
         }
         let started = Instant::now();
@@ -277,15 +307,14 @@ impl HilCamera {
         self.stats.render_wall_s += (rendered - started).as_secs_f64();
         self.stats.frames += 1;
         let t_s = t_ns as f64 * 1e-9;
-        let report = match crate::frame::grey_mat(frame.width, frame.height, &frame.pixels)
+        let report = match vision::frame::grey_mat(frame.width, frame.height, &frame.pixels)
             .and_then(|mat| self.tracker.process(&mat, index, t_s))
         {
             Ok(report) => report,
             Err(e) => {
                 tracing::warn!(frame = index, error = %e, "rendered frame not tracked");
                 self.stats.frames_failed += 1;
-                self.tracker
-                    .missing_frame(index, t_s, crate::tracker::MissReason::BadFrame)
+                self.tracker.missing_frame(index, t_s, MissReason::BadFrame)
             }
         };
         self.stats.track_wall_s += rendered.elapsed().as_secs_f64();

@@ -1,15 +1,33 @@
 //! Camera in the loop: rendered frames through the tracker into the flight software.
 
-mod common;
-
+use camera_hil::{CameraFeed, HilCamera, HilError, HilSettings, read_truths, run_hil};
+use rig_api::planar::{BodyKinematics, wrap_angle};
 use rig_api::{CycleClock, PoseFix, PositionFeed, Timestamp};
 use sim_backend::devices::Lockstep;
 use sim_backend::plant::SimWorld;
 use std::cell::RefCell;
 use std::path::PathBuf;
 use std::rc::Rc;
-use testbed_config::LoadedScenario;
-use vision::hil::{CameraFeed, HilCamera, HilError, HilSettings, run_hil};
+use testbed_config::{LoadedScenario, VisionConfig};
+
+/// The shipped vision configuration.
+fn vision_config() -> VisionConfig {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/vision.toml");
+    testbed_config::load_vision(&path)
+        .expect("vision.toml loads")
+        .0
+}
+
+/// Simulator `id`'s true state on `lockstep` now.
+fn truth(lockstep: &Lockstep, id: u8) -> BodyKinematics {
+    let mut truths = Vec::new();
+    read_truths(lockstep, &mut truths);
+    truths
+        .into_iter()
+        .find(|&(i, _)| i == id)
+        .map(|(_, t)| t)
+        .unwrap_or_else(|| panic!("simulator {id} is in the world"))
+}
 
 fn station_keep() -> LoadedScenario {
     let path =
@@ -19,12 +37,12 @@ fn station_keep() -> LoadedScenario {
 
 /// Every fix simulator 1's feed gives while the plant runs `seconds` with its valves shut,
 /// with the simulated time each arrived at, and the world's truth at the end.
-fn fixes_at_rest(seconds: f64) -> (Vec<(Timestamp, PoseFix)>, sim_backend::plant::BodyTruth) {
+fn fixes_at_rest(seconds: f64) -> (Vec<(Timestamp, PoseFix)>, BodyKinematics) {
     let loaded = station_keep();
     let lockstep = Lockstep::new(SimWorld::new(&loaded).expect("world builds"));
     let camera = HilCamera::new(
         &lockstep,
-        &common::config(),
+        &vision_config(),
         loaded.rig.camera.latency_ms,
         loaded.scenario.seed,
         &HilSettings::default(),
@@ -42,14 +60,13 @@ fn fixes_at_rest(seconds: f64) -> (Vec<(Timestamp, PoseFix)>, sim_backend::plant
             got.push((clock.now(), fix));
         }
     }
-    let truth = lockstep.world().truth(1).expect("simulator 1");
-    (got, truth)
+    (got, truth(&lockstep, 1))
 }
 
 #[test]
 fn fixes_arrive_a_latency_after_capture_on_the_frame_grid_at_the_true_pose() {
     let loaded = station_keep();
-    let vision = common::config();
+    let vision = vision_config();
     let (fixes, truth) = fixes_at_rest(1.5);
     let period_s = 1.0 / vision.camera.frame_rate_hz;
     let latency_s = loaded.rig.camera.latency_ms * 1e-3;
@@ -79,9 +96,9 @@ fn fixes_arrive_a_latency_after_capture_on_the_frame_grid_at_the_true_pose() {
     // With the valves shut the simulator only creeps on the floor's slope: the late fixes
     // sit on the true pose to the tracker's accuracy.
     let (_, last) = fixes.last().expect("fixes");
-    let err = (last.x_m - truth.x_m).hypot(last.y_m - truth.y_m);
+    let err = (last.x_m - truth.position_m[0]).hypot(last.y_m - truth.position_m[1]);
     assert!(err < 0.002, "last fix {err} m from the truth");
-    let heading_err = vision::kalman::wrap(last.heading_rad - truth.heading_rad);
+    let heading_err = wrap_angle(last.heading_rad - truth.heading_rad);
     assert!(
         heading_err.abs() < 0.005,
         "heading off by {heading_err} rad"
@@ -115,14 +132,14 @@ fn camera_in_the_loop_repeats_bit_for_bit() {
 fn a_simulator_without_markers_in_the_vision_config_is_refused() {
     let loaded = station_keep();
     let lockstep = Lockstep::new(SimWorld::new(&loaded).expect("world builds"));
-    let mut vision = common::config();
+    let mut vision = vision_config();
     vision.simulators.retain(|s| s.id != 1);
     let err = HilCamera::new(&lockstep, &vision, 50.0, 1, &HilSettings::default())
         .expect_err("simulator 1 cannot be tracked");
     assert!(matches!(err, HilError::NoMarkers(1)), "{err}");
     let err = HilCamera::new(
         &lockstep,
-        &common::config(),
+        &vision_config(),
         f64::NAN,
         1,
         &HilSettings::default(),
@@ -132,7 +149,7 @@ fn a_simulator_without_markers_in_the_vision_config_is_refused() {
 }
 
 /// The workspace issue's station-keep figures with rendered frames -> tracker -> flight
-/// software. The full 120 s takes minutes of rendering (`vision hil`, README); the suite flies
+/// software. The full 120 s takes minutes of rendering (`camera-hil`, README); the suite flies
 /// the first 32 s, measuring the 12 s after the scenario's 20 s settling time.
 #[test]
 fn station_keep_holds_its_figures_with_the_camera_in_the_loop() {
@@ -142,7 +159,7 @@ fn station_keep_holds_its_figures_with_the_camera_in_the_loop() {
     let out = tempfile::tempdir().expect("temp dir");
     let output = run_hil(
         &loaded,
-        &common::config(),
+        &vision_config(),
         &HilSettings::default(),
         out.path(),
         &mut |_| {},
@@ -186,7 +203,7 @@ fn a_simulator_pushed_out_of_its_search_region_gets_no_false_fix_and_is_found_ag
     let lockstep = Lockstep::new(SimWorld::new(&loaded).expect("world builds"));
     let camera = HilCamera::new(
         &lockstep,
-        &common::config(),
+        &vision_config(),
         loaded.rig.camera.latency_ms,
         loaded.scenario.seed,
         &HilSettings::default(),
@@ -210,10 +227,7 @@ fn a_simulator_pushed_out_of_its_search_region_gets_no_false_fix_and_is_found_ag
                 .set_body_motion(1, if moving { 8.0 } else { 0.0 }, 0.0, 0.0)
         );
         clock.sleep_until(Timestamp(k * cycle_ns));
-        truths.push((
-            k * cycle_ns,
-            lockstep.world().truth(1).expect("simulator 1"),
-        ));
+        truths.push((k * cycle_ns, truth(&lockstep, 1)));
         while let Some(fix) = feed.next_fix().expect("feed never fails") {
             fixes.push(fix);
         }
@@ -236,8 +250,8 @@ fn a_simulator_pushed_out_of_its_search_region_gets_no_false_fix_and_is_found_ag
             .find(|(end, _)| *end >= fix.capture_time.0)
             .expect("a cycle holds every capture");
         let back_s = (end_ns - fix.capture_time.0) as f64 * 1e-9;
-        let x = truth.x_m - truth.vx_m_s * back_s;
-        let err = (fix.x_m - x).hypot(fix.y_m - truth.y_m);
+        let drawn = truth.coasted(-back_s);
+        let err = (fix.x_m - drawn.position_m[0]).hypot(fix.y_m - drawn.position_m[1]);
         assert!(
             err < 0.002,
             "fix captured at {:?} is {err} m from the drawn pose",
@@ -247,7 +261,7 @@ fn a_simulator_pushed_out_of_its_search_region_gets_no_false_fix_and_is_found_ag
     // The frame that caught it mid-jump gave no fix; the tracker's full-frame search then
     // found it at its new place.
     let first_after = after[0].capture_time.0;
-    let period_ns = 1e9 / common::config().camera.frame_rate_hz;
+    let period_ns = 1e9 / vision_config().camera.frame_rate_hz;
     let skipped = ((first_after - jumped_at_ns) as f64 / period_ns).floor();
     assert!(skipped >= 1.0, "no frame without a fix across the jump");
     let stats = camera.borrow().stats();
@@ -255,7 +269,8 @@ fn a_simulator_pushed_out_of_its_search_region_gets_no_false_fix_and_is_found_ag
     let last = fixes.last().expect("fixes");
     let (_, end) = truths.last().expect("truths");
     assert!(
-        (last.x_m - end.x_m).abs() < 0.002 && end.x_m - truths[0].1.x_m > 0.3,
+        (last.x_m - end.position_m[0]).abs() < 0.002
+            && end.position_m[0] - truths[0].1.position_m[0] > 0.3,
         "tracking the new place"
     );
 }
