@@ -1,7 +1,7 @@
 //! A constant-velocity Kalman filter per simulator: x, y and heading, each with its rate.
 
 use crate::pose::{PlanarPose, PoseFit};
-use std::f64::consts::PI;
+use rig_api::planar::wrap_angle;
 
 /// One axis: position and rate, with their 2 x 2 covariance.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -99,7 +99,7 @@ impl ConstantVelocityFilter {
         PlanarPose {
             x_m: self.axes[0].value + self.axes[0].rate * dt,
             y_m: self.axes[1].value + self.axes[1].rate * dt,
-            heading_rad: wrap(self.axes[2].value + self.axes[2].rate * dt),
+            heading_rad: wrap_angle(self.axes[2].value + self.axes[2].rate * dt),
         }
     }
 
@@ -121,9 +121,9 @@ impl ConstantVelocityFilter {
         let rh = fit.sigma_heading_rad.powi(2);
         self.axes[0].update(fit.pose.x_m - self.axes[0].value, rp);
         self.axes[1].update(fit.pose.y_m - self.axes[1].value, rp);
-        let dh = wrap(fit.pose.heading_rad - self.axes[2].value);
+        let dh = wrap_angle(fit.pose.heading_rad - self.axes[2].value);
         self.axes[2].update(dh, rh);
-        self.axes[2].value = wrap(self.axes[2].value);
+        self.axes[2].value = wrap_angle(self.axes[2].value);
     }
 
     /// The current estimate.
@@ -142,12 +142,6 @@ impl ConstantVelocityFilter {
             heading_variance_rad2: h.p[0][0],
         }
     }
-}
-
-/// An angle in (-pi, pi].
-pub fn wrap(a: f64) -> f64 {
-    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
-    if w <= -PI { w + 2.0 * PI } else { w }
 }
 
 #[cfg(test)]
@@ -172,7 +166,10 @@ mod tests {
         let mut f = ConstantVelocityFilter::start(&fit(1.0, 1.0, 3.1), 0.0, 0.5, 1.0);
         for k in 1..=60 {
             let t = f64::from(k) / 30.0;
-            f.update(&fit(1.0 + 0.1 * t, 1.0 - 0.05 * t, wrap(3.1 + 0.2 * t)), t);
+            f.update(
+                &fit(1.0 + 0.1 * t, 1.0 - 0.05 * t, wrap_angle(3.1 + 0.2 * t)),
+                t,
+            );
         }
         let s = f.state();
         assert!((s.velocity_m_s[0] - 0.1).abs() < 0.005, "{s:?}");
@@ -181,17 +178,5 @@ mod tests {
         assert!((s.yaw_rate_rad_s - 0.2).abs() < 0.01, "{s:?}");
         let t = 2.0 + 1.0 / 30.0;
         assert!((f.predicted(t).x_m - (1.0 + 0.1 * t)).abs() < 1e-3);
-    }
-
-    #[test]
-    fn wrap_stays_in_range() {
-        for a in [-7.0, -PI, 0.0, PI, 4.0, 100.0] {
-            let w = wrap(a);
-            assert!(w > -PI && w <= PI, "{a} -> {w}");
-            assert!(
-                (w - a).sin().abs() < 1e-9 && (w - a).cos() > 0.0,
-                "{a} -> {w}"
-            );
-        }
     }
 }
