@@ -88,7 +88,8 @@ fn poses_from_rendered_frames_are_within_a_millimetre() {
             let m = fix.measured.expect("pose").pose;
             let err = (m.x_m - truth.x_m).hypot(m.y_m - truth.y_m);
             let dh = rig_api::planar::wrap_angle(m.heading_rad - truth.heading_rad);
-            assert!(err < 1.5e-3, "sim {} off by {:.2} mm", truth.id, err * 1e3);
+            // Measured: at most 0.25 mm here, 0.30 mm over seeds 1 to 12.
+            assert!(err < 1.0e-3, "sim {} off by {:.2} mm", truth.id, err * 1e3);
             assert!(
                 dh.abs().to_degrees() < 0.15,
                 "sim {} heading off {dh}",
