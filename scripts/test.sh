@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The whole test suite: formatting, lints with warnings denied, and every test in the
-# workspace (OpenCV vision crate included). CI runs exactly this.
+# workspace (the OpenCV crates vision and camera-hil included). CI runs exactly this.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh

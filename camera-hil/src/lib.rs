@@ -64,6 +64,22 @@ pub enum HilError {
     /// The lockstep run failed.
     #[error(transparent)]
     Run(#[from] RunError),
+    /// `summary.json` could not be read or written to add the camera's figures.
+    #[error("adding the camera figures to {path}: {source}")]
+    SummaryFile {
+        /// The summary file.
+        path: std::path::PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// `summary.json` did not parse, or the camera's figures did not serialise.
+    #[error("adding the camera figures to {path}: {source}")]
+    SummaryJson {
+        /// The summary file.
+        path: std::path::PathBuf,
+        /// The JSON error.
+        source: serde_json::Error,
+    },
 }
 
 /// How the frames are degraded; the camera itself (intrinsics, distortion, mount, exposure
@@ -413,5 +429,43 @@ pub fn run_hil(
         Ok(Box::new(CameraFeed::new(camera, lockstep.clock(), id)))
     })?;
     let camera = shared.map(|c| c.borrow().stats()).unwrap_or_default();
+    add_camera_figures(out_dir, &camera)?;
     Ok(HilOutput { run, camera })
+}
+
+/// Add the camera's counts to the run's `summary.json` as its `camera` object
+/// (docs/summary-json.md): what the tracker delivered, to set beside what each simulator's
+/// flight software used (`fixes_used`).
+fn add_camera_figures(out_dir: &Path, camera: &HilStats) -> Result<(), HilError> {
+    let path = out_dir.join("summary.json");
+    let file = |source| HilError::SummaryFile {
+        path: path.clone(),
+        source,
+    };
+    let json = |source| HilError::SummaryJson {
+        path: path.clone(),
+        source,
+    };
+    let text = std::fs::read_to_string(&path).map_err(file)?;
+    let mut summary: serde_json::Value = serde_json::from_str(&text).map_err(json)?;
+    let simulators: Vec<serde_json::Value> = camera
+        .per_simulator
+        .iter()
+        .map(|(id, delivered, missed)| {
+            serde_json::json!({ "id": id, "fixes_delivered": delivered, "frames_without_pose": missed })
+        })
+        .collect();
+    if let Some(obj) = summary.as_object_mut() {
+        obj.insert(
+            "camera".to_string(),
+            serde_json::json!({
+                "frames": camera.frames,
+                "frames_failed": camera.frames_failed,
+                "fixes_overflowed": camera.fixes_overflowed,
+                "simulators": simulators,
+            }),
+        );
+    }
+    let text = serde_json::to_string_pretty(&summary).map_err(json)?;
+    std::fs::write(&path, text + "\n").map_err(file)
 }

@@ -276,3 +276,64 @@ fn a_simulator_pushed_out_of_its_search_region_gets_no_false_fix_and_is_found_ag
         "tracking the new place"
     );
 }
+
+/// A formation deployment with the camera in the loop: all three simulators fly on the
+/// tracker's fixes from rendered frames, and `summary.json` says so. The suite flies the
+/// first 20 s (the spin-up); the full flight is a documented command (camera-hil README).
+#[test]
+fn a_formation_deployment_flies_on_rendered_frames_for_all_three_simulators() {
+    opencv::core::set_num_threads(1).expect("opencv threads");
+    let path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/floor-deploy-2.toml");
+    let mut loaded = testbed_config::load_scenario(&path).expect("scenario loads");
+    loaded.scenario.duration_s = 20.0;
+    let out = tempfile::tempdir().expect("temp dir");
+    let output = run_hil(
+        &loaded,
+        &vision_config(),
+        &HilSettings::default(),
+        out.path(),
+        &mut |_| {},
+    )
+    .expect("run completes");
+    let text = std::fs::read_to_string(out.path().join("summary.json")).expect("summary.json");
+    let summary: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    let camera = &summary["camera"];
+    assert_eq!(camera["frames_failed"], 0);
+    let per_sim = camera["simulators"].as_array().expect("per simulator");
+    assert_eq!(
+        per_sim.len(),
+        3,
+        "every simulator of the formation is tracked"
+    );
+    for sim in &output.run.summary.simulators {
+        let entry = per_sim
+            .iter()
+            .find(|e| e["id"] == sim.id)
+            .expect("camera figures for every simulator");
+        let delivered = entry["fixes_delivered"].as_u64().expect("count");
+        assert!(delivered > 500, "simulator {}: {delivered} fixes", sim.id);
+        let used = sim.fixes_used as f64;
+        assert!(
+            (used - delivered as f64).abs() <= 0.05 * delivered as f64,
+            "simulator {}: {used} fixes used of {delivered} delivered",
+            sim.id
+        );
+        assert!(sim.safe_mode.is_none(), "{:?}", sim.safe_mode);
+    }
+    let f = output
+        .run
+        .summary
+        .formation
+        .as_ref()
+        .expect("formation figures");
+    // Within the lockstep run's bounds (tests/tests/formation_deployment.rs).
+    assert!(f.theta_err_rms_rad <= 0.0175, "{f:?}");
+    assert!(f.tension_err_rms_n <= 0.1, "{f:?}");
+    assert_eq!(f.slack_events, 0, "{f:?}");
+    assert!(f.min_floor_margin_m >= 0.2, "{f:?}");
+    assert!(
+        output.run.summary.formation_comparison.is_none(),
+        "the comparison flight is the statistical model's"
+    );
+}
