@@ -8,7 +8,8 @@ use crate::reel::load::SpringAnchor;
 use crate::reel::lockstep::LockstepReel;
 use crate::reel::slave::{ServedTwin, SlaveError};
 use crate::reel::twin::{OuterLoad, ReelTwin, TwinTruth};
-use plotters::prelude::*;
+use plot_kit::plotters::style::{BLACK, BLUE, RED};
+use plot_kit::{Chart, Figure, LegendPosition, Line, PlotError, RGBColor};
 use reel_driver::driver::{DriverError, LinkStats, ReelDriver};
 use rig_api::{Reel, ReelMode, ReelSetpoint};
 use std::path::{Path, PathBuf};
@@ -320,6 +321,8 @@ type Series<'a> = (&'a str, &'a Vec<f64>, RGBColor);
 /// File name, caption, unit and the series of one plot.
 type PlotJob<'a> = (String, &'a str, &'a str, Vec<Series<'a>>);
 
+/// Draw one bench plot at `path`. On failure returns plot-kit's reason alone: the caller
+/// pairs it with the same `path` in [`BenchError::Output`].
 fn draw(
     path: &Path,
     id: u8,
@@ -327,49 +330,21 @@ fn draw(
     unit: &str,
     t: &[f64],
     series: &[Series<'_>],
-) -> Result<(), Box<dyn std::error::Error>> {
-    let root = BitMapBackend::new(path, (1200, 600)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let (lo, hi) = series
-        .iter()
-        .flat_map(|(_, v, _)| v.iter().copied())
-        .filter(|v| v.is_finite())
-        .fold((0.0_f64, f64::NEG_INFINITY), |(lo, hi), v| {
-            (lo.min(v), hi.max(v))
-        });
-    let hi = if hi > lo {
-        hi + 0.05 * (hi - lo)
-    } else {
-        lo + 1.0
-    };
+) -> Result<(), String> {
     let t_end = t.last().copied().unwrap_or(1.0).max(1e-3);
-    let mut chart = ChartBuilder::on(&root)
-        .caption(format!("simulator {id}: {caption}"), ("sans-serif", 22))
-        .margin(12)
-        .x_label_area_size(36)
-        .y_label_area_size(64)
-        .build_cartesian_2d(0.0..t_end, lo..hi)?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        .y_desc(unit)
-        .draw()?;
-    for (label, values, color) in series {
-        let color = *color;
-        chart
-            .draw_series(LineSeries::new(
-                t.iter().copied().zip(values.iter().copied()),
-                &color,
-            ))?
-            .label(*label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
-    root.present()?;
-    Ok(())
+    let chart = Chart::new(format!("simulator {id}: {caption}"))
+        .x_label("time (s)")
+        .y_label(unit)
+        .x_range(0.0, t_end)
+        .include_zero()
+        .lines(
+            series
+                .iter()
+                .map(|(label, values, colour)| Line::time_series(*label, *colour, t, values, 1.0)),
+        )
+        .legend(Some(LegendPosition::UpperRight));
+    Figure::new((1200, 600))
+        .panel(chart)
+        .draw(path)
+        .map_err(|PlotError { path: _, reason }| reason)
 }

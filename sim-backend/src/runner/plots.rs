@@ -2,12 +2,21 @@
 
 use super::RunError;
 use super::record::Series;
-use plotters::prelude::*;
-use rig_api::THRUSTER_COUNT;
+use plot_kit::{Boxes, Chart, Figure, LegendPosition, Line, PlotError, colours};
 use std::path::{Path, PathBuf};
 use testbed_config::LoadedScenario;
 
 const SIZE: (u32, u32) = (1200, 800);
+
+/// A plot that could not be drawn is a run error naming the same file, for the same reason.
+impl From<PlotError> for RunError {
+    fn from(e: PlotError) -> Self {
+        RunError::Plot {
+            path: e.path,
+            reason: e.reason,
+        }
+    }
+}
 
 /// Draw every plot of the run; returns the files written.
 pub(crate) fn draw_all(
@@ -16,199 +25,150 @@ pub(crate) fn draw_all(
     series: &[Series],
 ) -> Result<Vec<PathBuf>, RunError> {
     let mut files = Vec::new();
+    let names: Vec<&str> = loaded
+        .rig
+        .thrusters
+        .iter()
+        .map(|t| t.name.as_str())
+        .collect();
     for s in series {
         if s.t_s.is_empty() {
             continue;
         }
         let path = out_dir.join(format!("sim{}_tracking_error.png", s.id));
-        tracking_error(&path, s, loaded.scenario.settle_s).map_err(plot_error(&path))?;
+        tracking_error(s, loaded.scenario.settle_s).draw(&path)?;
         files.push(path);
         let path = out_dir.join(format!("sim{}_thrusters.png", s.id));
-        let cycle_s = loaded.rig.cycle_s();
-        let names: Vec<&str> = loaded
-            .rig
-            .thrusters
-            .iter()
-            .map(|t| t.name.as_str())
-            .collect();
-        thrusters(&path, s, cycle_s, &names).map_err(plot_error(&path))?;
+        thrusters(s, loaded.rig.cycle_s(), &names).draw(&path)?;
         files.push(path);
     }
     let path = out_dir.join("trajectory.png");
-    trajectory(&path, series, loaded).map_err(plot_error(&path))?;
+    trajectory(series, loaded).draw(&path)?;
     files.push(path);
     Ok(files)
 }
 
-fn plot_error(path: &Path) -> impl FnOnce(Box<dyn std::error::Error>) -> RunError {
-    let path = path.to_path_buf();
-    move |e| RunError::Plot {
-        path,
-        reason: e.to_string(),
-    }
-}
-
-type PlotResult = Result<(), Box<dyn std::error::Error>>;
-
-fn span(values: impl Iterator<Item = f64>, pad: f64) -> (f64, f64) {
-    let (lo, hi) = values
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-            (lo.min(v), hi.max(v))
-        });
-    if !lo.is_finite() || hi - lo < 1e-12 {
-        let c = if lo.is_finite() { lo } else { 0.0 };
-        return (c - pad, c + pad);
-    }
-    let m = (hi - lo) * 0.05;
-    (lo - m, hi + m)
-}
-
-fn tracking_error(path: &Path, s: &Series, settle_s: f64) -> PlotResult {
-    let root = BitMapBackend::new(path, SIZE).into_drawing_area();
-    root.fill(&WHITE)?;
-    let panels = root.split_evenly((2, 1));
+fn tracking_error(s: &Series, settle_s: f64) -> Figure {
     let t_end = s.t_s.last().copied().unwrap_or(1.0);
-    let pos_mm: Vec<f64> = s.pos_err_m.iter().map(|e| e * 1e3).collect();
-    let head_deg: Vec<f64> = s.heading_err_rad.iter().map(|e| e.to_degrees()).collect();
-    for (area, values, caption, unit) in [
-        (
-            &panels[0],
-            &pos_mm,
+    let panel = |caption: &str, unit: &str, values: &[f64], scale: f64| {
+        let line = Line::time_series(caption, colours::SERIES[0], &s.t_s, values, scale);
+        // Scale to the settled part so the initial transient does not flatten the plot.
+        let settled: Vec<f64> = line
+            .points
+            .iter()
+            .filter(|(t, _)| *t >= settle_s)
+            .map(|(_, v)| *v)
+            .collect();
+        Chart::new(format!("simulator {}: {caption}", s.id))
+            .x_label("time (s)")
+            .y_label(unit)
+            .x_range(0.0, t_end)
+            .y_fit(settled)
+            .include_zero()
+            .vline(settle_s, colours::BLACK)
+            .line(line)
+            .legend(None)
+    };
+    Figure::new(SIZE)
+        .panel(panel(
             "position error against the reference",
             "mm",
-        ),
-        (
-            &panels[1],
-            &head_deg,
+            &s.pos_err_m,
+            1e3,
+        ))
+        .panel(panel(
             "heading error against the reference",
             "deg",
-        ),
-    ] {
-        // Scale to the settled part so the initial transient does not flatten the plot.
-        let settled = s
-            .t_s
-            .iter()
-            .zip(values.iter())
-            .filter(|(t, _)| **t >= settle_s)
-            .map(|(_, v)| *v);
-        let (lo, hi) = span(settled, 1.0);
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("simulator {}: {caption}", s.id), ("sans-serif", 22))
-            .margin(12)
-            .x_label_area_size(36)
-            .y_label_area_size(64)
-            .build_cartesian_2d(0.0..t_end, lo.min(0.0)..hi)?;
-        chart
-            .configure_mesh()
-            .x_desc("time (s)")
-            .y_desc(unit)
-            .draw()?;
-        chart.draw_series(LineSeries::new(
-            s.t_s.iter().copied().zip(values.iter().copied()),
-            &BLUE,
-        ))?;
-        chart.draw_series(LineSeries::new(
-            [(settle_s, lo.min(0.0)), (settle_s, hi)],
-            ShapeStyle::from(&BLACK.mix(0.4)).stroke_width(1),
-        ))?;
-    }
-    root.present()?;
-    Ok(())
+            &s.heading_err_rad,
+            1f64.to_degrees(),
+        ))
 }
 
-fn thrusters(path: &Path, s: &Series, cycle_s: f64, names: &[&str]) -> PlotResult {
-    let root = BitMapBackend::new(path, SIZE).into_drawing_area();
-    root.fill(&WHITE)?;
+fn thrusters(s: &Series, cycle_s: f64, names: &[&str]) -> Figure {
     let t_end = s.t_s.last().copied().unwrap_or(1.0) + cycle_s;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!(
-                "simulator {}: thruster on-time per cycle (row height = whole cycle)",
-                s.id
-            ),
-            ("sans-serif", 22),
-        )
-        .margin(12)
-        .x_label_area_size(36)
-        .y_label_area_size(64)
-        .build_cartesian_2d(0.0..t_end, 0.0..THRUSTER_COUNT as f64)?;
-    chart
-        .configure_mesh()
-        .x_desc("time (s)")
-        // Half-row steps, so each name can sit at the middle of its row.
-        .y_labels(2 * THRUSTER_COUNT + 1)
-        .y_label_formatter(&|y| {
-            if (y.fract() - 0.5).abs() > 1e-6 {
-                return String::new();
-            }
-            let i = y.floor() as usize;
-            names.get(i).map(|n| n.to_string()).unwrap_or_default()
-        })
-        .draw()?;
+    let mut chart = Chart::new(format!(
+        "simulator {}: thruster on-time per cycle (row height = whole cycle)",
+        s.id
+    ))
+    .x_label("time (s)")
+    .rows(names.iter().copied())
+    .x_range(0.0, t_end)
+    .legend(None);
     for (v, on) in s.on_time_s.iter().enumerate() {
-        let colour = Palette99::pick(v).to_rgba();
         let base = v as f64;
-        chart.draw_series(s.t_s.iter().zip(on.iter()).filter(|(_, d)| **d > 0.0).map(
-            |(t, d)| {
-                Rectangle::new(
+        chart = chart.boxes(Boxes {
+            colour: colours::series(v),
+            corners: s
+                .t_s
+                .iter()
+                .zip(on)
+                .filter(|(_, d)| **d > 0.0)
+                .map(|(t, d)| {
                     [
                         (*t, base + 0.05),
                         (*t + d, base + 0.05 + 0.9 * (d / cycle_s).min(1.0)),
-                    ],
-                    colour.filled(),
-                )
-            },
-        ))?;
+                    ]
+                })
+                .collect(),
+        });
     }
-    root.present()?;
-    Ok(())
+    Figure::new(SIZE).panel(chart)
 }
 
-fn trajectory(path: &Path, series: &[Series], loaded: &LoadedScenario) -> PlotResult {
+fn trajectory(series: &[Series], loaded: &LoadedScenario) -> Figure {
     let floor = &loaded.rig.floor;
     let w = 1200u32;
     let h = ((f64::from(w) * floor.width_y_m / floor.length_x_m) as u32).max(300) + 80;
-    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!(
-                "{}: path on the floor (reference dashed)",
-                loaded.scenario.name
-            ),
-            ("sans-serif", 22),
-        )
-        .margin(12)
-        .x_label_area_size(36)
-        .y_label_area_size(50)
-        .build_cartesian_2d(0.0..floor.length_x_m, 0.0..floor.width_y_m)?;
-    chart
-        .configure_mesh()
-        .x_desc("x (m)")
-        .y_desc("y (m)")
-        .draw()?;
-    for s in series {
-        let colour = Palette99::pick(usize::from(s.id)).to_rgba();
-        chart.draw_series(DashedLineSeries::new(
-            s.ref_x_m.iter().copied().zip(s.ref_y_m.iter().copied()),
-            6,
-            4,
-            ShapeStyle::from(&BLACK.mix(0.5)).stroke_width(1),
-        ))?;
-        chart
-            .draw_series(LineSeries::new(
-                s.x_m.iter().copied().zip(s.y_m.iter().copied()),
-                colour.stroke_width(2),
-            ))?
-            .label(format!("simulator {}", s.id))
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour));
+    let mut chart = Chart::new(format!(
+        "{}: path on the floor (reference dashed)",
+        loaded.scenario.name
+    ))
+    .x_label("x (m)")
+    .y_label("y (m)")
+    .x_range(0.0, floor.length_x_m)
+    .y_range(0.0, floor.width_y_m)
+    .legend(Some(LegendPosition::MiddleRight));
+    for (j, s) in series.iter().enumerate() {
+        let reference = s.ref_x_m.iter().copied().zip(s.ref_y_m.iter().copied());
+        chart = chart
+            .line(
+                Line::unlabelled(colours::BLACK, reference)
+                    .dashed()
+                    .faded(0.5),
+            )
+            .line(
+                Line::xy(
+                    format!("simulator {}", s.id),
+                    colours::series(j),
+                    &s.x_m,
+                    &s.y_m,
+                )
+                .width(2),
+            );
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
-    root.present()?;
-    Ok(())
+    Figure::new((w, h)).panel(chart)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plot_that_cannot_be_written_is_a_run_error_naming_the_file() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let path = dir.path().join("no such dir").join("x.png");
+        let e = Figure::new((100, 100))
+            .panel(Chart::new("x"))
+            .draw(&path)
+            .expect_err("the directory is missing");
+        let reason = e.reason.clone();
+        match RunError::from(e) {
+            RunError::Plot { path: p, reason: r } => {
+                assert_eq!(p, path);
+                assert_eq!(r, reason);
+                assert!(!r.is_empty());
+            }
+            other => panic!("expected a plot error, got {other:?}"),
+        }
+    }
 }
