@@ -6,8 +6,10 @@
 //! own thread and serves the newest sample through [`rig_api::Gyro`].
 #![warn(missing_docs)]
 
+pub mod driver;
 pub mod frame;
 pub mod sequence;
 
+pub use driver::{DriverError, GyroConfig, GyroDriver, GyroStats};
 pub use frame::{DecoderCounters, FrameDecoder, FrameError, GyroFrame, decode, encode};
 pub use sequence::{SequenceEvent, SequenceMonitor};
