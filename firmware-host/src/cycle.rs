@@ -50,6 +50,24 @@ pub struct Wrench {
 }
 
 impl Wrench {
+    /// A position cycle's demand: a body-frame force, no torque.
+    pub fn force(fx_n: f64, fy_n: f64) -> Self {
+        Wrench {
+            fx_n,
+            fy_n,
+            torque_nm: 0.0,
+        }
+    }
+
+    /// An attitude cycle's demand: a torque, no force.
+    pub fn torque(torque_nm: f64) -> Self {
+        Wrench {
+            fx_n: 0.0,
+            fy_n: 0.0,
+            torque_nm,
+        }
+    }
+
     /// Whether every component is finite.
     pub fn is_finite(&self) -> bool {
         self.fx_n.is_finite() && self.fy_n.is_finite() && self.torque_nm.is_finite()

@@ -370,17 +370,9 @@ impl FormationMode {
                 // On the centre no tangent exists: no thrust rather than a guessed direction.
                 let floor = tangential.map_or([0.0; 2], |d| d.force_floor_n);
                 let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
-                Wrench {
-                    fx_n,
-                    fy_n,
-                    torque_nm: 0.0,
-                }
+                Wrench::force(fx_n, fy_n)
             }
-            CycleKind::Attitude => Wrench {
-                fx_n: 0.0,
-                fy_n: 0.0,
-                torque_nm: torque,
-            },
+            CycleKind::Attitude => Wrench::torque(torque),
         };
         FormationCycle {
             sample,

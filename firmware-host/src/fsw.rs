@@ -393,17 +393,11 @@ impl FlightSoftware {
             CycleKind::Position => {
                 let floor = self.position.update(est, &target.reference, dt_s);
                 let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
-                Wrench {
-                    fx_n,
-                    fy_n,
-                    torque_nm: 0.0,
-                }
+                Wrench::force(fx_n, fy_n)
             }
-            CycleKind::Attitude => Wrench {
-                fx_n: 0.0,
-                fy_n: 0.0,
-                torque_nm: self.attitude.update(est, &target.reference, dt_s),
-            },
+            CycleKind::Attitude => {
+                Wrench::torque(self.attitude.update(est, &target.reference, dt_s))
+            }
         }
     }
 

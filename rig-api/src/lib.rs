@@ -3,8 +3,8 @@
 //! Every piece of hardware the on-board program touches sits behind one trait here, with a
 //! simulated backend in `sim-backend`, so the same control code runs on the rig and in lockstep
 //! simulation. The real backends: the valves on GPIO and the clock in `firmware-host`, the reel
-//! over Modbus RTU in `reel-driver`, the position feed over MAVLink in `ground-link`; the
-//! gyro's serial driver is not written yet. [`planar`] holds the planar maths every side
+//! over Modbus RTU in `reel-driver`, the position feed over MAVLink in `ground-link`, the gyro
+//! over RS-232C in `gyro-driver` (not yet wired into an on-board program). [`planar`] holds the planar maths every side
 //! shares. This crate holds traits, plain data and pure functions only: no I/O, no allocation,
 //! no threads.
 #![warn(missing_docs)]

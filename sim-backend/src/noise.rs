@@ -35,27 +35,8 @@ impl StreamKind {
     }
 }
 
-/// SplitMix64: a tiny generator used to expand one seed into well-mixed state words.
-#[derive(Clone, Debug)]
-pub struct SplitMix64 {
-    state: u64,
-}
-
-impl SplitMix64 {
-    /// A generator starting from `seed`.
-    pub fn new(seed: u64) -> Self {
-        SplitMix64 { state: seed }
-    }
-
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-}
+/// SplitMix64 expands one seed into well-mixed state words (the shared generator).
+pub use rig_api::planar::SplitMix64;
 
 /// One independent stream of uniform and Gaussian random numbers (xoshiro256++).
 #[derive(Clone, Debug)]
@@ -140,14 +121,6 @@ impl NoiseStream {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn splitmix_matches_reference_values() {
-        // First outputs of the reference SplitMix64 for seed 1234567.
-        let mut sm = SplitMix64::new(1_234_567);
-        assert_eq!(sm.next_u64(), 6_457_827_717_110_365_317);
-        assert_eq!(sm.next_u64(), 3_203_168_211_198_807_973);
-    }
 
     #[test]
     fn xoshiro256plusplus_matches_reference_values() {

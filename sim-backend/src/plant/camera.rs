@@ -2,6 +2,7 @@
 //! later, with Gaussian position and heading noise and random dropouts.
 
 use crate::noise::NoiseStream;
+use rig_api::planar::wrap_angle_from_minus_pi;
 use rig_api::{PoseFix, Timestamp};
 use std::collections::VecDeque;
 use testbed_config::CameraFixModel;
@@ -35,12 +36,6 @@ pub(crate) struct CameraFixSource {
     pub captured: u64,
     pub dropped: u64,
     pub overflowed: u64,
-}
-
-/// Wrap an angle to [-pi, pi), as a vision system reports heading.
-fn wrap_pi(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    (a + PI).rem_euclid(TAU) - PI
 }
 
 impl CameraFixSource {
@@ -93,7 +88,8 @@ impl CameraFixSource {
                 capture_time: Timestamp(now_ns),
                 x_m: x_m + nx,
                 y_m: y_m + ny,
-                heading_rad: wrap_pi(heading_rad + nh),
+                // In [-pi, pi), as a vision system reports heading.
+                heading_rad: wrap_angle_from_minus_pi(heading_rad + nh),
                 sigma_pos_m: self.sigma_pos_m,
                 sigma_heading_rad: self.sigma_heading_rad,
             },
@@ -106,17 +102,5 @@ impl CameraFixSource {
             Some(f) if f.arrival_ns <= now_ns => self.queue.pop_front().map(|f| f.fix),
             _ => None,
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::wrap_pi;
-
-    #[test]
-    fn wraps_into_half_open_range() {
-        assert!((wrap_pi(3.0 * std::f64::consts::PI) + std::f64::consts::PI).abs() < 1e-12);
-        assert!((wrap_pi(0.5) - 0.5).abs() < 1e-15);
-        assert!((wrap_pi(-0.5 - std::f64::consts::TAU) + 0.5).abs() < 1e-12);
     }
 }
