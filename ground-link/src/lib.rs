@@ -7,8 +7,15 @@
 //! - [`receiver::OdometryReceiver`]: non-blocking UDP receiver of one simulator's fixes,
 //!   believing one MAVLink system only;
 //! - [`receiver::pose_fix`]: one ODOMETRY message to a `PoseFix`, refusing non-finite or
-//!   negative fields.
+//!   negative fields;
+//! - [`timesync::TimesyncEstimator`]: the ground station's clock offset from MAVLink TIMESYNC
+//!   round trips, to put the fixes' capture times on the on-board clock.
 
 pub mod receiver;
+pub mod timesync;
 
 pub use receiver::{OdometryReceiver, pose_fix};
+pub use timesync::{
+    InvalidTimesyncConfig, Rejection, ReplyOutcome, TimesyncConfig, TimesyncEstimator,
+    TimesyncEvent, TimesyncHealth, TimesyncRejections, answer, request, request_message,
+};
