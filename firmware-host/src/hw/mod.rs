@@ -3,3 +3,4 @@
 pub mod clock;
 pub mod gpio;
 pub mod pwm;
+pub mod valve_channel;

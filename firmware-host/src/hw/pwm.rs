@@ -13,6 +13,15 @@ use std::thread::JoinHandle;
 pub trait OutputLines: Send {
     /// Drive every line to the given level.
     fn set(&mut self, levels: [bool; THRUSTER_COUNT]) -> Result<(), ValveError>;
+
+    /// Drive every line low because the executor closes everything: at start, on the
+    /// deadman, on `close_all`, after a failed write and when its thread exits. Edges that
+    /// happen to leave every valve closed come through [`OutputLines::set`]. The default is
+    /// `set` with every line low; backends that tell the two apart (the valve channel's
+    /// all-closed message) override it.
+    fn close_all(&mut self) -> Result<(), ValveError> {
+        self.set([false; THRUSTER_COUNT])
+    }
 }
 
 /// Why the executor closed every valve by itself or on request.
@@ -121,7 +130,7 @@ struct LineGuard<L: OutputLines> {
 
 impl<L: OutputLines> Drop for LineGuard<L> {
     fn drop(&mut self) {
-        if let Err(e) = self.lines.set([false; THRUSTER_COUNT]) {
+        if let Err(e) = self.lines.close_all() {
             tracing::error!(%e, "closing the valves on executor exit failed");
         }
     }
@@ -134,7 +143,7 @@ impl<L: OutputLines + 'static> PwmExecutor<L> {
         epoch: MonotonicEpoch,
         timing: PwmTiming,
     ) -> Result<Self, ValveError> {
-        lines.set([false; THRUSTER_COUNT])?;
+        lines.close_all()?;
         let channel = Arc::new(Channel {
             state: Mutex::new(Shared::default()),
             wake: Condvar::new(),
@@ -250,7 +259,7 @@ fn close<L: OutputLines>(
     cause: CloseCause,
     at: Timestamp,
 ) {
-    let result = guard.lines.set([false; THRUSTER_COUNT]);
+    let result = guard.lines.close_all();
     guard.levels = [false; THRUSTER_COUNT];
     let mut shared = channel.lock();
     shared.status.last_close = Some(cause);
