@@ -1,35 +1,14 @@
 //! The PWM executor on a real thread in real time: edges, the deadman, closing on drop and
 //! on write errors.
 
+mod recording;
+
 use core::time::Duration;
 use firmware_host::hw::clock::MonotonicEpoch;
-use firmware_host::hw::pwm::{CloseCause, OutputLines, PwmExecutor, PwmTiming};
+use firmware_host::hw::pwm::{CloseCause, PwmExecutor, PwmTiming};
+use recording::{Log, RecordingLines, assert_closed_by_deadman, entries, open_then_closed};
 use rig_api::{THRUSTER_COUNT, Timestamp, ValveBank, ValveCommand, ValveError};
-use std::sync::{Arc, Mutex};
-
-/// One write to the lines: when, and the levels written.
-type Entry = (Timestamp, [bool; THRUSTER_COUNT]);
-type Log = Arc<Mutex<Vec<Entry>>>;
-
-/// Records every write with its time; optionally refuses to open valves.
-struct RecordingLines {
-    epoch: MonotonicEpoch,
-    log: Log,
-    fail_opening: bool,
-}
-
-impl OutputLines for RecordingLines {
-    fn set(&mut self, levels: [bool; THRUSTER_COUNT]) -> Result<(), ValveError> {
-        if self.fail_opening && levels.iter().any(|l| *l) {
-            return Err(ValveError::Write("injected write failure".into()));
-        }
-        self.log
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .push((self.epoch.now(), levels));
-        Ok(())
-    }
-}
+use std::sync::Arc;
 
 const CYCLE: Duration = Duration::from_millis(60);
 
@@ -56,10 +35,6 @@ fn executor_with(
     (exec, log, epoch)
 }
 
-fn entries(log: &Log) -> Vec<Entry> {
-    log.lock().unwrap_or_else(|p| p.into_inner()).clone()
-}
-
 /// Wait until `done` holds, for at most a second: the executor thread may be scheduled late
 /// on a loaded machine, and the tests are about what it does, not how fast.
 fn wait_for(mut done: impl FnMut() -> bool) {
@@ -77,16 +52,6 @@ const LONG_PULSE: Duration = Duration::from_millis(300);
 const SHORT_DEADMAN: Duration = Duration::from_millis(100);
 /// Slack on the deadman's close time; half the time between the deadman and the pulse's end.
 const DEADMAN_SLACK_S: f64 = 0.100;
-
-/// The first write after which every line is open, and the first write after that which
-/// closes any of them.
-fn open_then_closed(log: &[Entry]) -> Option<(Entry, Entry)> {
-    let opened = log.iter().position(|e| e.1 == [true; THRUSTER_COUNT])?;
-    let closed = log[opened..]
-        .iter()
-        .find(|e| e.1 != [true; THRUSTER_COUNT])?;
-    Some((log[opened], *closed))
-}
 
 #[test]
 fn starts_with_every_line_low() {
@@ -130,18 +95,8 @@ fn deadman_closes_valves_a_schedule_would_hold_open_past_it() {
     );
     wait_for(|| exec.status().last_close.is_some());
     let status = exec.status();
-    assert_eq!(status.last_close, Some(CloseCause::Deadman), "{status:?}");
     assert_eq!(status.deadman_trips, 1, "{status:?}");
-    let at = status.last_close_at.expect("closed").secs_since(sent);
-    assert!(
-        (deadman_s..=deadman_s + DEADMAN_SLACK_S).contains(&at),
-        "deadman recorded its close {at} s after the last schedule"
-    );
-    assert_eq!(
-        entries(&log).last().map(|e| e.1),
-        Some([false; THRUSTER_COUNT]),
-        "nothing opened again"
-    );
+    assert_closed_by_deadman(&status, &log, sent, deadman_s, DEADMAN_SLACK_S);
 }
 
 #[test]

@@ -4,47 +4,21 @@
 //! closes every valve by itself.
 
 mod common;
+mod recording;
 
 use core::time::Duration;
 use firmware_host::hw::clock::{MonotonicClock, MonotonicEpoch};
-use firmware_host::hw::pwm::{CloseCause, OutputLines, PwmExecutor, PwmTiming};
+use firmware_host::hw::pwm::{PwmExecutor, PwmTiming};
 use firmware_host::{FlightLoop, FlightSoftware, Mode, ReferenceTrajectory};
+use recording::{Log, RecordingLines, assert_closed_by_deadman, entries, open_then_closed};
 use rig_api::{
     FeedError, Gyro, GyroSample, PoseFix, PositionFeed, SensorError, THRUSTER_COUNT, Timestamp,
-    ValveBank, ValveCommand, ValveError,
+    ValveBank, ValveCommand,
 };
-use std::sync::{Arc, Mutex};
-
-/// One write to the lines: when, and the levels written.
-type Entry = (Timestamp, [bool; THRUSTER_COUNT]);
-type Log = Arc<Mutex<Vec<Entry>>>;
+use std::sync::Arc;
 
 /// Slack on the deadman's close time for the executor thread's wake-up on a loaded machine.
 const DEADMAN_SLACK_S: f64 = 0.060;
-
-fn entries(log: &Log) -> Vec<Entry> {
-    log.lock().unwrap_or_else(|p| p.into_inner()).clone()
-}
-
-/// The first write that opens every line, and the first write after it that closes any.
-fn open_then_closed(log: &[Entry]) -> Option<(Entry, Entry)> {
-    let opened = log.iter().position(|e| e.1 == [true; THRUSTER_COUNT])?;
-    let closed = log[opened..]
-        .iter()
-        .find(|e| e.1 != [true; THRUSTER_COUNT])?;
-    Some((log[opened], *closed))
-}
-
-struct RecordingLines(MonotonicEpoch, Log);
-impl OutputLines for RecordingLines {
-    fn set(&mut self, levels: [bool; THRUSTER_COUNT]) -> Result<(), ValveError> {
-        self.1
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .push((self.0.now(), levels));
-        Ok(())
-    }
-}
 
 struct StillGyro(MonotonicEpoch);
 impl Gyro for StillGyro {
@@ -90,7 +64,7 @@ fn valves_close_by_themselves_when_the_real_time_loop_stops() {
     // schedule handed over below can hold the valves open past the deadman.
     let long_pulse = 4 * timing.cycle;
     let exec = PwmExecutor::start(
-        RecordingLines(epoch, log.clone()),
+        RecordingLines::new(epoch, log.clone()),
         epoch,
         PwmTiming {
             cycle: long_pulse,
@@ -165,16 +139,5 @@ fn valves_close_by_themselves_when_the_real_time_loop_stops() {
     while l.valves().status().last_close.is_none() && std::time::Instant::now() < give_up {
         std::thread::sleep(Duration::from_millis(1));
     }
-    let status = l.valves().status();
-    assert_eq!(status.last_close, Some(CloseCause::Deadman), "{status:?}");
-    let closed_at = status.last_close_at.expect("closed").secs_since(sent);
-    assert!(
-        (deadman_s..=deadman_s + DEADMAN_SLACK_S).contains(&closed_at),
-        "deadman recorded its close {closed_at} s after the last schedule"
-    );
-    assert_eq!(
-        entries(&log).last().map(|e| e.1),
-        Some([false; THRUSTER_COUNT]),
-        "nothing opened again"
-    );
+    assert_closed_by_deadman(&l.valves().status(), &log, sent, deadman_s, DEADMAN_SLACK_S);
 }
