@@ -144,15 +144,9 @@ fn paying_out_and_reeling_in_through_step_conserves_momentum() {
     // reel element stays slack through every absorb as well.
     let mut line = single_tether(&m, &far.state, &reel.state, 3.0).expect("builds");
     let element_mass = line.tether().mass_kg();
+    // The bodies and the masses in the air; what rides on the reel is accounted per step.
     let total = |far: &Body, reel: &Body, line: &sim_backend::tether::Tether| {
-        let (p, h) = line.momentum();
-        (
-            [
-                far.momentum()[0] + reel.momentum()[0] + p[0],
-                far.momentum()[1] + reel.momentum()[1] + p[1],
-            ],
-            far.angular_momentum() + reel.angular_momentum() + h,
-        )
+        momentum(far, reel, line, 0.0, ([0.0; 2], [0.0; 2]))
     };
     let (mut released, mut absorbed) = (0u64, 0u64);
     let (mut worst_p, mut worst_h): (f64, f64) = (0.0, 0.0);
