@@ -137,44 +137,6 @@ impl CycleClock for MonotonicClock {
     }
 }
 
-/// What [`try_realtime`] obtained.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct RealtimeStatus {
-    /// The calling thread runs SCHED_FIFO.
-    pub fifo: bool,
-    /// All current and future pages are locked in memory.
-    pub memory_locked: bool,
-}
-
-/// Try SCHED_FIFO at `priority` for the calling thread and lock memory; where the system
-/// does not permit it, log a warning and carry on with the normal scheduler.
-pub fn try_realtime(priority: i32) -> RealtimeStatus {
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: sched_setscheduler reads the parameter struct we pass by reference and changes
-    // only the scheduling policy of the calling thread (pid 0).
-    let fifo = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
-    if !fifo {
-        tracing::warn!(
-            error = %std::io::Error::last_os_error(),
-            "SCHED_FIFO not permitted; the loop runs on the normal scheduler"
-        );
-    }
-    use nix::sys::mman::{MlockAllFlags, mlockall};
-    let memory_locked = match mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE) {
-        Ok(()) => true,
-        Err(e) => {
-            tracing::warn!(error = %e, "mlockall not permitted; pages may be swapped out");
-            false
-        }
-    };
-    RealtimeStatus {
-        fifo,
-        memory_locked,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

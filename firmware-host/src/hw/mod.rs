@@ -3,4 +3,5 @@
 pub mod clock;
 pub mod gpio;
 pub mod pwm;
+pub mod realtime;
 pub mod valve_channel;
