@@ -160,6 +160,19 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed, R: Reel> FlightLoop<
         self.send_reel_setpoint();
     }
 
+    /// Take the loop apart (after [`FlightLoop::shutdown`]) so that its devices can be
+    /// stopped in order: clock, valves, gyro, feed, reel, flight software.
+    pub fn into_parts(self) -> (C, V, G, P, R, FlightSoftware) {
+        (
+            self.clock,
+            self.valves,
+            self.gyro,
+            self.feed,
+            self.reel,
+            self.fsw,
+        )
+    }
+
     /// The next deadline.
     pub fn next_deadline(&self) -> Timestamp {
         self.next_deadline

@@ -7,16 +7,18 @@ use firmware_host::hw::clock::{MonotonicClock, MonotonicEpoch};
 use firmware_host::hw::gpio::GpioValveBank;
 use firmware_host::hw::pwm::PwmTiming;
 use firmware_host::onboard::OnboardConfig;
+use firmware_host::onboard::signals;
 use firmware_host::{FlightSoftware, ReferenceTrajectory};
 use rig_api::{CycleClock, THRUSTER_COUNT, ValveBank, ValveCommand};
 use std::path::PathBuf;
 
 /// The on-board flight software of one air-bearing simulator of the formation-flying testbed.
 ///
-/// The full on-rig run (gyro on RS-232C, position fixes over MAVLink, the reel on RS-485)
-/// needs the serial and MAVLink drivers, which are not part of this program yet; until then
-/// the loop runs against the simulated rig (sim-backend) and this program offers the
-/// configuration check and the valve bring-up test.
+/// `fly` is the on-board program: the 60 ms control loop on the simulator's real drivers (the
+/// fibre-optic gyro on RS-232C, position fixes as MAVLink ODOMETRY from the ground station's
+/// vision service, the reel on RS-485, the valves on GPIO or, in HIL, on the valve channel).
+/// `check-onboard` checks a PC's wiring first. The other commands check configuration files
+/// and test the valves at rig bring-up.
 #[derive(Debug, Parser)]
 #[command(name = "firmware-host", version, about, long_about)]
 struct Cli {
@@ -26,6 +28,33 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Fly this simulator: the on-board program.
+    ///
+    /// Requests every valve low first, arms on the profile the on-board file names, takes
+    /// SCHED_FIFO, locked memory and the CPU affinity where permitted (saying once what it
+    /// could not get), starts the drivers and flies until SIGINT or SIGTERM. Every stop
+    /// closes every valve, brakes the reel and completes the flight log (an MCAP file in the
+    /// on-board file's log_dir).
+    ///
+    /// Exit codes: 0 stopped by SIGINT or SIGTERM; 1 could not start (configuration, device,
+    /// permission; nothing was flown); 3 a thread panicked (valves closed, log completed);
+    /// 4 the flight log could not be completed (valves closed).
+    Fly {
+        /// The on-board file of this PC (`configs/onboard/sim<N>.toml`).
+        #[arg(long)]
+        onboard: PathBuf,
+    },
+    /// Print the wiring an on-board file describes and open every device it names without
+    /// opening a valve: valve lines driven low, heartbeat opened, gyro messages read, reel
+    /// read with motors off, ground station asked for the time, log directory written.
+    /// Exits 1 if any device fails.
+    CheckOnboard {
+        /// The on-board file.
+        onboard: PathBuf,
+        /// How long to wait for the gyro, reel and ground station to answer, ms.
+        #[arg(long, default_value_t = 2000)]
+        wait_ms: u64,
+    },
     /// Validate a scenario with its rig and gains files, and print the thruster effectiveness
     /// table (each thruster's force and torque) and the opposed pairs the allocation uses.
     Check {
@@ -54,8 +83,8 @@ enum Command {
         /// GPIO character device (overrides the one in the on-board file).
         #[arg(long)]
         chip: Option<PathBuf>,
-        /// The on-board file with the valve output lines.
-        #[arg(long, default_value = "configs/onboard.toml")]
+        /// The on-board file with the valve output lines (`[valves.gpio]`).
+        #[arg(long, default_value = "configs/onboard/sim1.toml")]
         onboard: PathBuf,
         /// The rig file (control cycle, PWM deadman).
         #[arg(long, default_value = "configs/rig.toml")]
@@ -69,7 +98,8 @@ enum Command {
     },
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -77,7 +107,9 @@ fn main() -> Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    match Cli::parse().command {
+    let result = match cli.command {
+        Command::Fly { onboard } => return fly(&onboard),
+        Command::CheckOnboard { onboard, wait_ms } => check_onboard(&onboard, wait_ms),
         Command::Check { scenario } => check(&scenario),
         Command::CheckProfile {
             profile,
@@ -92,6 +124,55 @@ fn main() -> Result<()> {
             pulse_ms,
             pause_ms,
         } => valve_test(chip, &onboard, &rig, pulse_ms, pause_ms),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::from(signals::EXIT_START_FAILED as u8)
+        }
+    }
+}
+
+fn fly(onboard: &std::path::Path) -> std::process::ExitCode {
+    if let Err(e) = signals::install() {
+        eprintln!("error: cannot install the signal handlers: {e}");
+        return std::process::ExitCode::from(signals::EXIT_START_FAILED as u8);
+    }
+    match firmware_host::onboard::fly::fly(onboard, signals::requested, &mut |_| {}) {
+        Ok(outcome) => {
+            let code = outcome.exit_code();
+            eprintln!(
+                "firmware-host: {} after {} cycles; exit {code}",
+                outcome.cause.describe(),
+                outcome.cycles
+            );
+            std::process::ExitCode::from(code as u8)
+        }
+        Err(e) => {
+            tracing::error!("cannot fly: {e}");
+            eprintln!("error: {e}");
+            std::process::ExitCode::from(signals::EXIT_START_FAILED as u8)
+        }
+    }
+}
+
+fn check_onboard(onboard: &std::path::Path, wait_ms: u64) -> Result<()> {
+    let report =
+        firmware_host::onboard::check::check_onboard(onboard, Duration::from_millis(wait_ms))?;
+    print!("{}", report.wiring);
+    println!();
+    for d in &report.devices {
+        match &d.outcome {
+            Ok(what) => println!("  ok    {:<12} {what}", d.device),
+            Err(why) => println!("  FAIL  {:<12} {why}", d.device),
+        }
+    }
+    if report.all_ok() {
+        println!("\nevery device opened; no valve was opened");
+        Ok(())
+    } else {
+        bail!("some devices failed (above); no valve was opened")
     }
 }
 
@@ -204,9 +285,15 @@ fn valve_test(
     pause_ms: u64,
 ) -> Result<()> {
     let (rig, _) = testbed_config::load_rig(rig_path)?;
-    let mut config = OnboardConfig::load(onboard)?;
+    let config = OnboardConfig::load(onboard)?;
+    let Some(mut outputs) = config.valves.gpio.clone() else {
+        bail!(
+            "{}: the valve test drives GPIO lines; the file has no [valves.gpio]",
+            onboard.display()
+        );
+    };
     if let Some(chip) = chip {
-        config.valve_outputs.chip_path = chip;
+        outputs.chip_path = chip;
     }
     if rig.thrusters.len() != THRUSTER_COUNT {
         bail!(
@@ -217,7 +304,7 @@ fn valve_test(
     let epoch = MonotonicEpoch::now_epoch();
     let timing = PwmTiming::from_rig(&rig.timing);
     let mut clock = MonotonicClock::with_epoch(epoch);
-    let mut bank = GpioValveBank::open(&config.valve_outputs, epoch, timing)?;
+    let mut bank = GpioValveBank::open(&outputs, epoch, timing)?;
     let cycle = timing.cycle;
     let pulse = Duration::from_millis(pulse_ms);
     let pause = Duration::from_millis(pause_ms);
@@ -227,8 +314,8 @@ fn valve_test(
             "{}: open {} ms (line {} on {})",
             thruster.name,
             pulse_ms,
-            config.valve_outputs.line_offsets[i],
-            config.valve_outputs.chip_path.display()
+            outputs.line_offsets[i],
+            outputs.chip_path.display()
         );
         // One full-cycle schedule per cycle keeps the deadman fed while the valve is open.
         let end = clock.now().saturating_add(pulse);

@@ -94,7 +94,7 @@ impl GyroConfig {
 }
 
 /// A snapshot of the driver's counters.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct GyroStats {
     /// Valid messages decoded.
     pub frames: u64,
@@ -182,6 +182,29 @@ impl Shared {
         self.slot.lock().unwrap_or_else(|e| e.into_inner())
     }
 
+    fn stats(&self) -> GyroStats {
+        let c = &self.counters;
+        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
+        let b = |a: &AtomicBool| a.load(Ordering::Relaxed);
+        GyroStats {
+            frames: l(&c.frames),
+            crc_errors: l(&c.crc_errors),
+            bytes_discarded: l(&c.bytes_discarded),
+            sequence_gaps: l(&c.sequence_gaps),
+            missed_frames: l(&c.missed_frames),
+            z_invalid: l(&c.z_invalid),
+            stale_periods: l(&c.stale_periods),
+            frozen_events: l(&c.frozen_events),
+            link_downs: l(&c.link_downs),
+            opens: l(&c.opens),
+            reopen_attempts: l(&c.reopen_attempts),
+            reopens: l(&c.reopens),
+            link_down: b(&c.link_down),
+            dead: b(&c.dead),
+            stale: b(&c.stale),
+        }
+    }
+
     fn set_health(&self, health: Health) {
         let c = &self.counters;
         c.link_down
@@ -189,6 +212,19 @@ impl Shared {
         c.dead
             .store(matches!(health, Health::Dead(_)), Ordering::Relaxed);
         self.slot().health = health;
+    }
+}
+
+/// Reads a running driver's counters from another thread.
+#[derive(Clone, Debug)]
+pub struct GyroMonitor {
+    shared: Arc<Shared>,
+}
+
+impl GyroMonitor {
+    /// The counters now.
+    pub fn stats(&self) -> GyroStats {
+        self.shared.stats()
     }
 }
 
@@ -234,25 +270,14 @@ impl GyroDriver {
 
     /// The counters now.
     pub fn stats(&self) -> GyroStats {
-        let c = &self.shared.counters;
-        let l = |a: &AtomicU64| a.load(Ordering::Relaxed);
-        let b = |a: &AtomicBool| a.load(Ordering::Relaxed);
-        GyroStats {
-            frames: l(&c.frames),
-            crc_errors: l(&c.crc_errors),
-            bytes_discarded: l(&c.bytes_discarded),
-            sequence_gaps: l(&c.sequence_gaps),
-            missed_frames: l(&c.missed_frames),
-            z_invalid: l(&c.z_invalid),
-            stale_periods: l(&c.stale_periods),
-            frozen_events: l(&c.frozen_events),
-            link_downs: l(&c.link_downs),
-            opens: l(&c.opens),
-            reopen_attempts: l(&c.reopen_attempts),
-            reopens: l(&c.reopens),
-            link_down: b(&c.link_down),
-            dead: b(&c.dead),
-            stale: b(&c.stale),
+        self.shared.stats()
+    }
+
+    /// A handle that reads the counters from another thread (the flight log's status
+    /// poller) while the driver itself is the control loop's gyro seam.
+    pub fn monitor(&self) -> GyroMonitor {
+        GyroMonitor {
+            shared: Arc::clone(&self.shared),
         }
     }
 
@@ -435,9 +460,9 @@ impl Reader {
                     tracing::error!(%reason);
                     self.shared.set_health(Health::Dead(reason));
                 }
-                if repeats >= self.config.frozen_frames {
-                    return;
-                }
+                // A repeated counter is never a fresh sample: the loop's gyro timeout then
+                // runs from the last message that moved the counter.
+                return;
             }
             SequenceEvent::First | SequenceEvent::Next => {}
         }

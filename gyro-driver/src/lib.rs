@@ -10,6 +10,6 @@ pub mod driver;
 pub mod frame;
 pub mod sequence;
 
-pub use driver::{DriverError, GyroConfig, GyroDriver, GyroStats};
+pub use driver::{DriverError, GyroConfig, GyroDriver, GyroMonitor, GyroStats};
 pub use frame::{DecoderCounters, FrameDecoder, FrameError, GyroFrame, decode, encode};
 pub use sequence::{SequenceEvent, SequenceMonitor};

@@ -30,6 +30,14 @@ impl MonotonicEpoch {
         }
     }
 
+    /// The epoch is now, with the `std::time::Instant` of the same moment, for the drivers
+    /// that stamp their samples against an `Instant` (gyro, reel, ground link). Both are
+    /// CLOCK_MONOTONIC on Linux; they are read back to back, well under a microsecond apart.
+    pub fn now_with_instant() -> (Self, std::time::Instant) {
+        let instant = std::time::Instant::now();
+        (Self::now_epoch(), instant)
+    }
+
     /// Time since the epoch.
     pub fn now(&self) -> Timestamp {
         Timestamp(monotonic_ns().saturating_sub(self.origin_ns))
@@ -42,6 +50,24 @@ impl MonotonicEpoch {
             (ns / 1_000_000_000) as libc::time_t,
             (ns % 1_000_000_000) as libc::c_long,
         )
+    }
+
+    /// Sleep until `t` on an absolute deadline, unless a signal arrives and `interrupted`
+    /// then says so; returns false if the sleep was cut short that way. A signal for which
+    /// `interrupted` is false resumes the sleep.
+    pub fn sleep_until_unless(&self, t: Timestamp, interrupted: impl Fn() -> bool) -> bool {
+        let target = self.absolute(t);
+        loop {
+            match clock_nanosleep(
+                ClockId::CLOCK_MONOTONIC,
+                ClockNanosleepFlags::TIMER_ABSTIME,
+                &target,
+            ) {
+                Err(nix::errno::Errno::EINTR) if interrupted() => return false,
+                Err(nix::errno::Errno::EINTR) => {}
+                _ => return true,
+            }
+        }
     }
 
     /// Sleep until `t` on an absolute deadline (retrying after signals).

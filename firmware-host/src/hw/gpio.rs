@@ -2,7 +2,8 @@
 
 use crate::hw::clock::MonotonicEpoch;
 use crate::hw::pwm::{OutputLines, PwmExecutor, PwmStatus, PwmTiming};
-use crate::onboard::ValveOutputs;
+use crate::hw::heartbeat::HeartbeatOutput;
+use crate::onboard::config::{HeartbeatLine, ValveOutputs};
 use gpiocdev::line::{Value, Values};
 use rig_api::{THRUSTER_COUNT, ValveBank, ValveCommand, ValveError};
 
@@ -85,5 +86,43 @@ impl ValveBank for GpioValveBank {
 
     fn close_all(&mut self, reason: &str) -> Result<(), ValveError> {
         self.executor.close_all(reason)
+    }
+}
+
+/// The watchdog heartbeat on one GPIO output line, requested low.
+#[derive(Debug)]
+pub struct GpioHeartbeat {
+    request: gpiocdev::Request,
+    offset: u32,
+    level: bool,
+}
+
+impl GpioHeartbeat {
+    /// Request the line as an output, initially low.
+    pub fn open(line: &HeartbeatLine) -> Result<Self, ValveError> {
+        let request = gpiocdev::Request::builder()
+            .on_chip(&line.chip_path)
+            .with_consumer("firmware-host heartbeat")
+            .with_line(line.line_offset)
+            .as_output(Value::Inactive)
+            .request()
+            .map_err(|e| ValveError::Device(format!("{}: {e}", line.chip_path.display())))?;
+        Ok(GpioHeartbeat {
+            request,
+            offset: line.line_offset,
+            level: false,
+        })
+    }
+}
+
+impl HeartbeatOutput for GpioHeartbeat {
+    fn toggle(&mut self) -> Result<bool, ValveError> {
+        let level = !self.level;
+        let value = if level { Value::Active } else { Value::Inactive };
+        self.request
+            .set_value(self.offset, value)
+            .map_err(|e| ValveError::Write(e.to_string()))?;
+        self.level = level;
+        Ok(level)
     }
 }

@@ -2,6 +2,7 @@
 
 pub mod clock;
 pub mod gpio;
+pub mod heartbeat;
 pub mod pwm;
 pub mod realtime;
 pub mod valve_channel;

@@ -20,7 +20,8 @@ use rig_api::{THRUSTER_COUNT, Timestamp, ValveError};
 use std::io;
 use std::os::unix::net::{SocketAddr, UnixDatagram};
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 
 /// The first four bytes of every message.
 pub const MAGIC: [u8; 4] = *b"VLVC";
@@ -179,7 +180,7 @@ pub fn decode(bytes: &[u8]) -> Result<ValveMessage, DecodeError> {
 }
 
 /// Counters of one sender.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ChannelStats {
     /// Messages handed to the kernel.
     pub sent: u64,
@@ -198,14 +199,11 @@ impl ChannelStats {
     }
 }
 
-#[derive(Debug)]
-struct SenderState {
-    next_seq: u64,
-    mask: u8,
-    stats: ChannelStats,
-    logged_full: bool,
-    logged_unreachable: bool,
-    logged_other: bool,
+/// One drop reason's counter and its log-once latch.
+#[derive(Debug, Default)]
+struct DropCounter {
+    count: AtomicU64,
+    logged: AtomicBool,
 }
 
 #[derive(Debug)]
@@ -215,50 +213,50 @@ struct Sender {
     path: PathBuf,
     sim_id: u8,
     epoch: MonotonicEpoch,
-    state: Mutex<SenderState>,
+    next_seq: AtomicU64,
+    mask: AtomicU8,
+    sent: AtomicU64,
+    full: DropCounter,
+    unreachable: DropCounter,
+    other: DropCounter,
 }
 
 impl Sender {
-    fn lock(&self) -> MutexGuard<'_, SenderState> {
-        // A panic elsewhere while holding the lock leaves consistent counters.
-        self.state.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    /// Stamp, number and send one message. The lock is held over the send so datagrams
-    /// leave in sequence order even when the PWM thread and the loop send at once.
+    /// Stamp, number and send one message. Lock-free: the control thread (heartbeat) and the
+    /// PWM thread (edges) never wait for each other. When both send at the same instant two
+    /// messages may leave in swapped sequence order; the sequence numbers stay unique.
     fn send(&self, kind: MessageKind, mask: Option<u8>, heartbeat_level: bool) {
-        let mut state = self.lock();
-        if let Some(mask) = mask {
-            state.mask = mask;
-        }
+        let mask = match mask {
+            Some(m) => {
+                self.mask.store(m, Ordering::Relaxed);
+                m
+            }
+            None => self.mask.load(Ordering::Relaxed),
+        };
         let message = ValveMessage {
             sim_id: self.sim_id,
             kind,
-            seq: state.next_seq,
+            seq: self.next_seq.fetch_add(1, Ordering::Relaxed),
             onboard: self.epoch.now(),
-            mask: state.mask,
+            mask,
             heartbeat_level,
         };
-        state.next_seq = state.next_seq.wrapping_add(1);
         match self.socket.send_to_addr(&encode(&message), &self.to) {
-            Ok(_) => state.stats.sent += 1,
+            Ok(_) => {
+                self.sent.fetch_add(1, Ordering::Relaxed);
+            }
             Err(e) => {
-                let (logged, what) = match e.kind() {
-                    io::ErrorKind::WouldBlock => {
-                        state.stats.dropped_full += 1;
-                        (&mut state.logged_full, "the receiver's queue is full")
-                    }
+                let (counter, what) = match e.kind() {
+                    io::ErrorKind::WouldBlock => (&self.full, "the receiver's queue is full"),
                     io::ErrorKind::NotFound | io::ErrorKind::ConnectionRefused => {
-                        state.stats.dropped_unreachable += 1;
-                        (&mut state.logged_unreachable, "no receiver at the path")
+                        (&self.unreachable, "no receiver at the path")
                     }
-                    _ => {
-                        state.stats.dropped_other += 1;
-                        (&mut state.logged_other, "send failed")
-                    }
+                    _ => (&self.other, "send failed"),
                 };
-                if !*logged {
-                    *logged = true;
+                counter.count.fetch_add(1, Ordering::Relaxed);
+                // Logged once per reason, and only the first time: a dead receiver must not
+                // turn the PWM thread into a log writer.
+                if !counter.logged.swap(true, Ordering::Relaxed) {
                     tracing::warn!(
                         path = %self.path.display(),
                         error = %e,
@@ -266,6 +264,15 @@ impl Sender {
                     );
                 }
             }
+        }
+    }
+
+    fn stats(&self) -> ChannelStats {
+        ChannelStats {
+            sent: self.sent.load(Ordering::Relaxed),
+            dropped_full: self.full.count.load(Ordering::Relaxed),
+            dropped_unreachable: self.unreachable.count.load(Ordering::Relaxed),
+            dropped_other: self.other.count.load(Ordering::Relaxed),
         }
     }
 }
@@ -296,14 +303,12 @@ impl ValveChannel {
                 path: path.to_path_buf(),
                 sim_id,
                 epoch,
-                state: Mutex::new(SenderState {
-                    next_seq: 0,
-                    mask: 0,
-                    stats: ChannelStats::default(),
-                    logged_full: false,
-                    logged_unreachable: false,
-                    logged_other: false,
-                }),
+                next_seq: AtomicU64::new(0),
+                mask: AtomicU8::new(0),
+                sent: AtomicU64::new(0),
+                full: DropCounter::default(),
+                unreachable: DropCounter::default(),
+                other: DropCounter::default(),
             }),
         })
     }
@@ -326,7 +331,7 @@ impl ValveChannel {
 
     /// Counters so far.
     pub fn stats(&self) -> ChannelStats {
-        self.sender.lock().stats
+        self.sender.stats()
     }
 
     /// The receiver path.
@@ -358,12 +363,7 @@ impl OutputLines for ValveChannelLines {
     }
 }
 
-/// A heartbeat output: toggled once per control cycle, so whoever powers the valves can cut
-/// them when it stops.
-pub trait HeartbeatOutput: Send {
-    /// Flip the level; returns the new level.
-    fn toggle(&mut self) -> Result<bool, ValveError>;
-}
+pub use crate::hw::heartbeat::HeartbeatOutput;
 
 /// The heartbeat as `heartbeat` messages with an alternating level, carrying the valve mask
 /// last sent. Never fails; drops are counted with the valve messages.

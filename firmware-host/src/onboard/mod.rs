@@ -1,0 +1,16 @@
+//! The on-board program of one simulator's PC: its configuration file, the wiring of the
+//! real drivers to the flight loop, and the `fly` run with its real-time set-up, signals,
+//! flight log and orderly stop.
+//!
+//! - [`config`]: `configs/onboard/*.toml`, what differs per PC (devices, addresses,
+//!   real-time settings), loaded as strictly as every other file;
+//! - [`fly`]: the run itself, start to stop, with its exit codes;
+//! - [`check`]: `check-onboard`, which prints the wiring and opens every device without
+//!   opening a valve.
+
+pub mod check;
+pub mod config;
+pub mod fly;
+pub mod signals;
+
+pub use config::{OnboardConfig, ValveOutputs};

@@ -1,0 +1,174 @@
+//! The on-board program as its own process: `firmware-host fly` against the gyro twin and the
+//! reel's Modbus RTU twin on pseudo-terminals, a ground station that sends ODOMETRY and answers
+//! TIMESYNC over UDP, and a receiver of the valve channel (`onboard_rig`).
+//!
+//! Real time, real processes: these tests run in nextest's real-time group.
+
+mod common;
+mod onboard_rig;
+
+use firmware_host::hw::valve_channel::{MessageKind, ValveMessage};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use onboard_rig::{Rig, wait_exit};
+use serde_json::Value;
+use std::time::{Duration, Instant};
+
+fn topic_messages(bytes: &[u8], topic: &str) -> Vec<(u64, Value)> {
+    let (messages, _complete) = flight_log::read_messages_lenient(bytes);
+    messages
+        .into_iter()
+        .filter(|m| m.topic == topic)
+        .map(|m| {
+            (
+                m.log_time,
+                serde_json::from_slice(&m.data).expect("JSON record"),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn fly_flies_toggles_the_heartbeat_and_stops_on_sigterm_with_valves_closed_and_a_complete_log() {
+    let rig = Rig::start();
+    let mut child = rig.fly();
+    let active_at = rig.wait_active(&mut child);
+    std::thread::sleep(Duration::from_secs(3));
+
+    // The heartbeat toggles once per cycle: alternating levels about 60 ms apart.
+    let window: Vec<ValveMessage> = rig
+        .valves
+        .snapshot()
+        .into_iter()
+        .filter(|(at, m)| *at >= active_at && m.kind == MessageKind::Heartbeat)
+        .map(|(_, m)| m)
+        .collect();
+    let mut beats = window.clone();
+    beats.sort_by_key(|m| m.seq);
+    assert!(beats.len() >= 45, "{} heartbeats in 3 s", beats.len());
+    for pair in beats.windows(2) {
+        assert_ne!(
+            pair[0].heartbeat_level, pair[1].heartbeat_level,
+            "two heartbeats with the same level in a row: {pair:?}"
+        );
+        let gap_ms = pair[1].onboard.saturating_since(pair[0].onboard).as_secs_f64() * 1e3;
+        assert!(
+            (40.0..=80.0).contains(&gap_ms),
+            "heartbeats {gap_ms:.1} ms apart (one per 60 ms cycle)"
+        );
+    }
+
+    // SIGTERM: every valve closed within one cycle, as the receiver records.
+    let pid = Pid::from_raw(i32::try_from(child.id()).expect("pid"));
+    let sent = Instant::now();
+    kill(pid, Signal::SIGTERM).expect("SIGTERM");
+    let closed = rig
+        .valves
+        .wait_for(Duration::from_secs(2), |m| m.kind == MessageKind::AllClosed)
+        .filter(|(at, _)| *at >= sent);
+    let closed = closed.or_else(|| {
+        rig.valves
+            .snapshot()
+            .into_iter()
+            .find(|(at, m)| *at >= sent && m.kind == MessageKind::AllClosed)
+    });
+    let (closed_at, closed_message) = closed.expect("an all-closed message after SIGTERM");
+    let within_ms = closed_at.saturating_duration_since(sent).as_secs_f64() * 1e3;
+    assert!(
+        within_ms <= 60.0,
+        "valves closed {within_ms:.1} ms after SIGTERM (one cycle is 60 ms)"
+    );
+    let status = wait_exit(&mut child, Duration::from_secs(5));
+    assert_eq!(status.code(), Some(0), "exit status; log:\n{}", rig.stderr());
+    let after: Vec<ValveMessage> = rig
+        .valves
+        .snapshot()
+        .into_iter()
+        .filter(|(_, m)| m.seq > closed_message.seq && m.kind == MessageKind::Edge)
+        .map(|(_, m)| m)
+        .collect();
+    assert!(
+        after.iter().all(|m| m.mask == 0),
+        "a valve opened after the close: {after:?}"
+    );
+
+    // The log is complete: summary and index, every cycle, no seam error, Init -> Active.
+    let bytes = std::fs::read(rig.mcap()).expect("read the MCAP");
+    let summary = mcap::Summary::read(&bytes)
+        .expect("summary reads")
+        .expect("the log has a summary");
+    assert!(!summary.chunk_indexes.is_empty(), "no chunk index");
+    assert!(
+        summary.attachment_indexes.len() >= 4,
+        "the files flown with are attached"
+    );
+    let cycles = topic_messages(&bytes, "/onboard/cycle");
+    assert!(cycles.len() > 50, "{} cycles logged", cycles.len());
+    let last = &cycles.last().expect("a cycle").1;
+    for seam in ["gyro", "feed", "valve", "reel"] {
+        assert_eq!(
+            last["seam_errors"][seam],
+            Value::from(0),
+            "seam `{seam}` errors; log:\n{}",
+            rig.stderr()
+        );
+    }
+    let modes: Vec<&str> = cycles
+        .iter()
+        .filter_map(|(_, c)| c["mode"].as_str())
+        .collect();
+    assert_eq!(modes.first(), Some(&"Init"));
+    assert!(modes.contains(&"Active"), "never Active");
+    let stop = topic_messages(&bytes, "/onboard/stop");
+    assert_eq!(stop.len(), 1, "one stop record");
+    assert!(
+        stop[0].1.to_string().contains("SIGTERM"),
+        "the reason is logged: {}",
+        stop[0].1
+    );
+    let edges = topic_messages(&bytes, "/onboard/valve_edge");
+    assert!(!edges.is_empty(), "valve edges are logged");
+    // The reel's twin heard the program and was left braked.
+    assert!(rig.reel.stats().answered > 100, "the reel was flown");
+    let _ = &rig.station;
+}
+
+#[test]
+fn after_kill_9_the_flight_log_reads_up_to_the_last_second() {
+    let rig = Rig::start();
+    let mut child = rig.fly();
+    rig.wait_active(&mut child);
+    std::thread::sleep(Duration::from_millis(2500));
+    let newest_onboard = rig
+        .valves
+        .snapshot()
+        .iter()
+        .map(|(_, m)| m.onboard)
+        .max()
+        .expect("messages");
+    kill(
+        Pid::from_raw(i32::try_from(child.id()).expect("pid")),
+        Signal::SIGKILL,
+    )
+    .expect("SIGKILL");
+    let status = wait_exit(&mut child, Duration::from_secs(5));
+    assert_eq!(status.code(), None, "killed by a signal");
+
+    let bytes = std::fs::read(rig.mcap()).expect("read the MCAP");
+    let (messages, complete) = flight_log::read_messages_lenient(&bytes);
+    assert!(!complete, "a killed run has no summary");
+    let last_cycle_ns = messages
+        .iter()
+        .filter(|m| m.topic == "/onboard/cycle")
+        .map(|m| m.log_time)
+        .max()
+        .expect("cycles before the kill are readable");
+    let behind_s = newest_onboard
+        .as_nanos()
+        .saturating_sub(last_cycle_ns) as f64
+        * 1e-9;
+    assert!(
+        behind_s <= 1.0,
+        "the readable log ends {behind_s:.2} s before the kill"
+    );
+}
