@@ -11,10 +11,19 @@
 //! - [`timesync::TimesyncEstimator`]: the ground station's clock offset from MAVLink TIMESYNC
 //!   round trips, to put the fixes' capture times on the on-board clock.
 
+pub mod link;
 pub mod receiver;
+pub mod station;
 pub mod timesync;
 
+pub use link::{
+    FixFeed, GroundLink, GroundLinkConfig, GroundLinkError, GroundLinkStats,
+    ONBOARD_COMPUTER_COMPONENT, VISUAL_INERTIAL_ODOMETRY_COMPONENT,
+};
 pub use receiver::{OdometryReceiver, pose_fix};
+pub use station::{
+    GroundStation, GroundStationConfig, GroundStationError, LegDelay, StationClock, StationFix,
+};
 pub use timesync::{
     InvalidTimesyncConfig, Rejection, ReplyOutcome, TimesyncConfig, TimesyncEstimator,
     TimesyncEvent, TimesyncHealth, TimesyncRejections, answer, request, request_message,
