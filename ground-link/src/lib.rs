@@ -4,12 +4,29 @@
 //! Kept apart from `vision` so that the on-board program and the lockstep tools can take
 //! fixes from the real service without building OpenCV.
 //!
-//! - [`receiver::OdometryReceiver`]: non-blocking UDP receiver of one simulator's fixes,
-//!   believing one MAVLink system only;
+//! - [`link::GroundLink`]: the on-board path. A thread of its own owns the UDP socket: it
+//!   sends TIMESYNC requests to the ground station every `timesync_interval`, feeds the
+//!   replies to a [`timesync::TimesyncEstimator`], answers the ground station's own TIMESYNC
+//!   requests, and turns each ODOMETRY message accepted (source address, system id and
+//!   component id all the ground station's; finite fields; offset converged) into a
+//!   `PoseFix` with its capture time on the on-board clock, pushed into a bounded lock-free
+//!   queue. [`link::FixFeed`] is the control loop's end: `next_fix` pops that queue, never
+//!   reads a socket, never takes a lock, never allocates, never waits.
+//!   [`link::GroundLink::stats`] (counters, [`link::GroundLinkStats`]) and
+//!   [`link::GroundLink::timesync`] (the offset's health) copy what the link thread
+//!   publishes under a mutex that `FixFeed` never touches: read them from a telemetry
+//!   thread, not the control thread.
+//! - [`station::GroundStation`]: the ground station's side on a real socket, for tests and a
+//!   real-time HIL server: its own clock (monotonic time plus an offset), TIMESYNC answers on
+//!   a background thread (optionally with a seeded per-leg delay), ODOMETRY sent with
+//!   configurable ids.
+//! - [`receiver::OdometryReceiver`]: the older non-blocking receiver polled from the caller's
+//!   thread, one MAVLink system believed, capture times left on the ground station's clock;
+//!   kept for the lockstep tools and `vision`'s tests;
 //! - [`receiver::pose_fix`]: one ODOMETRY message to a `PoseFix`, refusing non-finite or
 //!   negative fields;
 //! - [`timesync::TimesyncEstimator`]: the ground station's clock offset from MAVLink TIMESYNC
-//!   round trips, to put the fixes' capture times on the on-board clock.
+//!   round trips, pure and allocation-free.
 
 pub mod link;
 pub mod receiver;

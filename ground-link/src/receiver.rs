@@ -7,7 +7,10 @@ use mavlink::dialects::common::MavMessage;
 use rig_api::{FeedError, PoseFix, PositionFeed, Timestamp};
 use std::net::{SocketAddr, UdpSocket};
 
-/// Non-blocking UDP receiver of one simulator's ODOMETRY messages.
+/// Non-blocking UDP receiver of one simulator's ODOMETRY messages, read on the caller's
+/// thread, capture times left on the ground station's clock. The on-board program uses
+/// [`GroundLink`](crate::link::GroundLink) instead: socket on its own thread, TIMESYNC, and
+/// capture times on the on-board clock.
 #[derive(Debug)]
 pub struct OdometryReceiver {
     socket: UdpSocket,
