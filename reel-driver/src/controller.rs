@@ -78,6 +78,8 @@ pub struct StepResult {
     pub torque_nm: [f64; 2],
     /// A fault or recovery in this step.
     pub event: Option<ReelEvent>,
+    /// The sample the step ran on, as read from the controller.
+    pub inputs: Inputs,
 }
 
 /// Counters for the summary and telemetry.
@@ -307,6 +309,7 @@ impl ReelController {
                 tension_setpoint_n: f64::NAN,
                 torque_nm: [0.0, 0.0],
                 event,
+                inputs: *inputs,
             };
         }
 
@@ -462,6 +465,7 @@ impl ReelController {
             tension_setpoint_n: tension_sp,
             torque_nm: [torque_a, torque_b],
             event,
+            inputs: *inputs,
         }
     }
 }

@@ -36,7 +36,11 @@ pub struct LinkStats {
     pub corrupt_replies: u64,
     /// Exception responses.
     pub exceptions: u64,
-    /// Port or protocol errors (open failures, mismatched replies).
+    /// Late replies: replies to an earlier request (their echoed request tag is not the one
+    /// just sent, or their function is another request's). Dropped unread, and the exchange
+    /// failed; none of them ever reached the controller.
+    pub late_replies: u64,
+    /// Port or protocol errors (open failures, malformed replies).
     pub other_errors: u64,
     /// Requests repeated within a period after a failure.
     pub retries: u64,
@@ -51,6 +55,11 @@ pub struct LinkStats {
     /// Periods that started too late to leave time for a request (the machine stalled the
     /// loop thread); nothing was sent, and the controller watchdog covers the gap.
     pub skipped_periods: u64,
+    /// Periods that held their outputs: no fresh sample was read (every attempt failed, a
+    /// late reply among them, or the period was skipped), so the controller did not step and
+    /// nothing was written; the controller keeps the outputs of the last good period, and
+    /// its watchdog stops the motors if this goes on.
+    pub held_periods: u64,
     /// Largest lateness of a period start, us.
     pub max_lateness_us: u64,
     /// Whether the kernel RS-485 mode is in use.
@@ -60,7 +69,11 @@ pub struct LinkStats {
 impl LinkStats {
     /// Every failed request, of any kind.
     pub fn link_errors(&self) -> u64 {
-        self.timeouts + self.corrupt_replies + self.exceptions + self.other_errors
+        self.timeouts
+            + self.corrupt_replies
+            + self.exceptions
+            + self.late_replies
+            + self.other_errors
     }
 }
 
@@ -238,6 +251,7 @@ impl LoopTask {
             LinkError::Timeout(_) => s.timeouts += 1,
             LinkError::CorruptReply(_) => s.corrupt_replies += 1,
             LinkError::Exception(_) => s.exceptions += 1,
+            e if e.is_late_reply() => s.late_replies += 1,
             _ => s.other_errors += 1,
         }
     }
@@ -381,7 +395,11 @@ impl LoopTask {
                     last_good = Some(now);
                     written
                 }
-                Err(e) => Err(e),
+                Err(e) => {
+                    // No fresh sample: hold. No step runs on old data and nothing is written.
+                    lock(&self.shared.stats).held_periods += 1;
+                    Err(e)
+                }
             };
             {
                 let mut s = lock(&self.shared.stats);

@@ -2,11 +2,20 @@
 //!
 //! Every request has a deadline. A failed exchange (no reply, a reply that does not decode,
 //! an exception, an I/O error) closes the port: the next request reopens it and flushes the
-//! input, so a late or garbled reply can never be taken as the answer to a later request.
+//! input, so the bytes left on the line cannot shift later replies. Flushing alone cannot
+//! keep a late reply out, though: one that arrives after the flush, while the next request
+//! waits, looks exactly like that request's answer (Modbus RTU has no transaction id). So
+//! every read is tagged: it is a function 0x17 request that writes a fresh tag into
+//! [`registers::holding::REQUEST_TAG`] and reads, in the same transaction, the input block
+//! and the controller's echo of the tag ([`registers::input::TAG_ECHO`]). A reply whose echo
+//! is not the tag just sent is a late reply ([`LinkError::LateReply`]); a reply of another
+//! function than the request's is one too ([`LinkError::ForeignReply`]). Either fails the
+//! exchange like any other bad reply, and its data are dropped.
+//!
 //! A reply whose bytes arrived but never formed a valid frame (wrong CRC, corrupted bytes) is
 //! told apart from silence by counting the bytes the port received.
 
-use crate::registers::{self, Inputs, Outputs};
+use crate::registers::{self, Inputs, Outputs, TaggedInputs};
 use std::path::{Path, PathBuf};
 use std::pin::Pin;
 use std::sync::Arc;
@@ -39,6 +48,24 @@ pub enum LinkError {
     /// The controller answered with a Modbus exception.
     #[error("controller exception: {0}")]
     Exception(tokio_modbus::ExceptionCode),
+    /// A reply to an earlier read: it echoes another request tag than the one just sent.
+    #[error("late reply: it echoes request tag {echoed:#06x}, the request sent {sent:#06x}")]
+    LateReply {
+        /// The tag this request wrote.
+        sent: u16,
+        /// The tag the reply echoes.
+        echoed: u16,
+    },
+    /// A reply of another function than the request's: the late answer to an earlier request.
+    #[error(
+        "reply of function {got:#04x} to a request of function {sent:#04x}: a late reply to an earlier request"
+    )]
+    ForeignReply {
+        /// The request's function code.
+        sent: u8,
+        /// The reply's function code.
+        got: u8,
+    },
     /// The reply decoded but did not match the request.
     #[error("reply does not match the request: {0}")]
     Protocol(String),
@@ -61,6 +88,31 @@ pub enum Rs485Mode {
 struct CountingPort {
     inner: SerialStream,
     received: Arc<AtomicU64>,
+}
+
+impl LinkError {
+    /// Whether the reply answered an earlier request (a late reply).
+    pub fn is_late_reply(&self) -> bool {
+        matches!(self, Self::LateReply { .. } | Self::ForeignReply { .. })
+    }
+}
+
+/// The next request tag after `tag`, never 0 (the value a controller holds at power-up).
+fn next_tag(tag: u16) -> u16 {
+    match tag.wrapping_add(1) {
+        0 => 1,
+        t => t,
+    }
+}
+
+/// A first tag that differs from run to run, so a reply to an earlier run's request is
+/// unlikely to echo a tag this run sends soon.
+fn first_tag() -> u16 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos() ^ (d.as_secs() as u32))
+        .unwrap_or(0);
+    next_tag((nanos ^ (nanos >> 16)) as u16)
 }
 
 impl AsyncRead for CountingPort {
@@ -136,6 +188,7 @@ pub struct ModbusLink {
     received: Arc<AtomicU64>,
     rs485: Option<Rs485Mode>,
     opens: u64,
+    tag: u16,
 }
 
 impl std::fmt::Debug for ModbusLink {
@@ -160,6 +213,7 @@ impl ModbusLink {
             received: Arc::new(AtomicU64::new(0)),
             rs485: None,
             opens: 0,
+            tag: first_tag(),
         }
     }
 
@@ -218,6 +272,15 @@ impl ModbusLink {
             Ok(Ok(Ok(value))) => return Ok(value),
             Ok(Ok(Err(code))) => LinkError::Exception(code),
             Ok(Err(tokio_modbus::Error::Transport(e))) => LinkError::Io(e),
+            Ok(Err(tokio_modbus::Error::Protocol(
+                tokio_modbus::ProtocolError::FunctionCodeMismatch { request, result },
+            ))) => LinkError::ForeignReply {
+                sent: request.value(),
+                got: match &result {
+                    Ok(response) => response.function_code().value(),
+                    Err(exception) => exception.function.value(),
+                },
+            },
             Ok(Err(tokio_modbus::Error::Protocol(e))) => LinkError::Protocol(e.to_string()),
             Err(_) => {
                 let got = self.received.load(Ordering::Relaxed).wrapping_sub(before);
@@ -232,17 +295,43 @@ impl ModbusLink {
         Err(result)
     }
 
-    /// Read the input block.
+    /// The tag the last tagged read sent.
+    pub fn last_tag(&self) -> u16 {
+        self.tag
+    }
+
+    /// Read the input block, tagged: one function 0x17 request writes a fresh tag and reads
+    /// the input block with the controller's echo of the tag. A reply that echoes another tag
+    /// answers an earlier request: it is dropped, the port closed, and
+    /// [`LinkError::LateReply`] returned, so only a fresh sample ever comes back.
     pub async fn read_inputs(&mut self, timeout: Duration) -> Result<Inputs, LinkError> {
+        self.tag = next_tag(self.tag);
+        let tag = self.tag;
         let words = self
-            .exchange(timeout, |ctx| {
-                Box::pin(ctx.read_input_registers(registers::INPUT_BASE, registers::INPUT_COUNT))
+            .exchange(timeout, move |ctx| {
+                Box::pin(async move {
+                    ctx.read_write_multiple_registers(
+                        registers::MIRROR_BASE,
+                        registers::TAGGED_READ_COUNT,
+                        registers::holding::REQUEST_TAG,
+                        &[tag],
+                    )
+                    .await
+                })
             })
             .await?;
-        Inputs::decode(&words).map_err(|e| {
+        let tagged = TaggedInputs::decode(&words).map_err(|e| {
             self.close();
             LinkError::Protocol(e.to_string())
-        })
+        })?;
+        if tagged.tag_echo != tag {
+            self.close();
+            return Err(LinkError::LateReply {
+                sent: tag,
+                echoed: tagged.tag_echo,
+            });
+        }
+        Ok(tagged.inputs)
     }
 
     /// Write the holding block.

@@ -1,19 +1,37 @@
 //! The reel I/O controller's Modbus register map (REGISTERS.md is the reference).
 //!
-//! Inputs are one block of input registers (function 0x04) read every loop period; outputs are
-//! one block of holding registers (function 0x10 to write, 0x03 to read back) written every
-//! loop period. Multi-word values are big-endian word order (high word first).
+//! Inputs are one block of input registers read every loop period; outputs are one block of
+//! holding registers (function 0x10 to write, 0x03 to read back) written every loop period.
+//! Multi-word values are big-endian word order (high word first).
+//!
+//! Modbus RTU has no transaction id, so a reply that comes too late to its own request would
+//! pass as the answer to the next one. The master therefore reads the inputs with function
+//! 0x17 (read/write multiple registers): the request writes a fresh tag into
+//! [`holding::REQUEST_TAG`] and, in the same transaction (the write is performed before the
+//! read), reads the input block's mirror at [`MIRROR_BASE`] up to [`input::TAG_ECHO`], which
+//! holds the tag the controller last had written. A reply whose echo is not the tag just sent
+//! answers an earlier request.
 
 use thiserror::Error;
 
 /// First input register.
 pub const INPUT_BASE: u16 = 0;
-/// Number of input registers read each period.
+/// Number of input registers in the input block (the sample the loop runs on).
 pub const INPUT_COUNT: u16 = 12;
+/// Number of input registers in the map: the input block and [`input::TAG_ECHO`].
+pub const INPUT_MAP_COUNT: u16 = 13;
 /// First holding register.
 pub const HOLDING_BASE: u16 = 0;
-/// Number of holding registers written each period.
+/// Number of holding registers in the output block written each period.
 pub const HOLDING_COUNT: u16 = 5;
+/// Number of read/write holding registers: the output block and [`holding::REQUEST_TAG`].
+pub const HOLDING_MAP_COUNT: u16 = 6;
+/// First holding register of the read-only mirror of the input registers: holding register
+/// `MIRROR_BASE + a` reads input register `a`, so function 0x17, whose read side addresses
+/// holding registers, can read the input block and the tag echo.
+pub const MIRROR_BASE: u16 = 0x0100;
+/// Words a tagged read takes from [`MIRROR_BASE`]: the input block and the tag echo.
+pub const TAGGED_READ_COUNT: u16 = INPUT_MAP_COUNT;
 
 /// Input register addresses.
 pub mod input {
@@ -41,6 +59,9 @@ pub mod input {
     pub const FAULTS: u16 = 10;
     /// Watchdog trips since power-up, u16, wrapping.
     pub const WATCHDOG_TRIPS: u16 = 11;
+    /// The value of [`super::holding::REQUEST_TAG`] when the inputs were sampled: in a
+    /// function 0x17 reply, the tag that request wrote.
+    pub const TAG_ECHO: u16 = 12;
 }
 
 /// Holding register addresses.
@@ -55,6 +76,10 @@ pub mod holding {
     pub const BRAKE: u16 = 3;
     /// Link watchdog timeout, u16, ms (0 is refused with an exception).
     pub const WATCHDOG_MS: u16 = 4;
+    /// Request tag, u16, any value: written by each tagged read, echoed in
+    /// [`super::input::TAG_ECHO`]. A write of this register alone leaves the outputs (and a
+    /// watchdog trip) as they are.
+    pub const REQUEST_TAG: u16 = 5;
 }
 
 /// Status register bits.
@@ -167,6 +192,41 @@ impl Inputs {
     }
 }
 
+/// The words of a tagged read (from [`MIRROR_BASE`]): the input block and the tag it echoes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct TaggedInputs {
+    /// The input block.
+    pub inputs: Inputs,
+    /// The request tag the controller held when it sampled them.
+    pub tag_echo: u16,
+}
+
+impl TaggedInputs {
+    /// Decode the words of a tagged read.
+    pub fn decode(words: &[u16]) -> Result<Self, BlockSizeError> {
+        let expected = usize::from(TAGGED_READ_COUNT);
+        if words.len() != expected {
+            return Err(BlockSizeError {
+                got: words.len(),
+                expected,
+            });
+        }
+        let (block, echo) = words.split_at(usize::from(INPUT_COUNT));
+        Ok(Self {
+            inputs: Inputs::decode(block)?,
+            tag_echo: echo[0],
+        })
+    }
+
+    /// Encode, as the controller (or its twin) serves the input registers.
+    pub fn encode(&self) -> [u16; INPUT_MAP_COUNT as usize] {
+        let mut w = [0u16; INPUT_MAP_COUNT as usize];
+        w[..usize::from(INPUT_COUNT)].copy_from_slice(&self.inputs.encode());
+        w[usize::from(input::TAG_ECHO)] = self.tag_echo;
+        w
+    }
+}
+
 /// The holding block the master writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Outputs {
@@ -250,6 +310,14 @@ mod tests {
         };
         assert_eq!(Inputs::decode(&i.encode()), Ok(i));
         assert!(Inputs::decode(&[0; 3]).is_err());
+        let tagged = TaggedInputs {
+            inputs: i,
+            tag_echo: 0xBEEF,
+        };
+        let words = tagged.encode();
+        assert_eq!(words[usize::from(input::TAG_ECHO)], 0xBEEF);
+        assert_eq!(TaggedInputs::decode(&words), Ok(tagged));
+        assert!(TaggedInputs::decode(&i.encode()).is_err());
     }
 
     #[test]

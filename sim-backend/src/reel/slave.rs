@@ -3,8 +3,12 @@
 //! A thread owns the pty's master side. It advances the twin with the wall clock, frames
 //! requests (resynchronising on a bad CRC by dropping a byte, and discarding a partial frame
 //! after a silent gap, as RTU's 3.5-character rule does), and answers functions 0x03, 0x04,
-//! 0x06 and 0x10 from the register map. Faults can be injected for tests: corrupted bytes, a
-//! wrong CRC, an exception response, a dropped reply, or a slave that goes silent.
+//! 0x06, 0x10 and 0x17 from the register map (holding registers from
+//! [`registers::MIRROR_BASE`] mirror the input registers, the tag echo included). Faults can
+//! be injected for tests: corrupted bytes, a wrong CRC, an exception response, a dropped
+//! reply, a late reply, or a slave that goes silent. Tests can also mark the data: stamp each
+//! input read with the number of the request it answers, or step the gauges at a known
+//! request.
 
 use crate::reel::twin::{ReelTwin, TwinRefusal};
 use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
@@ -41,6 +45,14 @@ pub enum InjectedFault {
     Exception,
     /// Say nothing (the request is still heard, as with a reply lost on the line).
     NoReply,
+    /// Answer `delay` after the request instead of at once, with the data as of when the
+    /// request was heard, as a slow slave does. Requests heard meanwhile are served as usual
+    /// (the next faults in the queue included), so late replies can land in the middle of
+    /// later exchanges.
+    LateReply {
+        /// How long after the request the reply goes out.
+        delay: Duration,
+    },
 }
 
 /// What the slave has seen and done.
@@ -54,6 +66,18 @@ pub struct SlaveStats {
     pub injected: u64,
     /// Requests ignored while silent.
     pub ignored_while_silent: u64,
+    /// Well-formed requests addressed to the slave and served (answered or faulted), which is
+    /// also the number of the newest one: requests are numbered from 1.
+    pub requests_heard: u64,
+    /// Replies held back by [`InjectedFault::LateReply`].
+    pub late_replies: u64,
+}
+
+/// How test marks change the data served.
+#[derive(Clone, Copy, Debug, Default)]
+struct Marks {
+    stamp_requests: bool,
+    gauge_step: Option<(u64, i32)>,
 }
 
 #[derive(Debug, Default)]
@@ -61,6 +85,8 @@ struct Control {
     faults: std::collections::VecDeque<InjectedFault>,
     silent: bool,
     stats: SlaveStats,
+    marks: Marks,
+    late_requests: Vec<u64>,
 }
 
 /// The Modbus CRC-16 (polynomial 0xA001 reflected, initial 0xFFFF), sent low byte first.
@@ -151,6 +177,27 @@ impl ServedTwin {
         }
     }
 
+    /// Stamp every input read (functions 0x04, and 0x03 or 0x17 of the mirror) with the
+    /// number of the request it answers, mod 65536, in the supply-voltage register instead of
+    /// the supply, so a test can tell which request a sample came from. The reel controller
+    /// does not use the supply register.
+    pub fn stamp_requests(&self, on: bool) {
+        lock(&self.control).marks.stamp_requests = on;
+    }
+
+    /// From request number `from_request` on (see [`SlaveStats::requests_heard`]), the three
+    /// gauges read `delta_counts` higher (saturating at the register's range): a load that
+    /// changes at a known request. Replies to earlier requests, late ones included, keep the
+    /// old counts.
+    pub fn step_gauges(&self, from_request: u64, delta_counts: i32) {
+        lock(&self.control).marks.gauge_step = Some((from_request, delta_counts));
+    }
+
+    /// The numbers of the requests answered late by [`InjectedFault::LateReply`].
+    pub fn late_reply_requests(&self) -> Vec<u64> {
+        lock(&self.control).late_requests.clone()
+    }
+
     /// Go silent (the slave vanishes) or come back.
     pub fn set_silent(&self, silent: bool) {
         lock(&self.control).silent = silent;
@@ -197,6 +244,7 @@ fn request_len(buf: &[u8]) -> Option<usize> {
     match buf.get(1)? {
         0x03 | 0x04 | 0x06 => Some(8),
         0x10 => buf.get(6).map(|&n| 9 + usize::from(n)),
+        0x17 => buf.get(10).map(|&n| 13 + usize::from(n)),
         _ => Some(4), // unknown function: address, function and CRC only
     }
 }
@@ -205,9 +253,81 @@ fn exception(id: u8, function: u8, code: u8) -> Vec<u8> {
     vec![id, function | 0x80, code]
 }
 
+/// A reply with its CRC, and when it goes out.
+struct Outgoing {
+    due: Instant,
+    bytes: Vec<u8>,
+}
+
+/// A read reply: address, function, byte count, then the words.
+fn words_reply(id: u8, function: u8, words: &[u16]) -> Vec<u8> {
+    let mut r = Vec::with_capacity(3 + 2 * words.len());
+    r.extend_from_slice(&[id, function, (words.len() * 2) as u8]);
+    for w in words {
+        r.extend_from_slice(&w.to_be_bytes());
+    }
+    r
+}
+
+/// The input registers as served to request `number`, with the test marks applied.
+fn marked_inputs(
+    twin: &mut ReelTwin,
+    marks: Marks,
+    number: u64,
+) -> [u16; registers::INPUT_MAP_COUNT as usize] {
+    let mut words = twin.read_tagged_inputs().encode();
+    if marks.stamp_requests {
+        words[usize::from(registers::input::SUPPLY)] = number as u16;
+    }
+    if let Some((from, delta)) = marks.gauge_step {
+        if number >= from {
+            for g in [
+                registers::input::GAUGE_A,
+                registers::input::GAUGE_B,
+                registers::input::GAUGE_C,
+            ] {
+                let w = &mut words[usize::from(g)];
+                *w = (i64::from(*w) + i64::from(delta)).clamp(0, 65535) as u16;
+            }
+        }
+    }
+    words
+}
+
+/// Input registers `address..address + count`.
+fn read_input_map(
+    twin: &mut ReelTwin,
+    address: u16,
+    count: u16,
+    marks: Marks,
+    number: u64,
+) -> Result<Vec<u16>, TwinRefusal> {
+    let end = usize::from(address) + usize::from(count);
+    if count == 0 || end > usize::from(registers::INPUT_MAP_COUNT) {
+        return Err(TwinRefusal::IllegalAddress);
+    }
+    Ok(marked_inputs(twin, marks, number)[usize::from(address)..end].to_vec())
+}
+
+/// Holding registers `address..address + count`: the read/write registers, or the input
+/// mirror from [`registers::MIRROR_BASE`].
+fn read_holding_map(
+    twin: &mut ReelTwin,
+    address: u16,
+    count: u16,
+    marks: Marks,
+    number: u64,
+) -> Result<Vec<u16>, TwinRefusal> {
+    match address.checked_sub(registers::MIRROR_BASE) {
+        Some(offset) => read_input_map(twin, offset, count, marks, number),
+        None => twin.read_holding(address, count),
+    }
+}
+
 impl Server {
     fn run(self) {
         let mut buf: Vec<u8> = Vec::with_capacity(512);
+        let mut outgoing: Vec<Outgoing> = Vec::new();
         let mut last_byte = Instant::now();
         let mut last_advance = Instant::now();
         let gap = Duration::from_millis(3);
@@ -248,11 +368,12 @@ impl Server {
             } else if !buf.is_empty() && now.duration_since(last_byte) > gap {
                 buf.clear();
             }
-            self.drain_frames(&mut buf);
+            self.drain_frames(&mut buf, &mut outgoing, now);
+            self.send_due(&mut outgoing);
         }
     }
 
-    fn drain_frames(&self, buf: &mut Vec<u8>) {
+    fn drain_frames(&self, buf: &mut Vec<u8>, outgoing: &mut Vec<Outgoing>, now: Instant) {
         while buf.len() >= 4 {
             let Some(len) = request_len(buf) else { return };
             if buf.len() < len {
@@ -272,55 +393,76 @@ impl Server {
             if body[0] != self.slave_id {
                 continue;
             }
-            self.answer(body);
+            if let Some(reply) = self.answer(body, now) {
+                outgoing.push(reply);
+            }
         }
     }
 
-    fn answer(&self, request: &[u8]) {
+    /// Write every reply that is due, earliest first; late ones wait for their time.
+    fn send_due(&self, outgoing: &mut Vec<Outgoing>) {
+        if outgoing.is_empty() {
+            return;
+        }
+        let now = Instant::now();
+        outgoing.sort_by_key(|o| o.due);
+        let due = outgoing.iter().take_while(|o| o.due <= now).count();
+        for reply in outgoing.drain(..due) {
+            self.send(&reply.bytes);
+        }
+    }
+
+    fn send(&self, reply: &[u8]) {
+        let mut sent = 0;
+        while sent < reply.len() {
+            match nix::unistd::write(&self.master, &reply[sent..]) {
+                Ok(n) => sent += n,
+                Err(nix::errno::Errno::EAGAIN | nix::errno::Errno::EINTR) => {
+                    std::thread::sleep(Duration::from_micros(200));
+                }
+                Err(e) => {
+                    tracing::debug!(error = %e, "reel twin slave: write failed");
+                    return;
+                }
+            }
+        }
+    }
+
+    fn answer(&self, request: &[u8], now: Instant) -> Option<Outgoing> {
         let id = request[0];
         let function = request[1];
         let word = |i: usize| u16::from_be_bytes([request[i], request[i + 1]]);
-        let fault = {
+        let (fault, number, marks) = {
             let mut c = lock(&self.control);
             if c.silent {
                 c.stats.ignored_while_silent += 1;
-                return;
+                return None;
             }
+            c.stats.requests_heard += 1;
+            let number = c.stats.requests_heard;
             let f = c.faults.pop_front();
-            if f.is_some() {
-                c.stats.injected += 1;
-            } else {
-                c.stats.answered += 1;
+            match f {
+                Some(InjectedFault::LateReply { .. }) => {
+                    c.stats.injected += 1;
+                    c.stats.late_replies += 1;
+                    c.late_requests.push(number);
+                }
+                Some(_) => c.stats.injected += 1,
+                None => c.stats.answered += 1,
             }
-            f
+            (f, number, c.marks)
         };
         let mut reply = {
             let mut twin = lock(&self.twin);
             // Any well-formed request addressed to us feeds the watchdog.
             twin.heard_master();
             match function {
-                0x04 => {
-                    let (addr, count) = (word(2), word(4));
-                    let end = usize::from(addr) + usize::from(count);
-                    if count == 0 || end > usize::from(registers::INPUT_COUNT) {
-                        exception(id, function, 0x02)
-                    } else {
-                        let words = twin.read_inputs().encode();
-                        let mut r = vec![id, function, (count * 2) as u8];
-                        for w in &words[usize::from(addr)..end] {
-                            r.extend_from_slice(&w.to_be_bytes());
-                        }
-                        r
-                    }
-                }
-                0x03 => match twin.read_holding(word(2), word(4)) {
-                    Ok(words) => {
-                        let mut r = vec![id, function, (words.len() * 2) as u8];
-                        for w in words {
-                            r.extend_from_slice(&w.to_be_bytes());
-                        }
-                        r
-                    }
+                0x04 => match read_input_map(&mut twin, word(2), word(4), marks, number) {
+                    Ok(words) => words_reply(id, function, &words),
+                    Err(e) => exception(id, function, refusal_code(e)),
+                },
+                0x03 => match read_holding_map(&mut twin, word(2), word(4), marks, number) {
+                    Ok(words) => words_reply(id, function, &words),
                     Err(e) => exception(id, function, refusal_code(e)),
                 },
                 0x06 => match twin.write_holding(word(2), &[word(4)]) {
@@ -341,12 +483,38 @@ impl Server {
                         }
                     }
                 }
+                0x17 => {
+                    let (read_addr, read_count) = (word(2), word(4));
+                    let (write_addr, write_count) = (word(6), word(8));
+                    let n = usize::from(request[10]);
+                    if !(1..=125).contains(&read_count)
+                        || !(1..=121).contains(&write_count)
+                        || n != usize::from(write_count) * 2
+                        || request.len() != 11 + n
+                    {
+                        exception(id, function, 0x03)
+                    } else {
+                        let words: Vec<u16> = (0..usize::from(write_count))
+                            .map(|k| word(11 + 2 * k))
+                            .collect();
+                        // The write is performed before the read (Modbus application
+                        // protocol, function 23), so the read sees the tag just written.
+                        match twin.write_holding(write_addr, &words).and_then(|()| {
+                            read_holding_map(&mut twin, read_addr, read_count, marks, number)
+                        }) {
+                            Ok(words) => words_reply(id, function, &words),
+                            Err(e) => exception(id, function, refusal_code(e)),
+                        }
+                    }
+                }
                 _ => exception(id, function, 0x01),
             }
         };
+        let mut due = now;
         match fault {
-            Some(InjectedFault::NoReply) => return,
+            Some(InjectedFault::NoReply) => return None,
             Some(InjectedFault::Exception) => reply = exception(id, function, 0x04),
+            Some(InjectedFault::LateReply { delay }) => due = now + delay,
             _ => {}
         }
         let crc = crc16(&reply);
@@ -360,19 +528,7 @@ impl Server {
             let mid = reply.len() / 2;
             reply[mid] ^= 0xA5;
         }
-        let mut sent = 0;
-        while sent < reply.len() {
-            match nix::unistd::write(&self.master, &reply[sent..]) {
-                Ok(n) => sent += n,
-                Err(nix::errno::Errno::EAGAIN | nix::errno::Errno::EINTR) => {
-                    std::thread::sleep(Duration::from_micros(200));
-                }
-                Err(e) => {
-                    tracing::debug!(error = %e, "reel twin slave: write failed");
-                    return;
-                }
-            }
-        }
+        Some(Outgoing { due, bytes: reply })
     }
 }
 

@@ -8,7 +8,9 @@
 
 use crate::noise::NoiseStream;
 use reel_driver::geometry;
-use reel_driver::registers::{self, ENABLE_A, ENABLE_B, Inputs, Outputs, fault, status};
+use reel_driver::registers::{
+    self, ENABLE_A, ENABLE_B, Inputs, Outputs, TaggedInputs, fault, status,
+};
 use testbed_config::reel::{ReelMotor, ReelRig};
 
 /// What pulls on the tether where it leaves the simulator.
@@ -71,6 +73,7 @@ pub struct ReelTwin<L: OuterLoad = Box<dyn OuterLoad>> {
     noise: NoiseStream,
     shafts: Shafts,
     outputs: Outputs,
+    request_tag: u16,
     time_s: f64,
     silent_s: f64,
     watchdog_tripped: bool,
@@ -136,6 +139,7 @@ impl<L: OuterLoad> ReelTwin<L> {
             noise: NoiseStream::from_seed(seed),
             shafts,
             outputs: Outputs::safe(rig.link.watchdog_timeout_ms),
+            request_tag: 0,
             time_s: 0.0,
             silent_s: 0.0,
             watchdog_tripped: false,
@@ -407,29 +411,58 @@ impl<L: OuterLoad> ReelTwin<L> {
         }
     }
 
-    /// Write holding registers starting at `address` (a partial block keeps the rest).
+    /// Sample every sensor with the request tag in force, as the controller serves its input
+    /// registers (the block and [`registers::input::TAG_ECHO`]).
+    pub fn read_tagged_inputs(&mut self) -> TaggedInputs {
+        TaggedInputs {
+            inputs: self.read_inputs(),
+            tag_echo: self.request_tag,
+        }
+    }
+
+    /// The request tag last written.
+    pub fn request_tag(&self) -> u16 {
+        self.request_tag
+    }
+
+    /// Write holding registers starting at `address` (a partial block keeps the rest). A
+    /// write that touches the output block applies the outputs and clears a watchdog trip; a
+    /// write of [`registers::holding::REQUEST_TAG`] alone changes only the tag.
     pub fn write_holding(&mut self, address: u16, words: &[u16]) -> Result<(), TwinRefusal> {
         let end = usize::from(address) + words.len();
-        if words.is_empty() || end > usize::from(registers::HOLDING_COUNT) {
+        if words.is_empty() || end > usize::from(registers::HOLDING_MAP_COUNT) {
             return Err(TwinRefusal::IllegalAddress);
         }
-        let mut block = self.outputs.encode();
+        let mut block = self.holding_words();
         block[usize::from(address)..end].copy_from_slice(words);
-        let outputs = Outputs::decode(&block).map_err(|_| TwinRefusal::IllegalAddress)?;
-        if outputs.watchdog_ms == 0 {
-            return Err(TwinRefusal::IllegalValue);
+        let tag = block[usize::from(registers::holding::REQUEST_TAG)];
+        if usize::from(address) < usize::from(registers::HOLDING_COUNT) {
+            let outputs = Outputs::decode(&block[..usize::from(registers::HOLDING_COUNT)])
+                .map_err(|_| TwinRefusal::IllegalAddress)?;
+            if outputs.watchdog_ms == 0 {
+                return Err(TwinRefusal::IllegalValue);
+            }
+            self.outputs = outputs;
+            self.watchdog_tripped = false;
         }
-        self.outputs = outputs;
-        self.watchdog_tripped = false;
+        self.request_tag = tag;
         Ok(())
     }
 
-    /// Read holding registers back.
+    fn holding_words(&self) -> [u16; registers::HOLDING_MAP_COUNT as usize] {
+        let mut block = [0u16; registers::HOLDING_MAP_COUNT as usize];
+        block[..usize::from(registers::HOLDING_COUNT)].copy_from_slice(&self.outputs.encode());
+        block[usize::from(registers::holding::REQUEST_TAG)] = self.request_tag;
+        block
+    }
+
+    /// Read holding registers back (the read/write registers; the input mirror is served by
+    /// the slave, which samples the sensors for it).
     pub fn read_holding(&self, address: u16, count: u16) -> Result<Vec<u16>, TwinRefusal> {
         let end = usize::from(address) + usize::from(count);
-        if count == 0 || end > usize::from(registers::HOLDING_COUNT) {
+        if count == 0 || end > usize::from(registers::HOLDING_MAP_COUNT) {
             return Err(TwinRefusal::IllegalAddress);
         }
-        Ok(self.outputs.encode()[usize::from(address)..end].to_vec())
+        Ok(self.holding_words()[usize::from(address)..end].to_vec())
     }
 }
