@@ -1,8 +1,15 @@
 //! Strain-gauge calibration: tare, a two-point scale against a known load, and a linearity
 //! check over several loads going up and coming down. Results are written into the rig file
 //! with `toml_edit`, so its comments and layout stay as they were.
+//!
+//! Samples come from [`sample_gauges`] through the tagged read of [`ModbusLink::read_inputs`],
+//! so a late reply (the answer to an earlier request) never enters a reading: it is skipped
+//! and counted, and sampling goes on until the reading has its fresh samples.
 
+use crate::link::{LinkError, ModbusLink};
+use crate::registers::Outputs;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 use testbed_config::reel::GaugeCalibration;
 
 /// Why a calibration step failed.
@@ -41,6 +48,23 @@ pub enum CalibrationError {
     /// A linearity check needs at least two different loads.
     #[error("linearity check needs at least two different loads")]
     TooFewLoads,
+    /// Too many exchanges failed before the reading had its fresh samples.
+    #[error(
+        "the reel controller does not answer: {failures} failed exchanges ({late_replies} of them late replies, skipped) before {fresh} of {wanted} fresh samples; last: {last}"
+    )]
+    NoAnswer {
+        /// Fresh samples collected.
+        fresh: usize,
+        /// Samples asked for.
+        wanted: usize,
+        /// Failed exchanges, late replies included.
+        failures: usize,
+        /// Late replies among them.
+        late_replies: usize,
+        /// The last failure.
+        #[source]
+        last: LinkError,
+    },
     /// The rig file could not be read or written.
     #[error("{path}: {reason}")]
     File {
@@ -98,6 +122,100 @@ pub struct Reading {
 
 /// Fewest samples averaged for one reading.
 pub const MIN_SAMPLES: usize = 10;
+
+/// How [`sample_gauges`] samples.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sampling {
+    /// Fresh samples wanted.
+    pub samples: usize,
+    /// Time between samples (the loop period).
+    pub period: Duration,
+    /// Deadline of each exchange.
+    pub timeout: Duration,
+    /// Outputs written after each read (motors off, brake on), which also feed the
+    /// controller's watchdog.
+    pub safe: Outputs,
+    /// Failed exchanges (late replies included) tolerated before giving up.
+    pub max_failures: usize,
+}
+
+/// The fresh gauge samples of one reading, and what was skipped to collect them.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct GaugeSamples {
+    /// Raw counts of gauges A, B and C, one per fresh sample.
+    pub counts: [Vec<u16>; 3],
+    /// Failed exchanges, reads and writes, late replies included.
+    pub failures: usize,
+    /// Late replies skipped (answers to earlier requests; none of their data is kept).
+    pub late_replies: usize,
+}
+
+impl GaugeSamples {
+    /// The readings of the three gauges, each refused if its spread exceeds `max_std_counts`.
+    pub fn readings(&self, max_std_counts: f64) -> Result<[Reading; 3], CalibrationError> {
+        Ok([
+            reading(&self.counts[0], max_std_counts)?,
+            reading(&self.counts[1], max_std_counts)?,
+            reading(&self.counts[2], max_std_counts)?,
+        ])
+    }
+}
+
+/// Sample the three gauges until `sampling.samples` fresh samples are in, one per period,
+/// writing the safe outputs after each read. Every sample comes from a tagged read that
+/// answered its own request; late replies and other failures are skipped and counted, and
+/// more than `sampling.max_failures` of them end the reading with
+/// [`CalibrationError::NoAnswer`].
+pub async fn sample_gauges(
+    link: &mut ModbusLink,
+    sampling: &Sampling,
+) -> Result<GaugeSamples, CalibrationError> {
+    let mut out = GaugeSamples::default();
+    for c in &mut out.counts {
+        c.reserve(sampling.samples);
+    }
+    while out.counts[0].len() < sampling.samples {
+        let read = link.read_inputs(sampling.timeout).await;
+        let written = link.write_outputs(&sampling.safe, sampling.timeout).await;
+        let failures = match (read, written) {
+            (Ok(inputs), Ok(())) => {
+                for (c, &g) in out.counts.iter_mut().zip(&inputs.gauge_counts) {
+                    c.push(g);
+                }
+                Vec::new()
+            }
+            // A fresh sample is kept even if the write after it failed.
+            (Ok(inputs), Err(w)) => {
+                for (c, &g) in out.counts.iter_mut().zip(&inputs.gauge_counts) {
+                    c.push(g);
+                }
+                vec![w]
+            }
+            (Err(r), Ok(())) => vec![r],
+            (Err(r), Err(w)) => vec![r, w],
+        };
+        for e in failures {
+            out.failures += 1;
+            if e.is_late_reply() {
+                out.late_replies += 1;
+                tracing::debug!(error = %e, "late reply skipped");
+            } else {
+                tracing::debug!(error = %e, "exchange failed");
+            }
+            if out.failures > sampling.max_failures {
+                return Err(CalibrationError::NoAnswer {
+                    fresh: out.counts[0].len(),
+                    wanted: sampling.samples,
+                    failures: out.failures,
+                    late_replies: out.late_replies,
+                    last: e,
+                });
+            }
+        }
+        tokio::time::sleep(sampling.period).await;
+    }
+    Ok(out)
+}
 
 /// Average `samples`, refusing a reading whose spread exceeds `max_std_counts`.
 pub fn reading(samples: &[u16], max_std_counts: f64) -> Result<Reading, CalibrationError> {

@@ -6,7 +6,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
-use reel_driver::calibration::{self, Gauge, LinearityPoint, Reading};
+use reel_driver::calibration::{self, Gauge, LinearityPoint, Reading, Sampling};
 use reel_driver::link::ModbusLink;
 use reel_driver::registers::Outputs;
 use std::io::{BufRead, Write};
@@ -84,46 +84,30 @@ enum Command {
     },
 }
 
+/// Failed exchanges (late replies included) tolerated in one reading.
+const MAX_FAILURES_PER_READING: usize = 20;
+
 struct Session {
     runtime: tokio::runtime::Runtime,
     link: ModbusLink,
-    period: Duration,
-    timeout: Duration,
-    safe: Outputs,
-    samples: usize,
+    sampling: Sampling,
     max_spread: f64,
 }
 
 impl Session {
     fn read_all(&mut self) -> Result<[Reading; 3]> {
-        let mut raw: [Vec<u16>; 3] = Default::default();
-        let mut failures = 0;
-        while raw[0].len() < self.samples {
-            let result = self.runtime.block_on(async {
-                let inputs = self.link.read_inputs(self.timeout).await?;
-                self.link.write_outputs(&self.safe, self.timeout).await?;
-                Ok::<_, reel_driver::LinkError>(inputs)
-            });
-            match result {
-                Ok(inputs) => {
-                    for (i, r) in raw.iter_mut().enumerate() {
-                        r.push(inputs.gauge_counts[i]);
-                    }
-                }
-                Err(e) => {
-                    failures += 1;
-                    if failures > 20 {
-                        bail!("the reel controller does not answer: {e}");
-                    }
-                }
-            }
-            std::thread::sleep(self.period);
+        let samples = self
+            .runtime
+            .block_on(calibration::sample_gauges(&mut self.link, &self.sampling))?;
+        if samples.failures > 0 {
+            println!(
+                "({} failed exchanges skipped, {} of them late replies; {} fresh samples)",
+                samples.failures,
+                samples.late_replies,
+                samples.counts[0].len()
+            );
         }
-        let mut out = Vec::with_capacity(3);
-        for r in &raw {
-            out.push(calibration::reading(r, self.max_spread)?);
-        }
-        Ok([out[0], out[1], out[2]])
+        Ok(samples.readings(self.max_spread)?)
     }
 }
 
@@ -158,10 +142,13 @@ fn main() -> Result<()> {
             .enable_all()
             .build()?,
         link: ModbusLink::new(&cli.port, rig.link.baud_rate_bit_s, rig.link.slave_id),
-        period: Duration::from_millis(u64::from(rig.loop_period_ms)),
-        timeout: Duration::from_millis(u64::from(rig.link.response_timeout_ms)),
-        safe: Outputs::safe(rig.link.watchdog_timeout_ms),
-        samples: cli.samples,
+        sampling: Sampling {
+            samples: cli.samples,
+            period: Duration::from_millis(u64::from(rig.loop_period_ms)),
+            timeout: Duration::from_millis(u64::from(rig.link.response_timeout_ms)),
+            safe: Outputs::safe(rig.link.watchdog_timeout_ms),
+            max_failures: MAX_FAILURES_PER_READING,
+        },
         max_spread: cli.max_spread_counts,
     };
     let mut results: Vec<(Gauge, testbed_config::reel::GaugeCalibration)> = Vec::new();
