@@ -115,6 +115,24 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
+/// Reads a running driver's link statistics and counters from another thread.
+#[derive(Clone, Debug)]
+pub struct ReelMonitor {
+    shared: Arc<Shared>,
+}
+
+impl ReelMonitor {
+    /// Link and loop statistics so far.
+    pub fn stats(&self) -> LinkStats {
+        *lock(&self.shared.stats)
+    }
+
+    /// Slack and over-tension events so far.
+    pub fn counters(&self) -> ControllerCounters {
+        *lock(&self.shared.counters)
+    }
+}
+
 /// The running driver. Dropping it stops the loop, which sends motors-off-brake-on first.
 #[derive(Debug)]
 pub struct ReelDriver {
@@ -174,6 +192,14 @@ impl ReelDriver {
     /// Link and loop statistics so far.
     pub fn stats(&self) -> LinkStats {
         *lock(&self.shared.stats)
+    }
+
+    /// A handle that reads the link statistics from another thread (the flight log's status
+    /// poller) while the driver itself is the control loop's reel seam.
+    pub fn monitor(&self) -> ReelMonitor {
+        ReelMonitor {
+            shared: Arc::clone(&self.shared),
+        }
     }
 
     /// Slack and over-tension events so far.

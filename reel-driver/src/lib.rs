@@ -23,5 +23,5 @@ pub mod pid;
 pub mod registers;
 
 pub use controller::{ReelController, ReelEvent, StepResult};
-pub use driver::{DriverError, LinkStats, ReelDriver};
+pub use driver::{DriverError, LinkStats, ReelDriver, ReelMonitor};
 pub use link::{LinkError, ModbusLink};

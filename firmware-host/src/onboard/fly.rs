@@ -367,6 +367,19 @@ pub fn fly(
             Box::new(move || serde_json::to_value(channel.stats()).unwrap_or_default()),
         ));
     }
+    let reel = match (&onboard.reel, rig.reel.as_ref(), gains.reel.as_ref()) {
+        (Some(port), Some(reel_rig), Some(reel_gains)) => OnboardReel::Driver(
+            reel_driver::ReelDriver::spawn(&port.port, reel_rig, reel_gains, instant)?,
+        ),
+        _ => OnboardReel::None(NoReel),
+    };
+    if let OnboardReel::Driver(driver) = &reel {
+        let monitor = driver.monitor();
+        status_sources.push((
+            "reel".into(),
+            Box::new(move || serde_json::to_value(monitor.stats()).unwrap_or_default()),
+        ));
+    }
     let (logger, log) = OnboardLogger::start(LoggerConfig {
         path: log_path(&onboard),
         queue_capacity: LOG_QUEUE,
@@ -387,12 +400,6 @@ pub fn fly(
         },
     )
     .map_err(FlyError::Valves)?;
-    let reel = match (&onboard.reel, rig.reel.as_ref(), gains.reel.as_ref()) {
-        (Some(port), Some(reel_rig), Some(reel_gains)) => OnboardReel::Driver(
-            reel_driver::ReelDriver::spawn(&port.port, reel_rig, reel_gains, instant)?,
-        ),
-        _ => OnboardReel::None(NoReel),
-    };
     drop(_blocked);
 
     // 5. The control loop on this thread.
