@@ -135,11 +135,67 @@ impl FlightLog {
         Ok(())
     }
 
+    /// End the current chunk and hand everything written so far to the operating system.
+    ///
+    /// After a flush the file on disk reads, with [`read_messages_lenient`], up to the last
+    /// message written before it, even if the process is killed before [`FlightLog::finish`]
+    /// (a half-written chunk could not be decoded, so the chunk is closed first). Each flush
+    /// starts a new chunk: flushing about once a second costs little compression.
+    pub fn flush(&mut self) -> Result<(), LogError> {
+        self.writer.flush()?;
+        Ok(())
+    }
+
     /// Finish the file: write the summary and index so readers can seek.
     pub fn finish(mut self) -> Result<(), LogError> {
         self.writer.finish()?;
         Ok(())
     }
+}
+
+/// A message read back from a log.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct LoggedMessage {
+    /// The topic it was written on.
+    pub topic: String,
+    /// The run's clock, ns.
+    pub log_time: u64,
+    /// The JSON record.
+    pub data: Vec<u8>,
+}
+
+/// Every message of a log, reading up to the first record that cannot be decoded; `true` when
+/// the file is complete (ends in a footer and magic, every record read).
+///
+/// A log whose writer was killed (`kill -9`, power loss) has no summary, index or footer and
+/// may end in a half-written chunk. `mcap::MessageStream` stops at its end with an error; this
+/// keeps the messages before it, which after [`FlightLog::flush`] are every message written
+/// before the last flush.
+pub fn read_messages_lenient(bytes: &[u8]) -> (Vec<LoggedMessage>, bool) {
+    let mut messages = Vec::new();
+    let stream = match mcap::MessageStream::new_with_options(
+        bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    ) {
+        Ok(stream) => stream,
+        Err(_) => return (messages, false),
+    };
+    let mut clean = true;
+    for message in stream {
+        match message {
+            Ok(m) => messages.push(LoggedMessage {
+                topic: m.channel.topic.clone(),
+                log_time: m.log_time,
+                data: m.data.into_owned(),
+            }),
+            Err(_) => {
+                clean = false;
+                break;
+            }
+        }
+    }
+    let complete = clean && mcap::read::footer(bytes).is_ok();
+    (messages, complete)
 }
 
 #[cfg(test)]
@@ -181,5 +237,45 @@ mod tests {
             .expect("summary")
             .expect("has summary");
         assert_eq!(summary.attachment_indexes.len(), 1);
+    }
+
+    #[test]
+    fn a_flushed_log_reads_back_without_finish_as_after_kill_9() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("killed.mcap");
+        let mut log = FlightLog::create(&path).expect("create");
+        let topic = log
+            .topic("/x", "Sample", r#"{"type":"object"}"#)
+            .expect("topic");
+        for i in 0..100u64 {
+            log.write(topic, i * 1000, &Sample { x: i as f64 })
+                .expect("write");
+        }
+        log.flush().expect("flush");
+        // Written after the last flush: lost or not, it must not hide what came before.
+        for i in 100..103u64 {
+            log.write(topic, i * 1000, &Sample { x: i as f64 })
+                .expect("write");
+        }
+        // The bytes as they are on disk now, as if the process had been killed here.
+        let bytes = std::fs::read(&path).expect("read");
+
+        // The plain stream fails at the missing footer (or at a half-written chunk).
+        let plain: Result<Vec<_>, _> = mcap::MessageStream::new(&bytes).expect("header").collect();
+        assert!(plain.is_err(), "an unfinished file does not stream cleanly");
+
+        let (messages, complete) = read_messages_lenient(&bytes);
+        assert!(!complete);
+        assert!(messages.len() >= 100, "{} messages", messages.len());
+        for (i, m) in messages.iter().take(100).enumerate() {
+            assert_eq!(m.topic, "/x");
+            assert_eq!(m.log_time, i as u64 * 1000);
+            assert_eq!(m.data, format!(r#"{{"x":{}.0}}"#, i).into_bytes());
+        }
+        log.finish().expect("finish");
+        let bytes = std::fs::read(&path).expect("read");
+        let (messages, complete) = read_messages_lenient(&bytes);
+        assert!(complete);
+        assert_eq!(messages.len(), 103);
     }
 }
