@@ -191,6 +191,9 @@ pub struct Safety {
     pub gyro_timeout_ms: f64,
     /// Distance from a floor edge below which the safe mode trips, m.
     pub edge_margin_m: f64,
+    /// Oldest reel measurement formation mode may fly on, ms: an older one counts as none,
+    /// and none for this long while active trips the safe mode.
+    pub reel_timeout_ms: f64,
 }
 
 /// One simulator on the rig.
@@ -330,6 +333,7 @@ impl Rig {
         c.positive("safety.fix_timeout_ms", s.fix_timeout_ms);
         c.positive("safety.gyro_timeout_ms", s.gyro_timeout_ms);
         c.non_negative("safety.edge_margin_m", s.edge_margin_m);
+        c.positive("safety.reel_timeout_ms", s.reel_timeout_ms);
 
         if self.simulators.is_empty() {
             c.fail("simulators", "at least one simulator is needed");
