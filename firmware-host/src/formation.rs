@@ -20,7 +20,7 @@ use crate::safety::Mode;
 use guidance::profile::{Profile, ProfileSample};
 use guidance::tracking::tangential_error;
 use rig_api::planar::wrap_angle;
-use rig_api::{ReelMode, ReelSetpoint, ReelState};
+use rig_api::{ReelMode, ReelSetpoint, ReelState, Timestamp};
 use serde::Serialize;
 use testbed_config::{Gains, Rig};
 
@@ -293,20 +293,44 @@ pub(crate) struct FormationMode {
     last_tension_n: Option<f64>,
     /// The newest reel measurement accepted.
     reel_state: Option<ReelState>,
+    /// The newest measurement if it is no older than the reel timeout at the cycle time;
+    /// what the laws use (an older one counts as none).
+    usable_reel: Option<ReelState>,
     /// A measurement handed over since the last cycle.
     fresh_reel: Option<ReelState>,
+    /// `safety.reel_timeout_ms`, ns.
+    reel_timeout_ns: u64,
+}
+
+/// The reel's fault bits changed with a new measurement.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct FaultChange {
+    /// The bits now.
+    pub faults: u16,
+    /// Bits that appeared.
+    pub set: u16,
+    /// Bits that cleared.
+    pub cleared: u16,
 }
 
 impl FormationMode {
-    /// Fly `profile` (already checked for this simulator and rig) with these laws.
-    pub fn new(profile: Profile, laws: FormationLaws, tether: TetherLaw) -> Self {
+    /// Fly `profile` (already checked for this simulator and rig) with these laws; a reel
+    /// measurement older than `reel_timeout_ns` at the cycle time counts as none.
+    pub fn new(
+        profile: Profile,
+        laws: FormationLaws,
+        tether: TetherLaw,
+        reel_timeout_ns: u64,
+    ) -> Self {
         FormationMode {
             profile,
             laws,
             tether,
             last_tension_n: None,
             reel_state: None,
+            usable_reel: None,
             fresh_reel: None,
+            reel_timeout_ns,
         }
     }
 
@@ -320,14 +344,30 @@ impl FormationMode {
         self.fresh_reel = Some(state);
     }
 
-    /// Take the measurement handed over since the last cycle, if any, as the newest.
-    pub fn take_reel_state(&mut self) {
+    /// Take the measurement handed over since the last cycle, if any, as the newest, and
+    /// judge its age at the cycle time `now`. Returns how the fault bits changed, if they did
+    /// (a first measurement is compared with a healthy reel).
+    pub fn take_reel_state(&mut self, now: Timestamp) -> Option<FaultChange> {
+        let mut change = None;
         if let Some(state) = self.fresh_reel.take() {
+            let before = self.reel_state.map_or(0, |r| r.faults);
+            if state.faults != before {
+                change = Some(FaultChange {
+                    faults: state.faults,
+                    set: state.faults & !before,
+                    cleared: before & !state.faults,
+                });
+            }
             self.reel_state = Some(state);
         }
+        let timeout = self.reel_timeout_ns;
+        self.usable_reel = self
+            .reel_state
+            .filter(|r| now.saturating_since(r.time).as_nanos() <= u128::from(timeout));
+        change
     }
 
-    /// The newest reel measurement.
+    /// The newest reel measurement, however old.
     pub fn reel_state(&self) -> Option<ReelState> {
         self.reel_state
     }
@@ -390,11 +430,11 @@ impl FormationMode {
                 reel_hold(ReelMode::LengthHold)
             }
             Mode::Active => {
-                let measured = self.reel_state.map(|r| (r.length_m, r.rate_m_s));
+                let measured = self.usable_reel.map(|r| (r.length_m, r.rate_m_s));
                 // The first active cycle starts from the measured tension (bumpless).
                 let previous = self
                     .last_tension_n
-                    .or(self.reel_state.map(|r| r.outer_tension_n));
+                    .or(self.usable_reel.map(|r| r.outer_tension_n));
                 let tension_n = self.tether.setpoint(sample, measured, previous, dt_s);
                 self.last_tension_n = Some(tension_n);
                 ReelSetpoint {
@@ -422,7 +462,7 @@ impl FormationMode {
         sample: &ProfileSample,
         setpoint: Option<&ReelSetpoint>,
     ) -> Option<[f64; 2]> {
-        let pull = tether_pull_n(self.reel_state.as_ref(), setpoint);
+        let pull = tether_pull_n(self.usable_reel.as_ref(), setpoint);
         let r = [
             estimate.x_m - sample.centre_m[0],
             estimate.y_m - sample.centre_m[1],

@@ -5,11 +5,12 @@ use crate::allocation::{AllocationError, Allocator};
 use crate::control::{AttitudeController, PositionController, body_to_floor, floor_to_body};
 use crate::cycle::{CYCLES_PER_KIND, CycleKind, Estimate, Wrench};
 use crate::estimator::Estimator;
+use crate::events::{Detail, EventKind, EventRing, FswEvent, reel_faults};
 use crate::formation::{
     FormationCycle, FormationLaws, FormationMode, MissingFormationConfig, TetherLaw,
 };
 use crate::reference::{RefState, ReferenceTrajectory};
-use crate::safety::{Mode, SafeReason, SafetyInputs, SafetyLimits, SafetyMonitor};
+use crate::safety::{Mode, ReelInputs, SafeReason, SafetyInputs, SafetyLimits, SafetyMonitor};
 use crate::telemetry::CycleTelemetry;
 use core::time::Duration;
 use guidance::profile::{Profile, ProfileError, load_profile};
@@ -85,6 +86,10 @@ pub struct FlightSoftware {
     bad_input: bool,
     telemetry: CycleTelemetry,
     formation: Option<FormationMode>,
+    events: EventRing,
+    /// The stamp of events: the most recent cycle that started.
+    event_time: Timestamp,
+    event_cycle: u64,
 }
 
 impl FlightSoftware {
@@ -122,6 +127,9 @@ impl FlightSoftware {
             bad_input: false,
             telemetry: CycleTelemetry::initial(),
             formation: None,
+            events: EventRing::new(),
+            event_time: Timestamp::ZERO,
+            event_cycle: 0,
         })
     }
 
@@ -142,8 +150,9 @@ impl FlightSoftware {
         let start = profile.sample_at(0.0);
         let reference =
             ReferenceTrajectory::hold(start.position_m[0], start.position_m[1], start.heading_rad);
+        let reel_timeout_ns = SafetyLimits::from_rig(rig).reel_timeout_ns();
         let mut fsw = Self::new(rig, gains, simulator_id, reference)?;
-        fsw.formation = Some(FormationMode::new(profile, laws, tether));
+        fsw.formation = Some(FormationMode::new(profile, laws, tether, reel_timeout_ns));
         Ok(fsw)
     }
 
@@ -191,7 +200,7 @@ impl FlightSoftware {
     /// Count a reel read or command error. Eq. 39 keeps running on the newest measurement;
     /// the reel's own loop handles slack and a silent link.
     pub fn on_reel_error(&mut self, error: &rig_api::ReelError) {
-        tracing::warn!(%error, "reel exchange failed");
+        self.push_event(EventKind::ReelError, Detail::display(error));
         self.telemetry.seam_errors.reel = self.telemetry.seam_errors.reel.saturating_add(1);
     }
 
@@ -239,13 +248,13 @@ impl FlightSoftware {
 
     /// Count a gyro read error. A gyro that stays silent trips Safe through its timeout.
     pub fn on_gyro_error(&mut self, error: &rig_api::SensorError) {
-        tracing::warn!(%error, "gyro read failed");
+        self.push_event(EventKind::GyroError, Detail::display(error));
         self.telemetry.seam_errors.gyro = self.telemetry.seam_errors.gyro.saturating_add(1);
     }
 
     /// Count a position feed error. A feed that stays silent trips Safe through its timeout.
     pub fn on_feed_error(&mut self, error: &rig_api::FeedError) {
-        tracing::warn!(%error, "position feed read failed");
+        self.push_event(EventKind::FeedError, Detail::display(error));
         self.telemetry.seam_errors.feed = self.telemetry.seam_errors.feed.saturating_add(1);
     }
 
@@ -253,7 +262,7 @@ impl FlightSoftware {
     /// the valves.
     pub fn on_valve_error(&mut self, error: &rig_api::ValveError) {
         self.telemetry.seam_errors.valve = self.telemetry.seam_errors.valve.saturating_add(1);
-        tracing::error!(%error, "valve bank failed");
+        self.push_event(EventKind::ValveError, Detail::display(error));
         self.trip(SafeReason::ValveFault, "valve bank error");
     }
 
@@ -261,6 +270,7 @@ impl FlightSoftware {
     /// impulse is forgotten.
     pub fn trip(&mut self, reason: SafeReason, detail: &str) {
         self.safety.trip(reason, detail);
+        self.take_transitions();
         self.allocator.reset_carry();
         let t = &mut self.telemetry;
         t.mode = self.safety.mode();
@@ -272,6 +282,50 @@ impl FlightSoftware {
         }
     }
 
+    /// Record an event (stamped with the most recent cycle that started). Nothing is
+    /// allocated: `detail` is cut to `events::DETAIL_CAPACITY` bytes; when the ring is full
+    /// the event is dropped and counted ([`FlightSoftware::events_dropped`]).
+    pub fn record_event(&mut self, kind: EventKind, detail: &str) {
+        self.push_event(kind, Detail::new(detail));
+    }
+
+    /// Hand every event recorded since the last drain to `f`, oldest first.
+    pub fn drain_events(&mut self, f: impl FnMut(&FswEvent)) {
+        self.events.drain(f);
+    }
+
+    /// Events dropped because the ring was full when they happened.
+    pub fn events_dropped(&self) -> u64 {
+        self.events.dropped()
+    }
+
+    fn push_event(&mut self, kind: EventKind, detail: Detail) {
+        self.events.push(FswEvent {
+            time: self.event_time,
+            cycle: self.event_cycle,
+            kind,
+            detail,
+        });
+    }
+
+    /// Move the monitor's mode changes into the event ring.
+    fn take_transitions(&mut self) {
+        let (time, cycle) = (self.event_time, self.event_cycle);
+        let events = &mut self.events;
+        self.safety.drain_transitions(|t| {
+            events.push(FswEvent {
+                time,
+                cycle,
+                kind: EventKind::ModeChanged {
+                    from: t.from,
+                    to: t.to,
+                    reason: t.reason,
+                },
+                detail: t.detail,
+            });
+        });
+    }
+
     /// Run cycle `cycle` at time `now` (its deadline) and return its record.
     pub fn run_cycle(&mut self, cycle: u64, now: Timestamp, overrun: bool) -> &CycleTelemetry {
         let tick = Tick {
@@ -280,7 +334,9 @@ impl FlightSoftware {
             kind: CycleKind::of_cycle(cycle),
             overrun,
         };
-        self.take_handed_over_samples();
+        self.event_time = now;
+        self.event_cycle = cycle;
+        self.take_handed_over_samples(now);
         let fixes = self.fuse_fixes(now);
         let estimate = self.estimate_at(now);
         self.check_safety(now, estimate.as_ref());
@@ -300,7 +356,7 @@ impl FlightSoftware {
 
     /// Take the gyro sample and reel measurement handed over since the last cycle. A
     /// non-finite gyro sample is dropped and trips Safe at the safety check.
-    fn take_handed_over_samples(&mut self) {
+    fn take_handed_over_samples(&mut self, now: Timestamp) {
         if let Some(sample) = self.fresh_gyro.take() {
             if sample.rate_rad_s.is_finite() && sample.heading_rad.is_finite() {
                 self.last_gyro = Some(sample);
@@ -308,8 +364,29 @@ impl FlightSoftware {
                 self.bad_input = true;
             }
         }
-        if let Some(f) = self.formation.as_mut() {
-            f.take_reel_state();
+        let change = self.formation.as_mut().and_then(|f| f.take_reel_state(now));
+        if let Some(c) = change {
+            // The reel's own loop reacts to slack and over-tension; the software reports them.
+            let mut detail = Detail::EMPTY;
+            if c.set != 0 {
+                detail.push_str("set ");
+                reel_faults::describe(c.set, &mut detail);
+            }
+            if c.cleared != 0 {
+                if c.set != 0 {
+                    detail.push_str("; ");
+                }
+                detail.push_str("cleared ");
+                reel_faults::describe(c.cleared, &mut detail);
+            }
+            self.push_event(
+                EventKind::ReelFaults {
+                    faults: c.faults,
+                    set: c.set,
+                    cleared: c.cleared,
+                },
+                detail,
+            );
         }
     }
 
@@ -329,12 +406,21 @@ impl FlightSoftware {
                     .trip(SafeReason::NonFinite, "non-finite sensor data");
             }
         }
+        let reel = self.formation.as_ref().map(|f| {
+            let newest = f.reel_state();
+            ReelInputs {
+                last: newest.map(|r| r.time),
+                faults: newest.map_or(0, |r| r.faults),
+            }
+        });
         self.safety.check(&SafetyInputs {
             now,
             last_fix: self.estimator.last_fix_time(),
             last_gyro: self.last_gyro.map(|g| g.time),
             estimate,
+            reel,
         });
+        self.take_transitions();
     }
 
     /// The reference at the cycle time: the profile's sample in formation mode (with the
@@ -373,6 +459,7 @@ impl FlightSoftware {
             } else {
                 self.safety
                     .trip(SafeReason::NonFinite, "non-finite wrench demand");
+                self.take_transitions();
             }
         }
         if self.safety.mode() != Mode::Active {
@@ -469,6 +556,7 @@ impl FlightSoftware {
         t.formation = target.formation.map(|c| c.seen);
         t.reel_setpoint = reel_setpoint;
         t.reel_state = reel_state;
+        t.reel_faults = reel_state.map_or(0, |r| r.faults);
         t.reel_state_age_s = reel_state.map(|r| now.secs_since(r.time));
     }
 
@@ -492,7 +580,10 @@ impl FlightSoftware {
             match self.estimator.apply_fix(&fix) {
                 Ok(()) => used += 1,
                 Err(why) => {
-                    tracing::debug!(?why, "fix rejected");
+                    self.push_event(
+                        EventKind::FixRejected,
+                        Detail::display(&format_args!("{why:?}")),
+                    );
                     rejected += 1;
                 }
             }

@@ -13,6 +13,7 @@ pub mod allocation;
 pub mod control;
 pub mod cycle;
 pub mod estimator;
+pub mod events;
 mod flight_loop;
 pub mod formation;
 mod fsw;
@@ -24,6 +25,7 @@ pub mod telemetry;
 
 pub use allocation::{Allocation, AllocationError, Allocator};
 pub use cycle::{CycleKind, Estimate, Wrench};
+pub use events::{Detail, EventKind, EventLevel, FswEvent, log_event};
 pub use flight_loop::{FlightLoop, NoReel};
 pub use fsw::{FlightError, FlightSoftware};
 pub use reference::{RefState, ReferenceTrajectory};

@@ -2,6 +2,7 @@
 //! body stays clear of the floor edges, Safe (latched, valves closed) on any fault.
 
 use crate::cycle::Estimate;
+use crate::events::{Detail, reel_faults};
 use rig_api::Timestamp;
 use serde::Serialize;
 use testbed_config::Rig;
@@ -32,6 +33,9 @@ pub enum SafeReason {
     ValveFault,
     /// The program was told to stop (shutdown, signal, error at the edge of the program).
     Shutdown,
+    /// Formation mode: no reel measurement newer than the reel timeout, or the reel reports
+    /// its link down.
+    ReelLost,
 }
 
 impl SafeReason {
@@ -44,6 +48,7 @@ impl SafeReason {
             SafeReason::NonFinite => "a non-finite number in the sensor data or the control path",
             SafeReason::ValveFault => "the valve bank reported an error",
             SafeReason::Shutdown => "shutdown requested",
+            SafeReason::ReelLost => "no fresh reel measurement, or the reel's link is down",
         }
     }
 }
@@ -53,6 +58,7 @@ impl SafeReason {
 pub struct SafetyLimits {
     fix_timeout_ns: u64,
     gyro_timeout_ns: u64,
+    reel_timeout_ns: u64,
     x_range_m: (f64, f64),
     y_range_m: (f64, f64),
 }
@@ -65,11 +71,42 @@ impl SafetyLimits {
         SafetyLimits {
             fix_timeout_ns: ns(rig.safety.fix_timeout_ms),
             gyro_timeout_ns: ns(rig.safety.gyro_timeout_ms),
+            reel_timeout_ns: ns(rig.safety.reel_timeout_ms),
             x_range_m: (keep_out, rig.floor.length_x_m - keep_out),
             y_range_m: (keep_out, rig.floor.width_y_m - keep_out),
         }
     }
+
+    /// The oldest reel measurement formation mode flies on, ns (`safety.reel_timeout_ms`).
+    pub fn reel_timeout_ns(&self) -> u64 {
+        self.reel_timeout_ns
+    }
 }
+
+/// The reel as the monitor sees it (formation runs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ReelInputs {
+    /// Measurement time of the newest reel measurement, if any.
+    pub last: Option<Timestamp>,
+    /// Its fault bits.
+    pub faults: u16,
+}
+
+/// A change of mode, for the event log.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Transition {
+    /// The mode before.
+    pub from: Mode,
+    /// The mode after.
+    pub to: Mode,
+    /// Why, for a change to Safe.
+    pub reason: Option<SafeReason>,
+    /// The check that tripped, or the reason given.
+    pub detail: Detail,
+}
+
+/// Safe latches, so a monitor changes mode at most twice (Init, Active, Safe).
+const MAX_TRANSITIONS: usize = 2;
 
 /// The inputs the monitor judges each cycle.
 #[derive(Clone, Copy, Debug)]
@@ -82,6 +119,8 @@ pub struct SafetyInputs<'a> {
     pub last_gyro: Option<Timestamp>,
     /// The estimate at `now`, once there is one.
     pub estimate: Option<&'a Estimate>,
+    /// The reel, in formation mode; `None` without one.
+    pub reel: Option<ReelInputs>,
 }
 
 /// The mode machine.
@@ -90,6 +129,8 @@ pub struct SafetyMonitor {
     limits: SafetyLimits,
     mode: Mode,
     reason: Option<SafeReason>,
+    active_since: Option<Timestamp>,
+    transitions: [Option<Transition>; MAX_TRANSITIONS],
 }
 
 impl SafetyMonitor {
@@ -99,7 +140,31 @@ impl SafetyMonitor {
             limits,
             mode: Mode::Init,
             reason: None,
+            active_since: None,
+            transitions: [None; MAX_TRANSITIONS],
         }
+    }
+
+    /// Hand over the mode changes since the last call, oldest first.
+    pub fn drain_transitions(&mut self, mut f: impl FnMut(&Transition)) {
+        for slot in &mut self.transitions {
+            if let Some(t) = slot.take() {
+                f(&t);
+            }
+        }
+    }
+
+    fn change_mode(&mut self, to: Mode, reason: Option<SafeReason>, detail: &str) {
+        let t = Transition {
+            from: self.mode,
+            to,
+            reason,
+            detail: Detail::new(detail),
+        };
+        if let Some(slot) = self.transitions.iter_mut().find(|s| s.is_none()) {
+            *slot = Some(t);
+        }
+        self.mode = to;
     }
 
     /// The current mode.
@@ -112,27 +177,11 @@ impl SafetyMonitor {
         self.reason
     }
 
-    /// Latch Safe. The first reason is kept; the trip is logged once.
+    /// Latch Safe. The first reason is kept; the trip is recorded once, as a transition.
     pub fn trip(&mut self, reason: SafeReason, detail: &str) {
         if self.mode != Mode::Safe {
-            // A requested stop is the normal end of a run, not a fault.
-            if reason == SafeReason::Shutdown {
-                tracing::info!(
-                    ?reason,
-                    detail,
-                    "safe mode: {}; valves closed",
-                    reason.describe()
-                );
-            } else {
-                tracing::error!(
-                    ?reason,
-                    detail,
-                    "safe mode: {}; valves closed",
-                    reason.describe()
-                );
-            }
-            self.mode = Mode::Safe;
             self.reason = Some(reason);
+            self.change_mode(Mode::Safe, Some(reason), detail);
         }
     }
 
@@ -142,8 +191,8 @@ impl SafetyMonitor {
             Mode::Safe => {}
             Mode::Init => {
                 if inputs.last_gyro.is_some() && inputs.estimate.is_some() {
-                    tracing::info!("first gyro sample and fix received: active");
-                    self.mode = Mode::Active;
+                    self.change_mode(Mode::Active, None, "first gyro sample and fix received");
+                    self.active_since = Some(inputs.now);
                     self.check_active(inputs);
                 }
             }
@@ -180,6 +229,25 @@ impl SafetyMonitor {
         if !estimate.is_finite() {
             self.trip(SafeReason::NonFinite, "estimate is not finite");
             return;
+        }
+        if let Some(reel) = inputs.reel {
+            // A measurement older than the limit counts as none; with none yet, the time
+            // since the software went active counts.
+            let fresh = reel
+                .last
+                .filter(|t| age_ns(Some(*t)) <= self.limits.reel_timeout_ns);
+            let silent_since = reel.last.or(self.active_since);
+            if fresh.is_none() && age_ns(silent_since) > self.limits.reel_timeout_ns {
+                self.trip(
+                    SafeReason::ReelLost,
+                    "no reel measurement newer than safety.reel_timeout_ms",
+                );
+                return;
+            }
+            if fresh.is_some() && reel.faults & reel_faults::LINK_DOWN != 0 {
+                self.trip(SafeReason::ReelLost, "the reel reports LINK_DOWN");
+                return;
+            }
         }
         let (x0, x1) = self.limits.x_range_m;
         let (y0, y1) = self.limits.y_range_m;

@@ -63,6 +63,9 @@ pub struct CycleTelemetry {
     pub reel_state: Option<ReelState>,
     /// Age of that measurement at the cycle time, s.
     pub reel_state_age_s: Option<f64>,
+    /// The fault bits of that measurement (0 without one): the reel controller's own in the
+    /// low 12 bits, then SLACK, OVER_TENSION, LINK_DOWN, WATCHDOG_TRIPPED (`events::reel_faults`).
+    pub reel_faults: u16,
 }
 
 impl CycleTelemetry {
@@ -88,6 +91,7 @@ impl CycleTelemetry {
             reel_setpoint: None,
             reel_state: None,
             reel_state_age_s: None,
+            reel_faults: 0,
         }
     }
 }

@@ -107,6 +107,8 @@ fn the_feed_forward_alone_pushes_a_simulator_on_its_slot() {
         let now = Timestamp(cycle * CYCLE_NS);
         let (angle, _, _) = slot_one(now.as_secs_f64());
         sense(&mut fsw, now, angle, RADIUS_M, angle);
+        // A fresh reel measurement keeps the reel timeout from tripping Safe.
+        fsw.on_reel_state(reel_state(now, 3f64.sqrt() * RADIUS_M, 0.8));
         let t = fsw.run_cycle(cycle, now, false);
         if t.kind == CycleKind::Position {
             last = Some((t.clone(), angle));
@@ -494,6 +496,8 @@ fn a_requested_shutdown_logs_no_error_and_a_fault_does() {
     tracing::subscriber::with_default(Levels(levels.clone()), || {
         let mut fsw = software(0.0);
         fsw.trip(SafeReason::Shutdown, "end of run");
+        // The trip is an event; whoever drains the ring logs it.
+        fsw.drain_events(firmware_host::log_event);
     });
     let seen = levels.lock().expect("levels").clone();
     assert!(!seen.is_empty(), "the shutdown is logged");
@@ -504,6 +508,7 @@ fn a_requested_shutdown_logs_no_error_and_a_fault_does() {
     tracing::subscriber::with_default(Levels(levels.clone()), || {
         let mut fsw = software(0.0);
         fsw.trip(SafeReason::StaleFix, "test");
+        fsw.drain_events(firmware_host::log_event);
     });
     assert!(
         levels

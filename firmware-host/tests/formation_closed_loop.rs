@@ -10,7 +10,7 @@ use common::{CENTRE_M, RADIUS_M, SPIN_RAD_S, slot_one};
 use firmware_host::control::body_to_floor;
 use firmware_host::{FlightSoftware, Mode};
 use rig_api::planar::wrap_angle;
-use rig_api::{GyroSample, PoseFix, Timestamp};
+use rig_api::{GyroSample, PoseFix, ReelMode, ReelState, Timestamp};
 
 const CYCLE_NS: u64 = 60_000_000;
 /// Plant integration steps per control cycle.
@@ -63,6 +63,26 @@ fn a_simulator_behind_its_slot_catches_up_and_holds_it() {
             heading_rad: body.heading,
             sigma_pos_m: 0.001,
             sigma_heading_rad: 0.005,
+        });
+        // The reel, as the software sees it: a loop that holds the tension it was told and
+        // the profile's length (the ideal tether carries the load), measured every cycle so
+        // the reel timeout stays quiet.
+        let sample = fsw
+            .profile()
+            .expect("formation")
+            .sample_at(now.as_secs_f64());
+        let told_n = fsw
+            .telemetry()
+            .reel_setpoint
+            .filter(|sp| sp.mode == ReelMode::Tension)
+            .map_or(sample.tension_n, |sp| sp.tension_n);
+        fsw.on_reel_state(ReelState {
+            time: now,
+            outer_tension_n: told_n,
+            inner_tension_n: 0.5,
+            length_m: sample.tether_length_m,
+            rate_m_s: sample.tether_rate_m_s,
+            faults: 0,
         });
         let t = fsw.run_cycle(cycle, now, false);
         assert_eq!(t.mode, Mode::Active, "cycle {cycle}: {:?}", t.safe_reason);

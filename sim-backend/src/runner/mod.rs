@@ -305,6 +305,10 @@ pub(crate) fn fly<J: Judge>(
             }
             // A copy, so the record can be read while the figures are updated.
             let tm = f.flight.step().clone();
+            // The control path records events instead of logging; lockstep logs them here.
+            f.flight
+                .flight_software_mut()
+                .drain_events(firmware_host::log_event);
             overruns += u64::from(tm.overrun);
             f.fixes_used += u64::from(tm.fixes_used);
             f.fixes_rejected += u64::from(tm.fixes_rejected);

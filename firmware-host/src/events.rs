@@ -1,0 +1,397 @@
+//! Events of the control path: what used to be log lines, as fixed-size records.
+//!
+//! The control thread must not format log lines (a subscriber may allocate, lock or write),
+//! so [`FlightSoftware`](crate::FlightSoftware) records what happened as an [`FswEvent`] in a
+//! fixed ring, and whoever owns the loop drains the ring after each cycle: the lockstep runner
+//! logs them on the spot with [`log_event`]; the on-board program hands them to the logger
+//! thread, which writes them to the flight log and logs them there. Nothing here allocates.
+
+use crate::safety::{Mode, SafeReason};
+use core::fmt;
+use rig_api::Timestamp;
+use serde::{Serialize, Serializer};
+
+/// Bytes of text an event carries; longer text is cut at a character boundary.
+pub const DETAIL_CAPACITY: usize = 96;
+
+/// Fixed-capacity UTF-8 text: an event's detail without an allocation.
+///
+/// Written through [`core::fmt::Write`], so a seam error's `Display` goes straight into the
+/// buffer; what does not fit is cut at the last whole character.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct Detail {
+    bytes: [u8; DETAIL_CAPACITY],
+    len: u8,
+    truncated: bool,
+}
+
+impl Detail {
+    /// No text.
+    pub const EMPTY: Detail = Detail {
+        bytes: [0; DETAIL_CAPACITY],
+        len: 0,
+        truncated: false,
+    };
+
+    /// `text`, cut to [`DETAIL_CAPACITY`] bytes at a character boundary.
+    pub fn new(text: &str) -> Self {
+        let mut d = Detail::EMPTY;
+        d.push_str(text);
+        d
+    }
+
+    /// The `Display` of `value`, cut to [`DETAIL_CAPACITY`] bytes at a character boundary.
+    pub fn display(value: &dyn fmt::Display) -> Self {
+        let mut d = Detail::EMPTY;
+        // `Detail`'s writer never fails; a failing `Display` leaves what it wrote so far.
+        let _ = fmt::write(&mut d, format_args!("{value}"));
+        d
+    }
+
+    /// The text.
+    pub fn as_str(&self) -> &str {
+        let bytes = &self.bytes[..usize::from(self.len)];
+        // Only whole characters of `&str`s are ever copied in; the fallback is unreachable.
+        core::str::from_utf8(bytes).unwrap_or("")
+    }
+
+    /// True when text was cut off.
+    pub fn is_truncated(&self) -> bool {
+        self.truncated
+    }
+
+    /// Append `text`, as much of it as fits, cut at a character boundary.
+    pub fn push_str(&mut self, text: &str) {
+        let used = usize::from(self.len);
+        let room = DETAIL_CAPACITY - used;
+        let mut take = text.len().min(room);
+        while !text.is_char_boundary(take) {
+            take -= 1;
+        }
+        if take < text.len() {
+            self.truncated = true;
+        }
+        self.bytes[used..used + take].copy_from_slice(&text.as_bytes()[..take]);
+        // `used + take <= DETAIL_CAPACITY = 96` fits a u8.
+        self.len = (used + take) as u8;
+    }
+}
+
+impl Default for Detail {
+    fn default() -> Self {
+        Detail::EMPTY
+    }
+}
+
+impl fmt::Write for Detail {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        self.push_str(s);
+        Ok(())
+    }
+}
+
+impl fmt::Debug for Detail {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        fmt::Debug::fmt(self.as_str(), f)
+    }
+}
+
+impl fmt::Display for Detail {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Serialize for Detail {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(self.as_str())
+    }
+}
+
+/// The level a free-form event is logged at.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum EventLevel {
+    /// Diagnostic detail.
+    Debug,
+    /// Normal operation.
+    Info,
+    /// Something went wrong and was handled.
+    Warn,
+    /// A fault.
+    Error,
+}
+
+/// What happened.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum EventKind {
+    /// The safety mode changed (Init to Active, or to Safe with the reason).
+    ModeChanged {
+        /// The mode before.
+        from: Mode,
+        /// The mode after.
+        to: Mode,
+        /// Why, for a change to Safe.
+        reason: Option<SafeReason>,
+    },
+    /// A gyro read failed (the detail is the error).
+    GyroError,
+    /// A position feed read failed.
+    FeedError,
+    /// A reel read or command failed.
+    ReelError,
+    /// The valve bank reported an error.
+    ValveError,
+    /// The estimator rejected a fix (the detail says why).
+    FixRejected,
+    /// The reel's fault bits changed (slack, over-tension, link down, controller faults).
+    ReelFaults {
+        /// The bits now.
+        faults: u16,
+        /// Bits that appeared.
+        set: u16,
+        /// Bits that cleared.
+        cleared: u16,
+    },
+    /// Anything else the loop or the program reports, at a level.
+    Message {
+        /// The level to log it at.
+        level: EventLevel,
+    },
+}
+
+/// One event of the control path.
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FswEvent {
+    /// The cycle time of the most recent cycle that had started when it happened (zero
+    /// before the first): a seam error read for cycle k carries cycle k - 1.
+    pub time: Timestamp,
+    /// That cycle's number.
+    pub cycle: u64,
+    /// What happened.
+    pub kind: EventKind,
+    /// Text: the error, the check that failed, the reason given.
+    pub detail: Detail,
+}
+
+impl FswEvent {
+    const BLANK: FswEvent = FswEvent {
+        time: Timestamp::ZERO,
+        cycle: 0,
+        kind: EventKind::Message {
+            level: EventLevel::Debug,
+        },
+        detail: Detail::EMPTY,
+    };
+}
+
+/// Names of the reel fault bits in `ReelState::faults` that the monitor tells apart.
+pub mod reel_faults {
+    /// The outer tether is slack; the reel is taking it up.
+    pub const SLACK: u16 = 1 << 12;
+    /// The outer tether is over-tensioned; the reel is paying out.
+    pub const OVER_TENSION: u16 = 1 << 13;
+    /// The link to the reel controller is down; its watchdog has stopped the motors.
+    pub const LINK_DOWN: u16 = 1 << 14;
+    /// The controller reports that its link watchdog tripped.
+    pub const WATCHDOG_TRIPPED: u16 = 1 << 15;
+
+    /// The names of the set bits, for an event's detail.
+    pub fn describe(bits: u16, out: &mut super::Detail) {
+        let named = [
+            (SLACK, "SLACK"),
+            (OVER_TENSION, "OVER_TENSION"),
+            (LINK_DOWN, "LINK_DOWN"),
+            (WATCHDOG_TRIPPED, "WATCHDOG_TRIPPED"),
+        ];
+        let mut first = true;
+        for (bit, name) in named {
+            if bits & bit != 0 {
+                if !first {
+                    out.push_str("|");
+                }
+                out.push_str(name);
+                first = false;
+            }
+        }
+        let controller = bits & 0x0FFF;
+        if controller != 0 {
+            if !first {
+                out.push_str("|");
+            }
+            let _ = core::fmt::write(out, format_args!("controller 0x{controller:03x}"));
+        }
+    }
+}
+
+/// Events kept between two drains.
+pub const EVENT_RING: usize = 64;
+
+/// A fixed ring of events: oldest first; when full, new events are dropped and counted (the
+/// first events of a burst say what started it).
+#[derive(Clone)]
+pub(crate) struct EventRing {
+    slots: [FswEvent; EVENT_RING],
+    head: usize,
+    len: usize,
+    dropped: u64,
+}
+
+impl fmt::Debug for EventRing {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("EventRing")
+            .field("len", &self.len)
+            .field("dropped", &self.dropped)
+            .finish_non_exhaustive()
+    }
+}
+
+impl EventRing {
+    pub(crate) fn new() -> Self {
+        EventRing {
+            slots: [FswEvent::BLANK; EVENT_RING],
+            head: 0,
+            len: 0,
+            dropped: 0,
+        }
+    }
+
+    pub(crate) fn push(&mut self, event: FswEvent) {
+        if self.len == EVENT_RING {
+            self.dropped = self.dropped.saturating_add(1);
+            return;
+        }
+        self.slots[(self.head + self.len) % EVENT_RING] = event;
+        self.len += 1;
+    }
+
+    pub(crate) fn drain(&mut self, mut f: impl FnMut(&FswEvent)) {
+        while self.len > 0 {
+            let event = self.slots[self.head];
+            self.head = (self.head + 1) % EVENT_RING;
+            self.len -= 1;
+            f(&event);
+        }
+    }
+
+    pub(crate) fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
+/// Log `event` as the line it stands for: error for a trip to Safe, info for Init to Active
+/// and for a requested shutdown, warn for seam errors and reel faults that appear, debug for
+/// rejected fixes.
+pub fn log_event(event: &FswEvent) {
+    let cycle = event.cycle;
+    let detail = event.detail.as_str();
+    match event.kind {
+        EventKind::ModeChanged {
+            to: Mode::Safe,
+            reason,
+            ..
+        } => {
+            let why = reason.map_or("unknown reason", SafeReason::describe);
+            // A requested stop is the normal end of a run, not a fault.
+            if reason == Some(SafeReason::Shutdown) {
+                tracing::info!(cycle, ?reason, detail, "safe mode: {why}; valves closed");
+            } else {
+                tracing::error!(cycle, ?reason, detail, "safe mode: {why}; valves closed");
+            }
+        }
+        EventKind::ModeChanged { from, to, .. } => {
+            if from == Mode::Init && to == Mode::Active {
+                tracing::info!(cycle, "first gyro sample and fix received: active");
+            } else {
+                tracing::info!(cycle, ?from, ?to, detail, "mode changed");
+            }
+        }
+        EventKind::GyroError => tracing::warn!(cycle, error = detail, "gyro read failed"),
+        EventKind::FeedError => {
+            tracing::warn!(cycle, error = detail, "position feed read failed");
+        }
+        EventKind::ReelError => tracing::warn!(cycle, error = detail, "reel exchange failed"),
+        EventKind::ValveError => tracing::warn!(cycle, error = detail, "valve bank failed"),
+        EventKind::FixRejected => tracing::debug!(cycle, why = detail, "fix rejected"),
+        EventKind::ReelFaults {
+            faults,
+            set,
+            cleared,
+        } => {
+            if set != 0 {
+                tracing::warn!(
+                    cycle,
+                    faults,
+                    set,
+                    cleared,
+                    detail,
+                    "reel fault bits changed"
+                );
+            } else {
+                tracing::info!(
+                    cycle,
+                    faults,
+                    set,
+                    cleared,
+                    detail,
+                    "reel fault bits cleared"
+                );
+            }
+        }
+        EventKind::Message { level } => match level {
+            EventLevel::Debug => tracing::debug!(cycle, "{detail}"),
+            EventLevel::Info => tracing::info!(cycle, "{detail}"),
+            EventLevel::Warn => tracing::warn!(cycle, "{detail}"),
+            EventLevel::Error => tracing::error!(cycle, "{detail}"),
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn detail_cuts_at_a_character_boundary() {
+        let long = "é".repeat(60); // 120 bytes
+        let d = Detail::new(&long);
+        assert_eq!(d.as_str().len(), 96);
+        assert!(d.is_truncated());
+        let d = Detail::new(&format!("a{long}"));
+        assert_eq!(
+            d.as_str().len(),
+            95,
+            "the 2-byte character at 95..97 is cut"
+        );
+        assert_eq!(Detail::new("short").as_str(), "short");
+        assert!(!Detail::new("short").is_truncated());
+        let d = Detail::display(&format_args!("{} {}", 1, "two"));
+        assert_eq!(d.as_str(), "1 two");
+        assert_eq!(serde_json::to_string(&d).expect("json"), "\"1 two\"");
+    }
+
+    #[test]
+    fn the_ring_is_oldest_first_and_counts_what_it_drops() {
+        let mut ring = EventRing::new();
+        for k in 0..(EVENT_RING as u64 + 5) {
+            ring.push(FswEvent {
+                cycle: k,
+                ..FswEvent::BLANK
+            });
+        }
+        assert_eq!(ring.dropped(), 5);
+        let mut seen = Vec::new();
+        ring.drain(|e| seen.push(e.cycle));
+        assert_eq!(seen, (0..EVENT_RING as u64).collect::<Vec<_>>());
+        ring.push(FswEvent::BLANK);
+        let mut n = 0;
+        ring.drain(|_| n += 1);
+        assert_eq!(n, 1);
+    }
+
+    #[test]
+    fn reel_fault_bits_are_named() {
+        let mut d = Detail::EMPTY;
+        reel_faults::describe(reel_faults::SLACK | reel_faults::LINK_DOWN | 0x3, &mut d);
+        assert_eq!(d.as_str(), "SLACK|LINK_DOWN|controller 0x003");
+    }
+}
