@@ -247,3 +247,88 @@ fn a_schedule_not_yet_started_does_not_open_after_close_all() {
         Some([false; THRUSTER_COUNT])
     );
 }
+
+/// Collects the executed edges the PWM thread reports.
+#[derive(Clone, Default)]
+struct Edges(Arc<std::sync::Mutex<Vec<firmware_host::hw::pwm::ExecutedEdge>>>);
+
+impl firmware_host::hw::pwm::EdgeObserver for Edges {
+    fn on_edge(&mut self, edge: &firmware_host::hw::pwm::ExecutedEdge) {
+        if let Ok(mut v) = self.0.lock() {
+            v.push(*edge);
+        }
+    }
+}
+
+impl Edges {
+    fn get(&self) -> Vec<firmware_host::hw::pwm::ExecutedEdge> {
+        self.0.lock().map(|v| v.clone()).unwrap_or_default()
+    }
+}
+
+#[test]
+fn every_executed_edge_is_reported_with_its_lateness_and_the_deadman_close_too() {
+    use firmware_host::hw::pwm::PwmOptions;
+    let epoch = MonotonicEpoch::now_epoch();
+    let log: Log = Arc::default();
+    let edges = Edges::default();
+    let mut exec = PwmExecutor::start_with(
+        RecordingLines {
+            epoch,
+            log: log.clone(),
+            fail_opening: false,
+        },
+        epoch,
+        PwmTiming {
+            cycle: LONG_PULSE,
+            deadman: SHORT_DEADMAN,
+        },
+        PwmOptions {
+            // Granted or refused, the thread runs; which one is in the status.
+            rt_priority: Some(1),
+            observer: Some(Box::new(edges.clone())),
+        },
+    )
+    .expect("starts");
+    let start = Timestamp(epoch.now().as_nanos() + 5_000_000);
+    let mut command = ValveCommand::all_closed(7, start);
+    command.on_time[2] = Duration::from_millis(20);
+    command.on_time[5] = LONG_PULSE;
+    exec.apply(&command).expect("accepted");
+    // Valve 2 opens and closes on schedule; valve 5 is closed by the deadman.
+    wait_for(|| edges.get().len() >= 4);
+    let got = edges.get();
+    assert_eq!(got.len(), 4, "{got:?}");
+    let on_schedule: Vec<_> = got.iter().filter(|e| e.forced_by.is_none()).collect();
+    assert_eq!(on_schedule.len(), 3, "{got:?}");
+    for e in &on_schedule {
+        assert_eq!(e.cycle, 7);
+        assert_eq!(e.lateness_ns, e.at.as_nanos() - e.scheduled.as_nanos());
+        assert!(e.at >= e.scheduled);
+    }
+    let opens: Vec<_> = on_schedule
+        .iter()
+        .filter(|e| e.open)
+        .map(|e| e.valve)
+        .collect();
+    assert_eq!(opens, [2, 5]);
+    let close_2 = on_schedule
+        .iter()
+        .find(|e| !e.open)
+        .expect("valve 2 closes");
+    assert_eq!(
+        (close_2.valve, close_2.scheduled),
+        (2, start.saturating_add(Duration::from_millis(20)))
+    );
+    let forced = got.last().expect("forced close");
+    assert_eq!(
+        (forced.valve, forced.open, forced.forced_by),
+        (5, false, Some(CloseCause::Deadman))
+    );
+    let status = exec.status();
+    assert_eq!(status.edges, 3);
+    assert!(
+        status.fifo_priority == Some(1) || status.fifo_refused_errno.is_some(),
+        "{status:?}"
+    );
+}

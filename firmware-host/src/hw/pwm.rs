@@ -2,6 +2,7 @@
 //! edges with about 1 ms resolution, and the deadman that closes every valve when the
 //! schedules stop coming.
 
+use crate::events::Detail;
 use crate::hw::clock::MonotonicEpoch;
 use core::time::Duration;
 use rig_api::{THRUSTER_COUNT, Timestamp, ValveBank, ValveCommand, ValveError};
@@ -37,6 +38,51 @@ pub enum CloseCause {
     Dropped,
 }
 
+/// One valve output change as executed by the PWM thread.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct ExecutedEdge {
+    /// When the thread wrote the outputs, on the monotonic epoch.
+    pub at: Timestamp,
+    /// When the schedule wanted it (equal to `at` for a close the executor made itself).
+    pub scheduled: Timestamp,
+    /// `at - scheduled`, ns (0 when early, which does not happen).
+    pub lateness_ns: u64,
+    /// The valve, 0-based.
+    pub valve: u8,
+    /// True when it opened.
+    pub open: bool,
+    /// The cycle of the schedule it belongs to (the last schedule's, for a close).
+    pub cycle: u64,
+    /// Set when the executor closed the valve by itself or on request rather than on
+    /// schedule: the deadman, a failed write, `close_all`, the executor's end.
+    pub forced_by: Option<CloseCause>,
+}
+
+/// Told of every executed edge, on the PWM thread: must not block (a lock-free push).
+pub trait EdgeObserver: Send {
+    /// One edge, just executed.
+    fn on_edge(&mut self, edge: &ExecutedEdge);
+}
+
+/// Options of [`PwmExecutor::start_with`].
+#[derive(Default)]
+pub struct PwmOptions {
+    /// SCHED_FIFO priority the PWM thread takes for itself; `None` keeps the normal
+    /// scheduler. A refusal is logged once and recorded in [`PwmStatus::fifo_priority`].
+    pub rt_priority: Option<u8>,
+    /// Told of every executed edge.
+    pub observer: Option<Box<dyn EdgeObserver>>,
+}
+
+impl core::fmt::Debug for PwmOptions {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("PwmOptions")
+            .field("rt_priority", &self.rt_priority)
+            .field("observer", &self.observer.is_some())
+            .finish()
+    }
+}
+
 /// Counters and edge timing, for telemetry and benchmarks.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct PwmStatus {
@@ -56,6 +102,10 @@ pub struct PwmStatus {
     pub last_close: Option<CloseCause>,
     /// When the most recent close happened.
     pub last_close_at: Option<Timestamp>,
+    /// The PWM thread's SCHED_FIFO priority, once granted.
+    pub fifo_priority: Option<u8>,
+    /// The OS error number of a refused SCHED_FIFO request.
+    pub fifo_refused_errno: Option<i32>,
 }
 
 impl PwmStatus {
@@ -77,6 +127,8 @@ struct Shared {
     shutdown: bool,
     failure: Option<String>,
     status: PwmStatus,
+    /// The reason given to the latest `close_all`, logged by the PWM thread.
+    close_reason: Detail,
 }
 
 #[derive(Debug)]
@@ -126,6 +178,17 @@ pub struct PwmExecutor<L: OutputLines + 'static> {
 struct LineGuard<L: OutputLines> {
     lines: L,
     levels: [bool; THRUSTER_COUNT],
+    observer: Option<Box<dyn EdgeObserver>>,
+    /// The cycle of the latest schedule taken.
+    cycle: u64,
+}
+
+impl<L: OutputLines> LineGuard<L> {
+    fn report(&mut self, edge: ExecutedEdge) {
+        if let Some(o) = self.observer.as_mut() {
+            o.on_edge(&edge);
+        }
+    }
 }
 
 impl<L: OutputLines> Drop for LineGuard<L> {
@@ -138,10 +201,18 @@ impl<L: OutputLines> Drop for LineGuard<L> {
 
 impl<L: OutputLines + 'static> PwmExecutor<L> {
     /// Drive every line low, then start the executor thread.
-    pub fn start(
+    pub fn start(lines: L, epoch: MonotonicEpoch, timing: PwmTiming) -> Result<Self, ValveError> {
+        Self::start_with(lines, epoch, timing, PwmOptions::default())
+    }
+
+    /// [`PwmExecutor::start`] with options: the thread takes SCHED_FIFO at
+    /// `options.rt_priority` itself, and tells `options.observer` of every edge it executes,
+    /// closes it makes by itself included.
+    pub fn start_with(
         mut lines: L,
         epoch: MonotonicEpoch,
         timing: PwmTiming,
+        options: PwmOptions,
     ) -> Result<Self, ValveError> {
         lines.close_all()?;
         let channel = Arc::new(Channel {
@@ -152,10 +223,18 @@ impl<L: OutputLines + 'static> PwmExecutor<L> {
         let guard = LineGuard {
             lines,
             levels: [false; THRUSTER_COUNT],
+            observer: options.observer,
+            cycle: 0,
         };
+        let rt_priority = options.rt_priority;
         let thread = std::thread::Builder::new()
             .name("valve-pwm".into())
-            .spawn(move || run(guard, &worker, epoch, timing))
+            .spawn(move || {
+                if let Some(priority) = rt_priority {
+                    take_fifo(&worker, priority);
+                }
+                run(guard, &worker, epoch, timing);
+            })
             .map_err(|e| ValveError::Device(format!("cannot start the PWM thread: {e}")))?;
         Ok(PwmExecutor {
             channel,
@@ -195,8 +274,9 @@ impl<L: OutputLines + 'static> ValveBank for PwmExecutor<L> {
     }
 
     fn close_all(&mut self, reason: &str) -> Result<(), ValveError> {
-        tracing::warn!(reason, "closing every valve");
+        // Logged by the PWM thread: the caller is the control thread.
         let mut shared = self.channel.lock();
+        shared.close_reason = Detail::new(reason);
         // A schedule handed over but not yet started must not open the valves after the close.
         shared.pending = None;
         shared.close_requests += 1;
@@ -253,6 +333,25 @@ fn next_edge(command: &ValveCommand, t: Timestamp) -> Option<Timestamp> {
     next
 }
 
+/// SCHED_FIFO at `priority` for the calling (PWM) thread; a refusal is logged once and
+/// recorded in the status.
+fn take_fifo(channel: &Channel, priority: u8) {
+    match crate::hw::realtime::set_thread_fifo(priority) {
+        Ok(()) => {
+            channel.lock().status.fifo_priority = Some(priority);
+            tracing::info!(priority, "PWM thread runs SCHED_FIFO");
+        }
+        Err(e) => {
+            channel.lock().status.fifo_refused_errno = e.raw_os_error();
+            tracing::warn!(
+                priority,
+                %e,
+                "PWM thread: SCHED_FIFO refused; running on the normal scheduler"
+            );
+        }
+    }
+}
+
 fn close<L: OutputLines>(
     guard: &mut LineGuard<L>,
     channel: &Channel,
@@ -260,7 +359,20 @@ fn close<L: OutputLines>(
     at: Timestamp,
 ) {
     let result = guard.lines.close_all();
-    guard.levels = [false; THRUSTER_COUNT];
+    let was = core::mem::replace(&mut guard.levels, [false; THRUSTER_COUNT]);
+    if result.is_ok() {
+        for (valve, _) in was.iter().enumerate().filter(|(_, open)| **open) {
+            guard.report(ExecutedEdge {
+                at,
+                scheduled: at,
+                lateness_ns: 0,
+                valve: valve as u8,
+                open: false,
+                cycle: guard.cycle,
+                forced_by: Some(cause),
+            });
+        }
+    }
     let mut shared = channel.lock();
     shared.status.last_close = Some(cause);
     shared.status.last_close_at = Some(at);
@@ -289,7 +401,9 @@ fn run<L: OutputLines>(
         }
         if shared.closes_done < shared.close_requests {
             let wanted = shared.close_requests;
+            let reason = shared.close_reason;
             drop(shared);
+            tracing::warn!(reason = reason.as_str(), "closing every valve");
             current = None;
             last_schedule_at = None;
             close(&mut guard, channel, CloseCause::Requested, epoch.now());
@@ -299,6 +413,7 @@ fn run<L: OutputLines>(
         }
         if let Some(command) = shared.pending.take() {
             if shared.failure.is_none() {
+                guard.cycle = command.cycle;
                 current = Some(command);
                 last_schedule_at = Some(epoch.now());
                 shared.status.schedules += 1;
@@ -325,10 +440,11 @@ fn run<L: OutputLines>(
         if desired != guard.levels {
             match guard.lines.set(desired) {
                 Ok(()) => {
+                    let mut edges = [None; THRUSTER_COUNT];
                     let mut shared = channel.lock();
                     if let Some(c) = &current {
                         let changes = desired.iter().zip(guard.levels).zip(c.on_time);
-                        for ((&open, was_open), on_time) in changes {
+                        for (valve, ((&open, was_open), on_time)) in changes.enumerate() {
                             if open == was_open {
                                 continue;
                             }
@@ -342,10 +458,22 @@ fn run<L: OutputLines>(
                             s.edges += 1;
                             s.sum_edge_lateness_ns = s.sum_edge_lateness_ns.saturating_add(late);
                             s.max_edge_lateness_ns = s.max_edge_lateness_ns.max(late);
+                            edges[valve] = Some(ExecutedEdge {
+                                at: now,
+                                scheduled,
+                                lateness_ns: late,
+                                valve: valve as u8,
+                                open,
+                                cycle: c.cycle,
+                                forced_by: None,
+                            });
                         }
                     }
                     drop(shared);
                     guard.levels = desired;
+                    for edge in edges.into_iter().flatten() {
+                        guard.report(edge);
+                    }
                 }
                 Err(e) => {
                     tracing::error!(%e, "valve output write failed; closing every valve");
