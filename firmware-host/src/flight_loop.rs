@@ -130,7 +130,10 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed, R: Reel> FlightLoop<
             .safe_reason
             .map_or("safe mode", |r| r.describe());
         if let Err(e) = self.valves.close_all(why) {
-            tracing::error!(%e, "closing the valves failed");
+            // An event, not a log line: this runs on the control thread.
+            let detail = crate::events::Detail::display(&e);
+            self.fsw
+                .record_event(crate::events::EventKind::ValveError, detail.as_str());
         }
         self.valves_closed_for_safe = true;
     }

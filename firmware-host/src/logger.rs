@@ -296,7 +296,14 @@ impl OnboardLogger {
         let interval = config.flush_interval;
         let thread = std::thread::Builder::new()
             .name("onboard-log".into())
-            .spawn(move || run(writer, &worker, sources, interval))
+            .spawn(move || {
+                // Compressing and writing is no real-time work: when started from the
+                // SCHED_FIFO control thread, leave its priority so it cannot hold a cycle up.
+                if let Err(e) = crate::hw::realtime::set_thread_normal() {
+                    tracing::warn!(%e, "the flight logger could not leave SCHED_FIFO");
+                }
+                run(writer, &worker, sources, interval)
+            })
             .map_err(LoggerError::Spawn)?;
         let logger = OnboardLogger {
             shared: Arc::clone(&shared),
@@ -304,6 +311,11 @@ impl OnboardLogger {
             path: config.path,
         };
         Ok((logger, LogSender { shared }))
+    }
+
+    /// The MCAP file being written.
+    pub fn path(&self) -> &std::path::Path {
+        &self.path
     }
 
     /// Records dropped so far.

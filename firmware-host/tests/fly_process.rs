@@ -51,7 +51,11 @@ fn fly_flies_toggles_the_heartbeat_and_stops_on_sigterm_with_valves_closed_and_a
             pair[0].heartbeat_level, pair[1].heartbeat_level,
             "two heartbeats with the same level in a row: {pair:?}"
         );
-        let gap_ms = pair[1].onboard.saturating_since(pair[0].onboard).as_secs_f64() * 1e3;
+        let gap_ms = pair[1]
+            .onboard
+            .saturating_since(pair[0].onboard)
+            .as_secs_f64()
+            * 1e3;
         assert!(
             (40.0..=80.0).contains(&gap_ms),
             "heartbeats {gap_ms:.1} ms apart (one per 60 ms cycle)"
@@ -62,24 +66,39 @@ fn fly_flies_toggles_the_heartbeat_and_stops_on_sigterm_with_valves_closed_and_a
     let pid = Pid::from_raw(i32::try_from(child.id()).expect("pid"));
     let sent = Instant::now();
     kill(pid, Signal::SIGTERM).expect("SIGTERM");
+    let status = wait_exit(&mut child, Duration::from_secs(5));
     let closed = rig
         .valves
-        .wait_for(Duration::from_secs(2), |m| m.kind == MessageKind::AllClosed)
-        .filter(|(at, _)| *at >= sent);
-    let closed = closed.or_else(|| {
-        rig.valves
-            .snapshot()
-            .into_iter()
-            .find(|(at, m)| *at >= sent && m.kind == MessageKind::AllClosed)
+        .snapshot()
+        .into_iter()
+        .find(|(at, m)| *at >= sent && m.kind == MessageKind::AllClosed);
+    let (closed_at, closed_message) = closed.unwrap_or_else(|| {
+        panic!(
+            "no all-closed message after SIGTERM; messages after it: {:?}\nfly's log:\n{}",
+            rig.valves
+                .snapshot()
+                .into_iter()
+                .filter(|(at, _)| *at >= sent)
+                .map(|(_, m)| m)
+                .collect::<Vec<_>>(),
+            rig.stderr()
+        )
     });
-    let (closed_at, closed_message) = closed.expect("an all-closed message after SIGTERM");
     let within_ms = closed_at.saturating_duration_since(sent).as_secs_f64() * 1e3;
+    eprintln!(
+        "valves closed {within_ms:.2} ms after SIGTERM; {} heartbeats in 3 s",
+        beats.len()
+    );
     assert!(
         within_ms <= 60.0,
         "valves closed {within_ms:.1} ms after SIGTERM (one cycle is 60 ms)"
     );
-    let status = wait_exit(&mut child, Duration::from_secs(5));
-    assert_eq!(status.code(), Some(0), "exit status; log:\n{}", rig.stderr());
+    assert_eq!(
+        status.code(),
+        Some(0),
+        "exit status; log:\n{}",
+        rig.stderr()
+    );
     let after: Vec<ValveMessage> = rig
         .valves
         .snapshot()
@@ -139,13 +158,6 @@ fn after_kill_9_the_flight_log_reads_up_to_the_last_second() {
     let mut child = rig.fly();
     rig.wait_active(&mut child);
     std::thread::sleep(Duration::from_millis(2500));
-    let newest_onboard = rig
-        .valves
-        .snapshot()
-        .iter()
-        .map(|(_, m)| m.onboard)
-        .max()
-        .expect("messages");
     kill(
         Pid::from_raw(i32::try_from(child.id()).expect("pid")),
         Signal::SIGKILL,
@@ -153,6 +165,15 @@ fn after_kill_9_the_flight_log_reads_up_to_the_last_second() {
     .expect("SIGKILL");
     let status = wait_exit(&mut child, Duration::from_secs(5));
     assert_eq!(status.code(), None, "killed by a signal");
+    // The newest message the program sent before it died: its on-board time is the kill's.
+    std::thread::sleep(Duration::from_millis(50));
+    let newest_onboard = rig
+        .valves
+        .snapshot()
+        .iter()
+        .map(|(_, m)| m.onboard)
+        .max()
+        .expect("messages");
 
     let bytes = std::fs::read(rig.mcap()).expect("read the MCAP");
     let (messages, complete) = flight_log::read_messages_lenient(&bytes);
@@ -163,10 +184,8 @@ fn after_kill_9_the_flight_log_reads_up_to_the_last_second() {
         .map(|m| m.log_time)
         .max()
         .expect("cycles before the kill are readable");
-    let behind_s = newest_onboard
-        .as_nanos()
-        .saturating_sub(last_cycle_ns) as f64
-        * 1e-9;
+    let behind_s = newest_onboard.as_nanos().saturating_sub(last_cycle_ns) as f64 * 1e-9;
+    eprintln!("after kill -9 the log reads to {behind_s:.3} s before the newest on-board message");
     assert!(
         behind_s <= 1.0,
         "the readable log ends {behind_s:.2} s before the kill"

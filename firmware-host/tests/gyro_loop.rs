@@ -117,7 +117,10 @@ impl PositionFeed for HereFeed {
     fn next_fix(&mut self) -> Result<Option<PoseFix>, FeedError> {
         Ok(Some(PoseFix {
             simulator: 1,
-            capture_time: self.epoch.now(),
+            // Captured a little before the cycle's deadline, as a camera fix always is.
+            capture_time: Timestamp::from_nanos(
+                self.epoch.now().as_nanos().saturating_sub(20_000_000),
+            ),
             x_m: X_M,
             y_m: Y_M,
             heading_rad: 0.0,
@@ -193,7 +196,11 @@ fn fly_with(fault: Wire) -> Run {
     let end = Duration::from_secs(3);
     while flight.clock().now().as_nanos() < end.as_nanos() as u64 {
         let t = flight.step();
-        cycles.push((Timestamp::from_nanos((t.time_s * 1e9) as u64), t.mode, t.overrun));
+        cycles.push((
+            Timestamp::from_nanos((t.time_s * 1e9) as u64),
+            t.mode,
+            t.overrun,
+        ));
         if fault_at.is_none() && t.time_s >= 1.5 {
             mode.store(fault as u8, Ordering::Relaxed);
             fault_at = Some(flight.clock().now());
@@ -224,7 +231,9 @@ fn assert_period_kept(run: &Run, fault: Wire) {
     assert_eq!(run.overruns, 0, "{fault:?}: overruns");
     assert!(
         run.cycles.iter().any(|(_, m, _)| *m == Mode::Active),
-        "{fault:?}: never Active"
+        "{fault:?}: never Active: {:?} {:?}",
+        run.safe_reason,
+        run.stats
     );
 }
 
@@ -238,6 +247,7 @@ fn assert_trips_on_time(run: &Run, fault: Wire) {
         .find(|(_, m, _)| *m == Mode::Safe)
         .unwrap_or_else(|| panic!("{fault:?}: never tripped; {:?}", run.stats));
     let after = tripped.0.as_nanos().saturating_sub(run.fault_at.as_nanos());
+    eprintln!("{fault:?}: Safe {} ms after the fault", after / 1_000_000);
     assert!(
         after <= limit_ns,
         "{fault:?}: Safe {} ms after the fault (gyro_timeout_ms {} + one cycle)",

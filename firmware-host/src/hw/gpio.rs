@@ -1,8 +1,8 @@
 //! The thruster valves on the Linux GPIO character device.
 
 use crate::hw::clock::MonotonicEpoch;
-use crate::hw::pwm::{OutputLines, PwmExecutor, PwmStatus, PwmTiming};
 use crate::hw::heartbeat::HeartbeatOutput;
+use crate::hw::pwm::{OutputLines, PwmExecutor, PwmStatus, PwmTiming};
 use crate::onboard::config::{HeartbeatLine, ValveOutputs};
 use gpiocdev::line::{Value, Values};
 use rig_api::{THRUSTER_COUNT, ValveBank, ValveCommand, ValveError};
@@ -118,7 +118,11 @@ impl GpioHeartbeat {
 impl HeartbeatOutput for GpioHeartbeat {
     fn toggle(&mut self) -> Result<bool, ValveError> {
         let level = !self.level;
-        let value = if level { Value::Active } else { Value::Inactive };
+        let value = if level {
+            Value::Active
+        } else {
+            Value::Inactive
+        };
         self.request
             .set_value(self.offset, value)
             .map_err(|e| ValveError::Write(e.to_string()))?;

@@ -65,6 +65,18 @@ pub fn set_thread_fifo(priority: u8) -> Result<(), std::io::Error> {
     }
 }
 
+/// The normal scheduler (SCHED_OTHER) for the calling thread: for the threads a real-time
+/// thread starts that must not compete with it (the flight logger).
+pub fn set_thread_normal() -> Result<(), std::io::Error> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: as in `set_thread_fifo`; only the calling thread's policy changes.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// Pin the calling thread (and the threads it starts later) to `cpu`.
 pub fn pin_to_cpu(cpu: usize) -> Result<(), std::io::Error> {
     let mut set = nix::sched::CpuSet::new();

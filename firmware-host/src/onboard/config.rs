@@ -291,10 +291,7 @@ impl OnboardConfig {
         if g.timesync_interval_ms == 0 || g.timesync_interval_ms > 1000 {
             problem(
                 "ground_link.timesync_interval_ms",
-                format!(
-                    "must be in 1..=1000 ms, got {}",
-                    g.timesync_interval_ms
-                ),
+                format!("must be in 1..=1000 ms, got {}", g.timesync_interval_ms),
             );
         }
         if g.fix_queue == 0 || g.fix_queue > 1024 {
@@ -315,7 +312,10 @@ impl OnboardConfig {
             ("realtime.pwm_priority", rt.pwm_priority),
         ] {
             if p > 99 {
-                problem(key, format!("SCHED_FIFO priorities are 1..=99 (0: off), got {p}"));
+                problem(
+                    key,
+                    format!("SCHED_FIFO priorities are 1..=99 (0: off), got {p}"),
+                );
             }
         }
         if rt.control_priority > 0 && rt.pwm_priority > 0 && rt.pwm_priority <= rt.control_priority
@@ -334,7 +334,8 @@ impl OnboardConfig {
     /// The real-time settings of the control thread, in the form `hw::realtime` takes.
     pub fn control_realtime(&self) -> crate::hw::realtime::RealtimeSettings {
         crate::hw::realtime::RealtimeSettings {
-            priority: (self.realtime.control_priority > 0).then_some(self.realtime.control_priority),
+            priority: (self.realtime.control_priority > 0)
+                .then_some(self.realtime.control_priority),
             cpu: self.realtime.cpu,
             lock_memory: self.realtime.lock_memory,
         }

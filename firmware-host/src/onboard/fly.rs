@@ -20,6 +20,7 @@
 
 use super::config::OnboardConfig;
 use super::signals::{self, StopCause};
+use crate::SafeReason;
 use crate::flight_loop::{FlightLoop, NoReel};
 use crate::fsw::{FlightError, FlightSoftware};
 use crate::hw::clock::{MonotonicClock, MonotonicEpoch};
@@ -30,7 +31,6 @@ use crate::hw::realtime::{self, RealtimeGrant};
 use crate::hw::valve_channel::ValveChannel;
 use crate::logger::{LogReport, LoggerConfig, LoggerError, OnboardLogger};
 use crate::telemetry::CycleTelemetry;
-use crate::SafeReason;
 use core::time::Duration;
 use rig_api::{
     CycleClock, Reel, ReelError, ReelSetpoint, ReelState, THRUSTER_COUNT, Timestamp, ValveError,
@@ -209,7 +209,8 @@ pub fn load(onboard_path: &Path, onboard: OnboardConfig) -> Result<Loaded, FlyEr
             return Err(FlyError::NoReel("the gains file"));
         }
     }
-    let fsw = FlightSoftware::formation_from_file(&rig, &gains, onboard.simulator, &onboard.profile)?;
+    let fsw =
+        FlightSoftware::formation_from_file(&rig, &gains, onboard.simulator, &onboard.profile)?;
     let mut files = Vec::new();
     for (name, path) in [
         ("onboard.toml", onboard_path),
@@ -233,17 +234,20 @@ pub fn load(onboard_path: &Path, onboard: OnboardConfig) -> Result<Loaded, FlyEr
 }
 
 /// The valve lines and heartbeat of the on-board file, opened and driven low.
-struct Outputs {
+pub(crate) struct Outputs {
     lines: AnyLines,
     heartbeat: Box<dyn HeartbeatOutput>,
     channel: Option<ValveChannel>,
 }
 
-pub(crate) fn open_outputs(onboard: &OnboardConfig, epoch: MonotonicEpoch) -> Result<Outputs, FlyError> {
+pub(crate) fn open_outputs(
+    onboard: &OnboardConfig,
+    epoch: MonotonicEpoch,
+) -> Result<Outputs, FlyError> {
     let channel = match &onboard.valves.channel {
-        Some(c) => Some(
-            ValveChannel::new(&c.socket, onboard.simulator, epoch).map_err(FlyError::Valves)?,
-        ),
+        Some(c) => {
+            Some(ValveChannel::new(&c.socket, onboard.simulator, epoch).map_err(FlyError::Valves)?)
+        }
         None => None,
     };
     let mut lines = match (&onboard.valves.gpio, &channel) {
@@ -380,6 +384,10 @@ pub fn fly(
             Box::new(move || serde_json::to_value(monitor.stats()).unwrap_or_default()),
         ));
     }
+    std::fs::create_dir_all(&onboard.log_dir).map_err(|source| FlyError::Read {
+        file: onboard.log_dir.clone(),
+        source,
+    })?;
     let (logger, log) = OnboardLogger::start(LoggerConfig {
         path: log_path(&onboard),
         queue_capacity: LOG_QUEUE,
@@ -435,10 +443,7 @@ pub fn fly(
 
     // Every end is the same from here.
     let (cause, cycles) = match flown {
-        Ok(cycles) => (
-            stop().unwrap_or(StopCause::Signal(0)),
-            cycles,
-        ),
+        Ok(cycles) => (stop().unwrap_or(StopCause::Signal(0)), cycles),
         Err(_) => (
             signals::panicked().unwrap_or(StopCause::Panic {
                 thread: "control".into(),

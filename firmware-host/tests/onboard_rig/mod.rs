@@ -53,6 +53,11 @@ impl GyroTwin {
         let path = nix::unistd::ttyname(&pty.slave).expect("ttyname");
         let stop = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&stop);
+        // Non-blocking: with nobody reading, a full pty buffer drops messages (as a real gyro
+        // talking to a closed port would) instead of hanging the twin.
+        let flags = nix::fcntl::fcntl(&pty.master, nix::fcntl::FcntlArg::F_GETFL).expect("F_GETFL");
+        let flags = nix::fcntl::OFlag::from_bits_truncate(flags) | nix::fcntl::OFlag::O_NONBLOCK;
+        nix::fcntl::fcntl(&pty.master, nix::fcntl::FcntlArg::F_SETFL(flags)).expect("F_SETFL");
         let mut master = std::fs::File::from(pty.master);
         let thread = std::thread::spawn(move || {
             let wire = GyroWire::new(30);
@@ -227,8 +232,11 @@ impl Rig {
     pub fn start() -> Rig {
         let dir = tempfile::tempdir().expect("tempdir");
         let profile = dir.path().join("profile-sim1.csv");
-        std::fs::write(&profile, common::circle_profile(120.0, common::test_tension_n()))
-            .expect("write the profile");
+        std::fs::write(
+            &profile,
+            common::circle_profile(120.0, common::test_tension_n()),
+        )
+        .expect("write the profile");
         let gyro = GyroTwin::start(common::SPIN_RAD_S);
         let reel = reel_twin();
         let epoch = Instant::now();
@@ -326,11 +334,9 @@ lock_memory = false
 
     /// Wait for the first opened valve (the loop is Active), or fail with the program's log.
     pub fn wait_active(&self, child: &mut Child) -> Instant {
-        let opened = self
-            .valves
-            .wait_for(Duration::from_secs(15), |m| {
-                m.kind == MessageKind::Edge && m.mask != 0
-            });
+        let opened = self.valves.wait_for(Duration::from_secs(15), |m| {
+            m.kind == MessageKind::Edge && m.mask != 0
+        });
         match opened {
             Some((at, _)) => at,
             None => {
@@ -357,4 +363,3 @@ pub fn wait_exit(child: &mut Child, timeout: Duration) -> std::process::ExitStat
         std::thread::sleep(Duration::from_millis(10));
     }
 }
-
