@@ -127,11 +127,21 @@ pub fn check_onboard(path: &Path, wait: Duration) -> Result<CheckReport, FlyErro
 
     // The valves first, driven low; the heartbeat opened, not toggled.
     match fly::open_outputs(&onboard, epoch) {
-        Ok(_) => record(
-            &mut devices,
-            "valves",
-            Ok("outputs open, every valve driven closed; heartbeat output open".into()),
-        ),
+        Ok(outputs) => {
+            let unheard = outputs
+                .channel
+                .as_ref()
+                .map(|c| c.stats())
+                .filter(|s| s.dropped() > 0);
+            let outcome = match unheard {
+                Some(s) => Err(format!(
+                    "no valve board listens on the valve channel ({} message(s) dropped)",
+                    s.dropped()
+                )),
+                None => Ok("outputs open, every valve driven closed; heartbeat output open".into()),
+            };
+            record(&mut devices, "valves", outcome);
+        }
         Err(e) => record(&mut devices, "valves", Err(e.to_string())),
     }
     let loaded = match fly::load(path, onboard.clone()) {
@@ -190,6 +200,13 @@ pub fn check_onboard(path: &Path, wait: Duration) -> Result<CheckReport, FlyErro
         Err(e) => record(&mut devices, "gyro", Err(e.to_string())),
     }
 
+    if onboard.reel.is_some() && loaded.is_none() {
+        record(
+            &mut devices,
+            "reel",
+            Err("not checked: its settings are in the rig file, which did not load".into()),
+        );
+    }
     if let (Some(port), Some(l)) = (&onboard.reel, &loaded) {
         match (l.rig.reel.as_ref(), l.gains.reel.as_ref()) {
             (Some(reel_rig), Some(reel_gains)) => {

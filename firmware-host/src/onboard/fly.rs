@@ -237,7 +237,7 @@ pub fn load(onboard_path: &Path, onboard: OnboardConfig) -> Result<Loaded, FlyEr
 pub(crate) struct Outputs {
     lines: AnyLines,
     heartbeat: Box<dyn HeartbeatOutput>,
-    channel: Option<ValveChannel>,
+    pub(crate) channel: Option<ValveChannel>,
 }
 
 pub(crate) fn open_outputs(
