@@ -191,3 +191,73 @@ fn after_kill_9_the_flight_log_reads_up_to_the_last_second() {
         "the readable log ends {behind_s:.2} s before the kill"
     );
 }
+
+#[test]
+fn check_onboard_opens_every_device_of_the_rig_without_opening_a_valve() {
+    let rig = Rig::start();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+        .args(["check-onboard", "--wait-ms", "5000"])
+        .arg(&rig.onboard)
+        .output()
+        .expect("run check-onboard");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "check-onboard failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for device in ["valves", "files", "log dir", "gyro", "reel", "ground link"] {
+        assert!(
+            stdout
+                .lines()
+                .any(|l| l.trim_start().starts_with("ok") && l.contains(device)),
+            "`{device}` not reported ok:\n{stdout}"
+        );
+    }
+    let opened: Vec<ValveMessage> = rig
+        .valves
+        .snapshot()
+        .into_iter()
+        .map(|(_, m)| m)
+        .filter(|m| m.mask != 0)
+        .collect();
+    assert!(opened.is_empty(), "a valve opened: {opened:?}");
+    assert!(
+        rig.valves
+            .snapshot()
+            .iter()
+            .any(|(_, m)| m.kind == MessageKind::AllClosed),
+        "the valve lines were not driven closed"
+    );
+}
+
+#[test]
+fn sigint_ends_the_flight_as_sigterm_does() {
+    let rig = Rig::start();
+    let mut child = rig.fly();
+    rig.wait_active(&mut child);
+    std::thread::sleep(Duration::from_millis(500));
+    let sent = Instant::now();
+    kill(
+        Pid::from_raw(i32::try_from(child.id()).expect("pid")),
+        Signal::SIGINT,
+    )
+    .expect("SIGINT");
+    let status = wait_exit(&mut child, Duration::from_secs(5));
+    assert_eq!(status.code(), Some(0), "log:\n{}", rig.stderr());
+    assert!(
+        rig.valves
+            .snapshot()
+            .iter()
+            .any(|(at, m)| *at >= sent && m.kind == MessageKind::AllClosed),
+        "no all-closed message after SIGINT"
+    );
+    let bytes = std::fs::read(rig.mcap()).expect("read the MCAP");
+    let stop = topic_messages(&bytes, "/onboard/stop");
+    assert!(
+        stop.first().is_some_and(|(_, r)| r.to_string().contains("SIGINT")),
+        "{stop:?}"
+    );
+    assert!(mcap::Summary::read(&bytes).ok().flatten().is_some(), "no summary");
+}

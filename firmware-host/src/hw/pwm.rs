@@ -403,12 +403,13 @@ fn run<L: OutputLines>(
             let wanted = shared.close_requests;
             let reason = shared.close_reason;
             drop(shared);
-            tracing::warn!(reason = reason.as_str(), "closing every valve");
             current = None;
             last_schedule_at = None;
             close(&mut guard, channel, CloseCause::Requested, epoch.now());
             channel.lock().closes_done = wanted;
             channel.wake.notify_all();
+            // Logged after the close and its confirmation: a slow log writer never delays them.
+            tracing::warn!(reason = reason.as_str(), "every valve closed");
             continue;
         }
         if let Some(command) = shared.pending.take() {
