@@ -186,7 +186,8 @@ mod tests {
     #[test]
     fn parses_bins_max_and_overflow() {
         let h = parse_histogram(SAMPLE).expect("parses");
-        assert_eq!(h.bins(), &[0, 3, 1, 0]);
+        assert_eq!(h.limit_us(), 4);
+        assert_eq!(h.nonzero(), vec![(1, 3), (2, 1)]);
         assert_eq!(h.overflow(), 1);
         assert_eq!(h.total(), 5);
         let s = h.summary();

@@ -71,11 +71,6 @@ impl Histogram {
         self.bins.len()
     }
 
-    /// The counts per bin.
-    pub fn bins(&self) -> &[u64] {
-        &self.bins
-    }
-
     /// Samples past the last bin.
     pub fn overflow(&self) -> u64 {
         self.overflow

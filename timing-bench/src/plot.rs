@@ -17,24 +17,42 @@ pub struct Panel<'a> {
     pub cyclictest: &'a Histogram,
 }
 
-/// The highest non-empty bin of either histogram, plus a margin, µs.
-fn x_limit(panels: &[Panel<'_>]) -> u64 {
-    let top = panels
-        .iter()
-        .flat_map(|p| [p.flight_loop, p.cyclictest])
-        .filter_map(|h| h.nonzero().last().map(|(us, _)| *us))
-        .max()
-        .unwrap_or(100);
-    (top + top / 10 + 5).max(20)
+/// Display bins per decade of latency: the 1 µs bins summed into log-spaced bars, so the
+/// body (tens of µs) and the tail (ms) are both visible on the log latency axis.
+const BARS_PER_DECADE: f64 = 40.0;
+/// The latency axis starts here, µs (wake-ups under 1 µs go in the first bar).
+const X_MIN_US: f64 = 1.0;
+
+/// The 1 µs bins of `hist` summed into log-spaced bars: `(from µs, to µs, count)`.
+fn log_bars(hist: &Histogram) -> Vec<(f64, f64, u64)> {
+    let mut bars: Vec<(f64, f64, u64)> = Vec::new();
+    for (us, count) in hist.nonzero() {
+        let x = (us as f64).max(X_MIN_US);
+        let k = (x.log10() * BARS_PER_DECADE).floor();
+        let lo = 10f64.powf(k / BARS_PER_DECADE);
+        let hi = 10f64.powf((k + 1.0) / BARS_PER_DECADE);
+        match bars.last_mut() {
+            Some(last) if last.0 == lo => last.2 += count,
+            _ => bars.push((lo, hi, count)),
+        }
+    }
+    bars
 }
 
-/// Draw the panels side by side, one shared latency axis.
+/// Draw the panels side by side: log latency axis, log count axis, the overflow as one bar
+/// just past the histogram limit.
 pub fn draw(path: &Path, panels: &[Panel<'_>]) -> Result<(), PlotError> {
-    let x_max = x_limit(panels);
+    let limit = panels
+        .iter()
+        .flat_map(|p| [p.flight_loop, p.cyclictest])
+        .map(|h| h.limit_us())
+        .max()
+        .unwrap_or(1000) as f64;
+    let x_max = limit * 1.5;
     let y_max = panels
         .iter()
         .flat_map(|p| [p.flight_loop, p.cyclictest])
-        .flat_map(|h| h.bins().iter().copied().chain([h.overflow()]))
+        .flat_map(|h| log_bars(h).into_iter().map(|b| b.2).chain([h.overflow()]))
         .max()
         .unwrap_or(1)
         .max(1) as f64;
@@ -47,14 +65,20 @@ pub fn draw(path: &Path, panels: &[Panel<'_>]) -> Result<(), PlotError> {
                 .margin(12)
                 .x_label_area_size(40)
                 .y_label_area_size(60)
-                .build_cartesian_2d(0f64..x_max as f64, (0.5f64..y_max * 2.0).log_scale())?;
+                .build_cartesian_2d(
+                    (X_MIN_US..x_max).log_scale(),
+                    (0.5f64..y_max * 3.0).log_scale(),
+                )?;
             chart
                 .configure_mesh()
                 .light_line_style(WHITE)
                 .y_label_formatter(&|v| format!("{v:.0}"))
                 .x_label_formatter(&|v| format!("{v:.0}"))
-                .x_desc("wake-up latency (µs, 1 µs bins)")
-                .y_desc("count (log)")
+                .x_desc(format!(
+                    "wake-up latency (µs, log; {} bars per decade; past {limit:.0} µs: overflow)",
+                    BARS_PER_DECADE
+                ))
+                .y_desc("wake-ups (log)")
                 .draw()?;
             let sides = [
                 ("flight loop", panel.flight_loop, colours::SERIES[0]),
@@ -74,15 +98,24 @@ pub fn draw(path: &Path, panels: &[Panel<'_>]) -> Result<(), PlotError> {
                     }
                 );
                 let fill = colour.mix(0.45).filled();
+                let mut bars = log_bars(hist);
+                if hist.overflow() > 0 {
+                    bars.push((limit * 1.05, limit * 1.4, hist.overflow()));
+                }
                 chart
-                    .draw_series(hist.nonzero().into_iter().map(|(us, c)| {
-                        Rectangle::new([(us as f64, 0.5), (us as f64 + 1.0, c as f64)], fill)
-                    }))?
+                    .draw_series(
+                        bars.into_iter()
+                            .map(|(lo, hi, c)| Rectangle::new([(lo, 0.5), (hi, c as f64)], fill)),
+                    )?
                     .label(label)
                     .legend(move |(x, y)| {
                         Rectangle::new([(x, y - 5), (x + 14, y + 5)], colour.mix(0.6).filled())
                     });
             }
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(limit, 0.5), (limit, y_max * 3.0)],
+                colours::GREY,
+            )))?;
             chart
                 .configure_series_labels()
                 .position(SeriesLabelPosition::UpperRight)
@@ -116,6 +149,10 @@ mod tests {
             cyclictest: &b,
         }];
         draw(&path, &panels).expect("drawn");
+        let bars = log_bars(&a);
+        // The 900 µs wake-up is past the 200 µs limit: overflow, not a bar.
+        assert_eq!(bars.iter().map(|b| b.2).sum::<u64>(), 500);
+        assert!(bars.windows(2).all(|w| w[0].1 <= w[1].0 + 1e-9));
         let bytes = std::fs::read(&path).expect("written");
         assert_eq!(&bytes[..4], b"\x89PNG");
         let _ = std::fs::remove_dir_all(&dir);
