@@ -157,6 +157,8 @@ struct LoadFigures {
 struct Phase {
     name: String,
     wall_s: f64,
+    /// What the whole machine did during the phase (other builds, the hypervisor).
+    cpu: Option<CpuShares>,
     load: Option<LoadFigures>,
     cyclictest_command: String,
     flight_loop: Side,
@@ -366,6 +368,7 @@ fn run_phase(
     } else {
         None
     };
+    let cpu_before = CpuTimes::read();
     let started = Instant::now();
     let child = ct.spawn()?;
     let live = Arc::new(Live::default());
@@ -392,6 +395,7 @@ fn run_phase(
     // cyclictest runs as many cycles as the loop and started just before it.
     let ct_hist = cyclictest::finish(child)?;
     let wall_s = started.elapsed().as_secs_f64();
+    let cpu = cpu_before.and_then(|b| CpuTimes::read().map(|a| a.shares_since(&b)));
     let load_figures = match load.as_mut() {
         Some(l) => {
             let before_stop = load::children_cpu_s();
@@ -441,6 +445,7 @@ fn run_phase(
     let phase = Phase {
         name: name.to_string(),
         wall_s,
+        cpu,
         load: load_figures,
         cyclictest_command: ct.command_line(),
         flight_loop: Side {
@@ -474,6 +479,53 @@ fn run_phase(
     };
     println!("[{name}] done in {wall_s:.1} s");
     Ok((phase, result.hist, ct_hist, result.refused))
+}
+
+/// The machine-wide CPU time counters of /proc/stat's `cpu` line, in clock ticks.
+#[derive(Clone, Copy, Debug)]
+struct CpuTimes {
+    busy: u64,
+    idle: u64,
+    steal: u64,
+}
+
+/// Shares of all CPUs' time over a phase (1.0 = every CPU for the whole phase).
+#[derive(Debug, Serialize)]
+struct CpuShares {
+    /// Running anything (this bench, cyclictest, the load, other processes, the kernel).
+    busy: f64,
+    /// Taken by the hypervisor for other guests while this VM wanted to run.
+    steal: f64,
+}
+
+impl CpuTimes {
+    fn read() -> Option<CpuTimes> {
+        let stat = std::fs::read_to_string("/proc/stat").ok()?;
+        let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+        let v: Vec<u64> = line
+            .split_whitespace()
+            .skip(1)
+            .map_while(|f| f.parse().ok())
+            .collect();
+        // user nice system idle iowait irq softirq steal
+        let at = |i: usize| v.get(i).copied().unwrap_or(0);
+        Some(CpuTimes {
+            busy: at(0) + at(1) + at(2) + at(5) + at(6),
+            idle: at(3) + at(4),
+            steal: at(7),
+        })
+    }
+
+    fn shares_since(&self, before: &CpuTimes) -> CpuShares {
+        let busy = self.busy.saturating_sub(before.busy) as f64;
+        let idle = self.idle.saturating_sub(before.idle) as f64;
+        let steal = self.steal.saturating_sub(before.steal) as f64;
+        let all = (busy + idle + steal).max(1.0);
+        CpuShares {
+            busy: busy / all,
+            steal: steal / all,
+        }
+    }
 }
 
 fn fmt_ratio(r: Option<f64>) -> String {
@@ -520,6 +572,14 @@ fn print_table(report: &Report) {
                 .as_ref()
                 .map_or(String::new(), |l| format!("; load {:.2} cores", l.cores))
         );
+        if let Some(cpu) = &p.cpu {
+            println!(
+                "{:<8} machine: CPUs {:.0}% busy, {:.1}% stolen by the hypervisor",
+                "",
+                cpu.busy * 100.0,
+                cpu.steal * 100.0
+            );
+        }
         for c in &p.checks {
             println!(
                 "{:<8} [{}] {}",
