@@ -31,7 +31,10 @@ fn a_panic_on_the_control_thread_closes_the_valves_and_completes_the_log() {
     match &outcome.cause {
         StopCause::Panic { thread, message } => {
             assert!(message.contains("injected fault"), "{message}");
-            assert!(thread.contains("a_panic"), "the test's thread flies: {thread}");
+            assert!(
+                thread.contains("a_panic"),
+                "the test's thread flies: {thread}"
+            );
         }
         other => panic!("stopped for {other:?}"),
     }
@@ -43,7 +46,12 @@ fn a_panic_on_the_control_thread_closes_the_valves_and_completes_the_log() {
         .rev()
         .find(|(_, m)| m.kind != MessageKind::Heartbeat)
         .expect("valve messages");
-    assert_eq!(last_valve.1.kind, MessageKind::AllClosed, "{:?}", last_valve.1);
+    assert_eq!(
+        last_valve.1.kind,
+        MessageKind::AllClosed,
+        "{:?}",
+        last_valve.1
+    );
     assert_eq!(last_valve.1.mask, 0);
     // The log is complete and says why.
     let report = outcome.log.as_ref().expect("the log completed");

@@ -256,8 +256,12 @@ fn sigint_ends_the_flight_as_sigterm_does() {
     let bytes = std::fs::read(rig.mcap()).expect("read the MCAP");
     let stop = topic_messages(&bytes, "/onboard/stop");
     assert!(
-        stop.first().is_some_and(|(_, r)| r.to_string().contains("SIGINT")),
+        stop.first()
+            .is_some_and(|(_, r)| r.to_string().contains("SIGINT")),
         "{stop:?}"
     );
-    assert!(mcap::Summary::read(&bytes).ok().flatten().is_some(), "no summary");
+    assert!(
+        mcap::Summary::read(&bytes).ok().flatten().is_some(),
+        "no summary"
+    );
 }
