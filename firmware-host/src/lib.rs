@@ -12,6 +12,7 @@
 pub mod allocation;
 pub mod control;
 pub mod cycle;
+pub mod detail;
 pub mod estimator;
 pub mod events;
 mod flight_loop;
@@ -20,6 +21,7 @@ mod fsw;
 pub mod hw;
 pub mod logger;
 pub mod onboard;
+pub mod reel_faults;
 pub mod reference;
 pub mod safety;
 pub mod telemetry;

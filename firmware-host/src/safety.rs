@@ -2,7 +2,8 @@
 //! body stays clear of the floor edges, Safe (latched, valves closed) on any fault.
 
 use crate::cycle::Estimate;
-use crate::events::{Detail, reel_faults};
+use crate::detail::Detail;
+use crate::reel_faults;
 use rig_api::Timestamp;
 use serde::Serialize;
 use testbed_config::Rig;

@@ -1,8 +1,7 @@
 //! The control path does not allocate: a counting global allocator watches 1000 cycles of
 //! `FlightLoop::step` (estimation, control, allocation, safety) against allocation-free fakes,
 //! once holding a pose and once in formation mode (profile sampling, Eq. 37 / 38, the Eq. 39
-//! reel set-point and the reel seam). One test in this binary, so no other test thread
-//! allocates while it counts.
+//! reel set-point and the reel seam). The count is per thread: only the loop's thread counts.
 
 mod common;
 
@@ -16,18 +15,28 @@ use rig_api::{
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::rc::Rc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 struct Counting;
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+// Per thread: only the thread that runs the loop is counted, so the test harness's own
+// threads cannot add to the count (const-initialised thread-locals need no allocation).
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+fn count() {
+    let _ = COUNTING.try_with(|on| {
+        if on.get() {
+            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        }
+    });
+}
 
 // SAFETY: forwards to the system allocator unchanged; only counts calls.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -36,12 +45,18 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
+}
+
+fn counting(on: bool) {
+    COUNTING.with(|c| c.set(on));
+}
+
+fn allocations() -> u64 {
+    ALLOCATIONS.with(Cell::get)
 }
 
 #[global_allocator]
@@ -172,20 +187,16 @@ fn a_thousand_cycles_allocate_nothing() {
         l.step();
     }
     assert_eq!(l.flight_software().mode(), Mode::Active);
-    COUNTING.store(true, Ordering::SeqCst);
+    counting(true);
     let mut pulses = 0;
     for _ in 0..1000 {
         let t = l.step();
         pulses += t.valves.on_time.iter().filter(|d| !d.is_zero()).count();
     }
-    COUNTING.store(false, Ordering::SeqCst);
+    counting(false);
     assert_eq!(l.flight_software().mode(), Mode::Active);
     assert!(pulses > 0, "the loop flew");
-    assert_eq!(
-        ALLOCATIONS.load(Ordering::SeqCst),
-        0,
-        "the control path allocated"
-    );
+    assert_eq!(allocations(), 0, "the control path allocated");
 
     // Formation mode, with a reel.
     let now: Now = Rc::new(Cell::new(Timestamp(0)));
@@ -208,7 +219,7 @@ fn a_thousand_cycles_allocate_nothing() {
         l.step();
     }
     assert_eq!(l.flight_software().mode(), Mode::Active);
-    COUNTING.store(true, Ordering::SeqCst);
+    counting(true);
     let (mut pulses, mut setpoints, mut min_n, mut max_n) = (0, 0, f64::MAX, f64::MIN);
     for _ in 0..1000 {
         let t = l.step();
@@ -219,7 +230,7 @@ fn a_thousand_cycles_allocate_nothing() {
             max_n = max_n.max(sp.tension_n);
         }
     }
-    COUNTING.store(false, Ordering::SeqCst);
+    counting(false);
     assert_eq!(l.flight_software().mode(), Mode::Active);
     assert!(pulses > 0, "the formation flew");
     assert_eq!(setpoints, 1000, "a tension set-point every cycle");
@@ -228,9 +239,5 @@ fn a_thousand_cycles_allocate_nothing() {
         "Eq. 39 followed the length: {min_n} .. {max_n}"
     );
     assert!(l.reel().1.is_some());
-    assert_eq!(
-        ALLOCATIONS.load(Ordering::SeqCst),
-        0,
-        "the formation control path allocated"
-    );
+    assert_eq!(allocations(), 0, "the formation control path allocated");
 }

@@ -3,9 +3,33 @@
 use crate::hw::clock::MonotonicEpoch;
 use crate::hw::heartbeat::HeartbeatOutput;
 use crate::hw::pwm::{OutputLines, PwmExecutor, PwmStatus, PwmTiming};
-use crate::onboard::config::{HeartbeatLine, ValveOutputs};
 use gpiocdev::line::{Value, Values};
 use rig_api::{THRUSTER_COUNT, ValveBank, ValveCommand, ValveError};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// The GPIO lines of the eight valves.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValveOutputs {
+    /// GPIO character device, e.g. /dev/gpiochip0.
+    pub chip_path: PathBuf,
+    /// Line offset of each valve, in thruster order (T1..T8).
+    pub line_offsets: [u32; THRUSTER_COUNT],
+    /// True if a low line opens the valve (driver board inverts).
+    #[serde(default)]
+    pub active_low: bool,
+}
+
+/// The heartbeat's GPIO line.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeartbeatLine {
+    /// GPIO character device.
+    pub chip_path: PathBuf,
+    /// Line offset.
+    pub line_offset: u32,
+}
 
 /// Eight GPIO output lines, requested as outputs driven inactive (valves closed).
 #[derive(Debug)]

@@ -7,7 +7,7 @@
 //! port, socket, address or line each device is on. Relative paths are relative to the
 //! directory of this file.
 
-use rig_api::THRUSTER_COUNT;
+pub use crate::hw::gpio::{HeartbeatLine, ValveOutputs};
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -54,19 +54,6 @@ pub struct ValveBackend {
     pub channel: Option<ValveChannelSocket>,
 }
 
-/// The GPIO lines of the eight valves.
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct ValveOutputs {
-    /// GPIO character device, e.g. /dev/gpiochip0.
-    pub chip_path: PathBuf,
-    /// Line offset of each valve, in thruster order (T1..T8).
-    pub line_offsets: [u32; THRUSTER_COUNT],
-    /// True if a low line opens the valve (driver board inverts).
-    #[serde(default)]
-    pub active_low: bool,
-}
-
 /// The valve channel's receiver socket.
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
@@ -85,16 +72,6 @@ pub struct HeartbeatBackend {
     /// Heartbeat messages on the valve channel (`channel = true`; needs `[valves.channel]`).
     #[serde(default)]
     pub channel: bool,
-}
-
-/// The heartbeat's GPIO line.
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct HeartbeatLine {
-    /// GPIO character device.
-    pub chip_path: PathBuf,
-    /// Line offset.
-    pub line_offset: u32,
 }
 
 /// The gyro's serial port.
