@@ -4,6 +4,9 @@
 //! reel set-point and the reel seam). The count is per thread: only the loop's thread counts.
 
 mod common;
+mod counting_alloc;
+
+use counting_alloc::{allocations, counting};
 
 use common::{Clock, Now};
 
@@ -12,55 +15,11 @@ use rig_api::{
     FeedError, Gyro, GyroSample, PoseFix, PositionFeed, Reel, ReelError, ReelMode, ReelSetpoint,
     ReelState, SensorError, Timestamp, ValveBank, ValveCommand, ValveError,
 };
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::rc::Rc;
 
-struct Counting;
-
-// Per thread: only the thread that runs the loop is counted, so the test harness's own
-// threads cannot add to the count (const-initialised thread-locals need no allocation).
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn count() {
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-fn counting(on: bool) {
-    COUNTING.with(|c| c.set(on));
-}
-
-fn allocations() -> u64 {
-    ALLOCATIONS.with(Cell::get)
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: counting_alloc::PerThread = counting_alloc::PerThread;
 
 struct Valves(Option<ValveCommand>);
 impl ValveBank for Valves {

@@ -9,46 +9,16 @@
 //! buffer reserved beforehand. One test in this binary.
 
 mod common;
+mod counting_alloc;
 mod onboard_rig;
 
 use firmware_host::Mode;
 use firmware_host::onboard::fly::fly;
 use firmware_host::onboard::signals::StopCause;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-struct PerThread;
-
-thread_local! {
-    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
-}
-
-fn count() {
-    // try_with: a thread being torn down has no slot left; its allocations don't matter here.
-    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls per thread.
-unsafe impl GlobalAlloc for PerThread {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: PerThread = PerThread;
+static GLOBAL: counting_alloc::PerThread = counting_alloc::PerThread;
 
 /// Cycles flown before stopping (9 s).
 const CYCLES: usize = 150;
@@ -69,9 +39,10 @@ fn the_control_thread_allocates_nothing_per_cycle_with_the_real_drivers_running(
     let control = std::thread::Builder::new()
         .name("control".into())
         .spawn(move || {
+            counting_alloc::counting(true);
             let mut per_cycle: Vec<(u64, Mode)> = Vec::with_capacity(CYCLES + 8);
             let outcome = fly(&onboard, stop_after_enough, &mut |t| {
-                let n = ALLOCATIONS.with(Cell::get);
+                let n = counting_alloc::allocations();
                 if per_cycle.len() < per_cycle.capacity() {
                     per_cycle.push((n, t.mode));
                 }
