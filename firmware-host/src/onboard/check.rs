@@ -43,7 +43,15 @@ fn wiring(c: &OnboardConfig) -> String {
     let _ = writeln!(w, "simulator {}", c.simulator);
     let _ = writeln!(w, "  rig      {}", c.rig.display());
     let _ = writeln!(w, "  gains    {}", c.gains.display());
-    let _ = writeln!(w, "  profile  {}", c.profile.display());
+    match (&c.profile, &c.reference) {
+        (Some(p), _) => {
+            let _ = writeln!(w, "  profile  {}", p.display());
+        }
+        (None, Some(r)) => {
+            let _ = writeln!(w, "  flies    {:?} from {:?}", r.motion, r.initial);
+        }
+        (None, None) => {}
+    }
     let _ = writeln!(w, "  log dir  {}", c.log_dir.display());
     if let Some(g) = &c.valves.gpio {
         let _ = writeln!(

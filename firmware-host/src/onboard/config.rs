@@ -23,8 +23,14 @@ pub struct OnboardConfig {
     pub rig: PathBuf,
     /// The gains file.
     pub gains: PathBuf,
-    /// This simulator's formation profile (`profile-sim<N>.csv` from the planner).
-    pub profile: PathBuf,
+    /// This simulator's formation profile (`profile-sim<N>.csv` from the planner); give
+    /// either this or `[reference]`.
+    #[serde(default)]
+    pub profile: Option<PathBuf>,
+    /// A hold or slew to fly instead of a profile (a single simulator without a tether, as
+    /// in the `station-keep` and `slew` scenarios).
+    #[serde(default)]
+    pub reference: Option<OnboardReference>,
     /// Where each run's flight log (`flight-<start>.mcap`) goes.
     pub log_dir: PathBuf,
     /// The valve outputs.
@@ -40,6 +46,16 @@ pub struct OnboardConfig {
     pub ground_link: GroundLinkSettings,
     /// Real-time scheduling and memory.
     pub realtime: RealtimeConfig,
+}
+
+/// A pose to hold or a slew, in the scenario files' form.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct OnboardReference {
+    /// Where the simulator starts (a slew starts from here).
+    pub initial: testbed_config::Pose,
+    /// The motion: `{ kind = "hold", target = {..} }` or a slew.
+    pub motion: testbed_config::Reference,
 }
 
 /// Which backend drives the valves: exactly one of the two.
@@ -174,7 +190,9 @@ impl OnboardConfig {
         };
         anchor(&mut self.rig);
         anchor(&mut self.gains);
-        anchor(&mut self.profile);
+        if let Some(p) = self.profile.as_mut() {
+            anchor(p);
+        }
         anchor(&mut self.log_dir);
         if let Some(c) = self.valves.channel.as_mut() {
             anchor(&mut c.socket);
@@ -192,13 +210,26 @@ impl OnboardConfig {
         for (key, path) in [
             ("rig", &self.rig),
             ("gains", &self.gains),
-            ("profile", &self.profile),
             ("log_dir", &self.log_dir),
             ("gyro.port", &self.gyro.port),
         ] {
             if path.as_os_str().is_empty() {
                 problem(key, "must not be empty".into());
             }
+        }
+        match (&self.profile, &self.reference) {
+            (Some(_), Some(_)) => problem(
+                "profile",
+                "give either a profile or [reference], not both".into(),
+            ),
+            (None, None) => problem(
+                "profile",
+                "give a formation profile or a [reference] to hold or slew".into(),
+            ),
+            (Some(p), None) if p.as_os_str().is_empty() => {
+                problem("profile", "must not be empty".into())
+            }
+            _ => {}
         }
         if self.simulator == 0 {
             problem("simulator", "simulator ids start at 1".into());
@@ -383,7 +414,10 @@ lock_memory = true
     #[test]
     fn a_good_file_loads_and_every_bad_value_is_named() {
         let ok = OnboardConfig::parse(Path::new("/x/sim.toml"), GOOD).expect("good file");
-        assert_eq!(ok.profile, Path::new("/x/profile-sim1.csv"));
+        assert_eq!(
+            ok.profile.as_deref(),
+            Some(Path::new("/x/profile-sim1.csv"))
+        );
         assert!(ok.reel.is_none());
 
         let twice = GOOD.replace("[0, 1, 2, 3, 4, 5, 6, 7]", "[0, 1, 2, 3, 4, 5, 6, 1]");
@@ -408,5 +442,12 @@ lock_memory = true
         assert_eq!(keys(&short), ["valves.gpio.line_offsets"]);
         let bad_addr = GOOD.replace("192.168.10.1:14550", "ground");
         assert_eq!(keys(&bad_addr), ["ground_link.ground_station"]);
+        let hold = GOOD.replace("profile = \"profile-sim1.csv\"\n", "")
+            + "[reference]\ninitial = { x_m = 2.5, y_m = 1.5, heading_deg = 0.0 }\n"
+            + "motion = { kind = \"hold\", target = { x_m = 2.5, y_m = 1.5, heading_deg = 0.0 } }\n";
+        let hold = OnboardConfig::parse(Path::new("/x/sim.toml"), &hold).expect("a hold loads");
+        assert!(hold.profile.is_none() && hold.reference.is_some());
+        let neither = GOOD.replace("profile = \"profile-sim1.csv\"\n", "");
+        assert_eq!(keys(&neither), ["profile"]);
     }
 }

@@ -20,7 +20,6 @@
 
 use super::config::OnboardConfig;
 use super::signals::{self, StopCause};
-use crate::SafeReason;
 use crate::flight_loop::{FlightLoop, NoReel};
 use crate::fsw::{FlightError, FlightSoftware};
 use crate::hw::clock::{MonotonicClock, MonotonicEpoch};
@@ -31,6 +30,7 @@ use crate::hw::realtime::{self, RealtimeGrant};
 use crate::hw::valve_channel::ValveChannel;
 use crate::logger::{LogReport, LoggerConfig, LoggerError, OnboardLogger};
 use crate::telemetry::CycleTelemetry;
+use crate::{ReferenceTrajectory, SafeReason};
 use core::time::Duration;
 use rig_api::{
     CycleClock, Reel, ReelError, ReelSetpoint, ReelState, THRUSTER_COUNT, Timestamp, ValveError,
@@ -81,6 +81,9 @@ pub enum FlyError {
     /// The flight log could not be created.
     #[error("flight log: {0}")]
     Log(#[from] LoggerError),
+    /// The on-board file names neither a profile nor a reference.
+    #[error("the on-board file names neither a profile nor a [reference]")]
+    NoFlight,
     /// A signal handler could not be installed.
     #[error("signal handlers: {0}")]
     Signals(#[from] nix::Error),
@@ -209,15 +212,29 @@ pub fn load(onboard_path: &Path, onboard: OnboardConfig) -> Result<Loaded, FlyEr
             return Err(FlyError::NoReel("the gains file"));
         }
     }
-    let fsw =
-        FlightSoftware::formation_from_file(&rig, &gains, onboard.simulator, &onboard.profile)?;
+    let fsw = match (&onboard.profile, &onboard.reference) {
+        (Some(profile), _) => {
+            FlightSoftware::formation_from_file(&rig, &gains, onboard.simulator, profile)?
+        }
+        (None, Some(r)) => FlightSoftware::new(
+            &rig,
+            &gains,
+            onboard.simulator,
+            ReferenceTrajectory::from_config(&r.motion, &r.initial),
+        )?,
+        // The loader refuses a file with neither.
+        (None, None) => return Err(FlyError::NoFlight),
+    };
     let mut files = Vec::new();
-    for (name, path) in [
+    let mut named = vec![
         ("onboard.toml", onboard_path),
         ("rig.toml", onboard.rig.as_path()),
         ("gains.toml", onboard.gains.as_path()),
-        ("profile.csv", onboard.profile.as_path()),
-    ] {
+    ];
+    if let Some(profile) = &onboard.profile {
+        named.push(("profile.csv", profile.as_path()));
+    }
+    for (name, path) in named {
         let bytes = std::fs::read(path).map_err(|source| FlyError::Read {
             file: path.to_path_buf(),
             source,
