@@ -309,3 +309,54 @@ fn missing_port_is_link_down_and_retried() {
         other => panic!("expected link down, got {other:?}"),
     }
 }
+
+/// A line that hangs up and comes back: the driver's port is a symlink (as udev names a
+/// USB serial adapter), first to one pty, which closes, then to a new one. The hang-up is
+/// counted as a link down, the driver reopens the path on its own, and samples resume.
+#[test]
+fn a_port_that_closes_and_comes_back_is_reopened() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let link = dir.path().join("gyro");
+    let first = open_pty();
+    std::os::unix::fs::symlink(&first.path, &link).expect("symlink");
+    let mut driver = start(link.clone());
+    let script = (0..30u32)
+        .map(|i| Step::Frame(frame(i as u8, 0.2)))
+        .collect();
+    let master = device(first.master, script).join().expect("first device");
+    // The device goes away: both sides of its pty close.
+    drop(master);
+    drop(first._slave);
+    let down = poll(&mut driver, Duration::from_secs(2), |r, s| {
+        s.link_downs >= 1 && matches!(r, Err(SensorError::LinkDown(_)))
+    });
+    assert!(down, "the hang-up was not reported: {:?}", driver.stats());
+
+    // It comes back on a new pty under the same name.
+    let second = open_pty();
+    std::fs::remove_file(&link).expect("remove the old link");
+    std::os::unix::fs::symlink(&second.path, &link).expect("symlink again");
+    let reopened = poll(&mut driver, Duration::from_secs(3), |_, s| s.reopens >= 1);
+    assert!(reopened, "not reopened: {:?}", driver.stats());
+    let script = (30..80u32)
+        .map(|i| Step::Frame(frame(i as u8, 0.2)))
+        .collect();
+    let dev = device(second.master, script);
+    let mut fresh = 0;
+    poll(&mut driver, Duration::from_secs(3), |r, _| {
+        if let Ok(Some(sample)) = r {
+            assert!(
+                sample.counter >= 30,
+                "a sample from before the hang-up: {sample:?}"
+            );
+            fresh += 1;
+        }
+        fresh >= 20
+    });
+    let s = driver.stats();
+    assert!(fresh >= 20, "{fresh} samples after the reopen; {s:?}");
+    assert!(!s.link_down, "{s:?}");
+    assert!(s.link_downs >= 1 && s.reopens >= 1, "{s:?}");
+    drop(driver);
+    drop(dev.join().expect("second device"));
+}
