@@ -21,8 +21,8 @@ pub use error::{ConfigError, Problem};
 pub use gains::{AttitudeGains, EstimatorGains, FormationGains, Gains, PositionGains};
 pub use load::{LoadedScenario, SourceFile, load_gains, load_rig, load_scenario};
 pub use rig::{
-    AirSupply, Body, CameraFixModel, Floor, GyroModel, PlantModel, Rig, Safety, SimulatorRig,
-    Thruster, Timing, Valves,
+    AirSupply, Body, CameraFixModel, Floor, GyroLink, GyroModel, PlantModel, Rig, Safety,
+    SimulatorRig, Thruster, Timing, Valves,
 };
 pub use scenario::{
     Fault, FaultKind, Pose, Reference, Scenario, ScenarioSimulator, SlewReference, Tolerances,

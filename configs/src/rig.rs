@@ -149,6 +149,23 @@ pub struct GyroModel {
     pub turn_on_bias_deg_per_h: f64,
     /// Output quantisation of the rate, deg/s per count.
     pub rate_quantum_deg_s: f64,
+    /// How the on-board driver reads it and when it calls it unhealthy.
+    pub link: GyroLink,
+}
+
+/// The gyro's serial line as the on-board driver sees it (port and baud rate are the PC's,
+/// in its on-board file).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GyroLink {
+    /// How long one read waits before the reader checks for staleness and stop, ms.
+    pub read_timeout_ms: f64,
+    /// No valid message for longer than this counts a stale period, ms.
+    pub stale_after_ms: f64,
+    /// This many messages in a row with the same sequence counter mark the gyro dead.
+    pub frozen_messages: u32,
+    /// Wait between attempts to reopen a failed port, ms.
+    pub reopen_interval_ms: f64,
 }
 
 /// Error model of the camera position fixes as delivered on board.
@@ -300,6 +317,15 @@ impl Rig {
         );
         c.non_negative("gyro.turn_on_bias_deg_per_h", g.turn_on_bias_deg_per_h);
         c.non_negative("gyro.rate_quantum_deg_s", g.rate_quantum_deg_s);
+        c.positive("gyro.link.read_timeout_ms", g.link.read_timeout_ms);
+        c.positive("gyro.link.stale_after_ms", g.link.stale_after_ms);
+        c.positive("gyro.link.reopen_interval_ms", g.link.reopen_interval_ms);
+        if g.link.frozen_messages < 2 {
+            c.fail(
+                "gyro.link.frozen_messages",
+                format!("must be at least 2, got {}", g.link.frozen_messages),
+            );
+        }
 
         let cam = &self.camera;
         c.positive("camera.rate_hz", cam.rate_hz);

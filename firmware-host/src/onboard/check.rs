@@ -179,10 +179,10 @@ pub fn check_onboard(path: &Path, wait: Duration) -> Result<CheckReport, FlyErro
         ),
     }
 
-    let sample_rate_hz = loaded.as_ref().map_or(100.0, |l| l.rig.gyro.sample_rate_hz);
-    let gyro_config = gyro_driver::GyroConfig {
-        sample_rate_hz,
-        ..gyro_driver::GyroConfig::new(&onboard.gyro.port, onboard.gyro.baud_rate_bit_s)
+    // Without a rig file, the driver's defaults for a 100 Hz device.
+    let gyro_config = match &loaded {
+        Some(l) => fly::gyro_config(&onboard, &l.rig.gyro),
+        None => gyro_driver::GyroConfig::new(&onboard.gyro.port, onboard.gyro.baud_rate_bit_s),
     };
     match gyro_driver::GyroDriver::start(gyro_config, instant) {
         Ok(mut gyro) => {

@@ -302,6 +302,23 @@ fn log_path(onboard: &OnboardConfig) -> PathBuf {
         .join(format!("flight-sim{}-{unix_s}.mcap", onboard.simulator))
 }
 
+/// The gyro driver's settings: the port from the on-board file, the rest from the rig.
+pub(crate) fn gyro_config(
+    onboard: &OnboardConfig,
+    gyro: &testbed_config::GyroModel,
+) -> gyro_driver::GyroConfig {
+    let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
+    gyro_driver::GyroConfig {
+        path: onboard.gyro.port.clone(),
+        baud_rate: onboard.gyro.baud_rate_bit_s,
+        sample_rate_hz: gyro.sample_rate_hz,
+        read_timeout: ms(gyro.link.read_timeout_ms),
+        stale_after: ms(gyro.link.stale_after_ms),
+        frozen_frames: gyro.link.frozen_messages,
+        reopen_interval: ms(gyro.link.reopen_interval_ms),
+    }
+}
+
 /// The ground link's settings in the form `ground-link` takes.
 pub(crate) fn ground_link_config(onboard: &OnboardConfig) -> ground_link::GroundLinkConfig {
     let g = &onboard.ground_link;
@@ -358,10 +375,7 @@ pub fn fly(
         "realtime".to_string(),
         serde_json::to_string(&grant).unwrap_or_default(),
     );
-    let gyro_config = gyro_driver::GyroConfig {
-        sample_rate_hz: rig.gyro.sample_rate_hz,
-        ..gyro_driver::GyroConfig::new(&onboard.gyro.port, onboard.gyro.baud_rate_bit_s)
-    };
+    let gyro_config = gyro_config(&onboard, &rig.gyro);
     let gyro = gyro_driver::GyroDriver::start(gyro_config, instant)?;
     let (ground, feed) = ground_link::GroundLink::start(ground_link_config(&onboard), instant)?;
     let ground = std::sync::Arc::new(ground);
