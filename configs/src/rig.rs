@@ -77,6 +77,20 @@ pub struct Body {
 pub struct Valves {
     /// Shortest pulse worth commanding, ms; shorter demands are dropped and carried over.
     pub min_on_time_ms: u32,
+    /// Real-time HIL: the simulated valve board cuts a simulator's valve power when no
+    /// heartbeat has arrived for this long, ms (positive, at most 120).
+    #[serde(default = "default_watchdog_timeout_ms")]
+    pub watchdog_timeout_ms: f64,
+}
+
+/// The valve-power watchdog's timeout shipped in `rig.toml`, ms.
+pub const DEFAULT_WATCHDOG_TIMEOUT_MS: f64 = 100.0;
+
+/// Longest valve-power watchdog timeout accepted, ms: two 60 ms cycles.
+pub const MAX_WATCHDOG_TIMEOUT_MS: f64 = 120.0;
+
+fn default_watchdog_timeout_ms() -> f64 {
+    DEFAULT_WATCHDOG_TIMEOUT_MS
 }
 
 /// One cold-gas thruster.
@@ -244,6 +258,14 @@ impl Rig {
                     "minimum on-time {} ms must be shorter than the control cycle ({} ms)",
                     self.valves.min_on_time_ms, t.control_cycle_ms
                 ),
+            );
+        }
+
+        let w = self.valves.watchdog_timeout_ms;
+        if c.finite("valves.watchdog_timeout_ms", w) && !(w > 0.0 && w <= MAX_WATCHDOG_TIMEOUT_MS) {
+            c.fail(
+                "valves.watchdog_timeout_ms",
+                format!("must be positive and at most {MAX_WATCHDOG_TIMEOUT_MS} ms, got {w}"),
             );
         }
 
