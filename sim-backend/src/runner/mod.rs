@@ -15,7 +15,7 @@ mod formation;
 mod plots;
 mod record;
 pub mod reel_bench;
-mod single;
+pub(crate) mod single;
 pub mod summary;
 
 use crate::devices::{Lockstep, SimClock, SimGyro, SimReel, SimValves, WorldBusy};
@@ -189,6 +189,56 @@ pub(crate) struct Tracking {
     pub pos_err: ErrorStats,
     pub heading_err: ErrorStats,
     pub target_reached_s: Option<f64>,
+}
+
+/// What the on-board program reported of itself, for one simulator's summary.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct OnboardCounts {
+    pub safe_reason: Option<String>,
+    pub safe_at_s: Option<f64>,
+    /// The plant's valve open time when the safe mode tripped, s.
+    pub valve_open_at_safe_s: f64,
+    pub fixes_used: u64,
+    pub fixes_rejected: u64,
+}
+
+/// One simulator's figures: a judge's tracking, the plant's gas and event counts, and what
+/// the on-board program counted. Lockstep and real-time runs both build their summary here.
+pub(crate) fn simulator_summary(
+    loaded: &LoadedScenario,
+    id: u8,
+    tracking: &Tracking,
+    stats: &crate::plant::GasStats,
+    onboard: &OnboardCounts,
+) -> SimulatorSummary {
+    let tank_kg = loaded.rig.air.tank_gas_kg();
+    SimulatorSummary {
+        id,
+        pos_err_rms_m: tracking.pos_err.rms(),
+        pos_err_max_m: tracking.pos_err.max(),
+        heading_err_rms_rad: tracking.heading_err.rms(),
+        heading_err_max_rad: tracking.heading_err.max(),
+        final_pos_err_m: tracking.pos_err.last,
+        final_heading_err_rad: tracking.heading_err.last,
+        valve_open_s: stats.valve_open_s,
+        impulse_n_s: stats.impulse_n_s,
+        gas_used_kg: stats.gas_kg,
+        air_used_fraction: stats.gas_kg / tank_kg,
+        floor_contacts: stats.floor_contacts,
+        deadman_trips: stats.deadman_trips,
+        first_deadman_trip_s: stats.first_deadman_trip_s,
+        valve_open_after_deadman_s: stats
+            .first_deadman_trip_s
+            .map(|_| stats.valve_open_s - stats.valve_open_at_first_deadman_s),
+        target_reached_s: tracking.target_reached_s,
+        safe_mode: onboard.safe_reason.clone(),
+        safe_mode_at_s: onboard.safe_at_s,
+        valve_open_in_safe_mode_s: onboard
+            .safe_at_s
+            .map(|_| stats.valve_open_s - onboard.valve_open_at_safe_s),
+        fixes_used: onboard.fixes_used,
+        fixes_rejected: onboard.fixes_rejected,
+    }
 }
 
 /// What turns each flown cycle into the figures a kind of run is judged by.
@@ -365,7 +415,6 @@ pub(crate) fn fly<J: Judge>(
 impl<J: Judge> Flown<J> {
     /// Each simulator's figures: the judge's tracking and the plant's gas and event counts.
     pub fn simulators(&self, loaded: &LoadedScenario) -> Vec<SimulatorSummary> {
-        let tank_kg = loaded.rig.air.tank_gas_kg();
         let world = self.lockstep.world().ok();
         self.flights
             .iter()
@@ -375,34 +424,19 @@ impl<J: Judge> Flown<J> {
                     .as_ref()
                     .and_then(|w| w.plant().stats(f.id).cloned())
                     .unwrap_or_default();
-                let tracking = self.judge.tracking(slot);
-                SimulatorSummary {
-                    id: f.id,
-                    pos_err_rms_m: tracking.pos_err.rms(),
-                    pos_err_max_m: tracking.pos_err.max(),
-                    heading_err_rms_rad: tracking.heading_err.rms(),
-                    heading_err_max_rad: tracking.heading_err.max(),
-                    final_pos_err_m: tracking.pos_err.last,
-                    final_heading_err_rad: tracking.heading_err.last,
-                    valve_open_s: stats.valve_open_s,
-                    impulse_n_s: stats.impulse_n_s,
-                    gas_used_kg: stats.gas_kg,
-                    air_used_fraction: stats.gas_kg / tank_kg,
-                    floor_contacts: stats.floor_contacts,
-                    deadman_trips: stats.deadman_trips,
-                    first_deadman_trip_s: stats.first_deadman_trip_s,
-                    valve_open_after_deadman_s: stats
-                        .first_deadman_trip_s
-                        .map(|_| stats.valve_open_s - stats.valve_open_at_first_deadman_s),
-                    target_reached_s: tracking.target_reached_s,
-                    safe_mode: f.safe_reason.clone(),
-                    safe_mode_at_s: f.safe_at_s,
-                    valve_open_in_safe_mode_s: f
-                        .safe_at_s
-                        .map(|_| stats.valve_open_s - f.valve_open_at_safe_s),
-                    fixes_used: f.fixes_used,
-                    fixes_rejected: f.fixes_rejected,
-                }
+                simulator_summary(
+                    loaded,
+                    f.id,
+                    &self.judge.tracking(slot),
+                    &stats,
+                    &OnboardCounts {
+                        safe_reason: f.safe_reason.clone(),
+                        safe_at_s: f.safe_at_s,
+                        valve_open_at_safe_s: f.valve_open_at_safe_s,
+                        fixes_used: f.fixes_used,
+                        fixes_rejected: f.fixes_rejected,
+                    },
+                )
             })
             .collect()
     }

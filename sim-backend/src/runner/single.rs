@@ -16,29 +16,16 @@ pub(crate) fn setup(loaded: &LoadedScenario) -> Result<Setup<ReferenceJudge>, Ru
     let scenario = &loaded.scenario;
     let world = SimWorld::new(loaded)?;
     let mut crew = Vec::with_capacity(scenario.simulators.len());
-    let mut slots = Vec::with_capacity(scenario.simulators.len());
     for sim in &scenario.simulators {
         let reference = ReferenceTrajectory::from_config(&sim.reference, &sim.initial);
-        let fsw = FlightSoftware::new(&loaded.rig, &loaded.gains, sim.id, reference.clone())
+        let fsw = FlightSoftware::new(&loaded.rig, &loaded.gains, sim.id, reference)
             .map_err(|source| RunError::Flight { id: sim.id, source })?;
         crew.push((sim.id, fsw, None));
-        let target = sim.reference.final_pose();
-        slots.push(Slot {
-            reference,
-            final_target: (target.x_m, target.y_m, target.heading_deg.to_radians()),
-            tracking: Tracking::default(),
-            settle: SettleTracker::default(),
-        });
     }
     Ok(Setup {
         world,
         crew,
-        judge: ReferenceJudge {
-            slots,
-            settle_s: scenario.settle_s,
-            tol_pos_m: scenario.tolerances.position_m,
-            tol_heading_rad: scenario.tolerances.heading_deg.to_radians(),
-        },
+        judge: ReferenceJudge::new(loaded),
     })
 }
 
@@ -55,6 +42,32 @@ struct Slot {
     final_target: (f64, f64, f64),
     tracking: Tracking,
     settle: SettleTracker,
+}
+
+impl ReferenceJudge {
+    /// A judge of every simulator of the scenario, in scenario order, against its reference.
+    pub(crate) fn new(loaded: &LoadedScenario) -> Self {
+        let scenario = &loaded.scenario;
+        let slots = scenario
+            .simulators
+            .iter()
+            .map(|sim| {
+                let target = sim.reference.final_pose();
+                Slot {
+                    reference: ReferenceTrajectory::from_config(&sim.reference, &sim.initial),
+                    final_target: (target.x_m, target.y_m, target.heading_deg.to_radians()),
+                    tracking: Tracking::default(),
+                    settle: SettleTracker::default(),
+                }
+            })
+            .collect();
+        ReferenceJudge {
+            slots,
+            settle_s: scenario.settle_s,
+            tol_pos_m: scenario.tolerances.position_m,
+            tol_heading_rad: scenario.tolerances.heading_deg.to_radians(),
+        }
+    }
 }
 
 impl Judge for ReferenceJudge {
