@@ -8,6 +8,7 @@
 //! - [`noise`]: the seeded random processes behind every sensor model.
 //! - [`reel`]: the tether reel's simulated twin, in process or served as a Modbus RTU slave.
 //! - [`runner`]: the lockstep hardware-in-the-loop runner and what it writes.
+//! - [`serve`]: real-time HIL, the simulated rig served to `firmware-host fly` processes.
 #![warn(missing_docs)]
 
 pub mod devices;
@@ -16,5 +17,6 @@ pub mod noise;
 pub mod plant;
 pub mod reel;
 pub mod runner;
+pub mod serve;
 pub mod tether;
 pub mod world;

@@ -6,8 +6,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sim_backend::reel::bench::BenchTransport;
 use sim_backend::runner::reel_bench::{BenchSummary, run_reel_bench};
 use sim_backend::runner::{run_scenario, summary::Summary};
+use sim_backend::serve::{Serve, ServeOptions, ServeSummary, hil};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
 
 /// The simulated formation-flying testbed.
 ///
@@ -58,6 +60,55 @@ enum Command {
         #[arg(long, value_enum, default_value_t = ReelLink::InProcess)]
         reel_link: ReelLink,
     },
+    /// Serve the simulated rig in real time to `firmware-host fly` processes (real-time HIL).
+    ///
+    /// For a single-simulator scenario (station-keep, slew): writes
+    /// <dir>/onboard-sim<N>.toml (the gyro's pseudo-terminal, the valve channel's socket, the
+    /// ground station's address, the scenario's hold or slew) for
+    /// `firmware-host fly --onboard <dir>/onboard-sim<N>.toml`, runs the plant in real time
+    /// for the duration, then writes <dir>/summary.json with a `realtime` object
+    /// (docs/realtime-hil.md).
+    Serve {
+        /// The scenario file, e.g. configs/scenarios/station-keep.toml.
+        scenario: PathBuf,
+        /// The run directory (created if missing).
+        #[arg(long)]
+        dir: PathBuf,
+        /// Run this long instead of the scenario's duration, s.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// SCHED_FIFO priority of the on-board control thread (0: normal scheduler).
+        #[arg(long, default_value_t = 0)]
+        control_priority: u8,
+        /// SCHED_FIFO priority of the on-board PWM thread (0: normal scheduler).
+        #[arg(long, default_value_t = 0)]
+        pwm_priority: u8,
+    },
+    /// A whole real-time HIL run: serve, plus `firmware-host fly` as its own process per
+    /// simulator, stopped with SIGTERM at the end.
+    ///
+    /// Leaves in the output directory summary.json (with the flight logs' overruns and PWM
+    /// edge lateness merged into `realtime`), fly-sim<N>.log (each fly's stderr),
+    /// fly-sim<N>.pid and sim<N>/flight-*.mcap. Serve logs to this command's stderr.
+    Hil {
+        /// The scenario file.
+        scenario: PathBuf,
+        /// Output directory (created if missing).
+        #[arg(long, short)]
+        out: PathBuf,
+        /// The on-board program (default: the `firmware-host` next to this executable).
+        #[arg(long)]
+        firmware: Option<PathBuf>,
+        /// Run this long instead of the scenario's duration, s.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// SCHED_FIFO priority of the on-board control thread (0: normal scheduler).
+        #[arg(long, default_value_t = 0)]
+        control_priority: u8,
+        /// SCHED_FIFO priority of the on-board PWM thread (0: normal scheduler).
+        #[arg(long, default_value_t = 0)]
+        pwm_priority: u8,
+    },
     /// Validate a scenario with its rig and gains files and say what it would run.
     Check {
         /// The scenario file.
@@ -91,6 +142,70 @@ fn main() -> ExitCode {
 
 fn execute(command: Command) -> Result<()> {
     match command {
+        Command::Serve {
+            scenario,
+            dir,
+            duration_s,
+            control_priority,
+            pwm_priority,
+        } => {
+            let loaded = testbed_config::load_scenario(&scenario)?;
+            let serve = Serve::prepare(
+                &loaded,
+                ServeOptions {
+                    dir: dir.clone(),
+                    duration_s,
+                    control_priority,
+                    pwm_priority,
+                },
+            )?;
+            for sim in serve.simulators() {
+                println!(
+                    "simulator {}: firmware-host fly --onboard {}",
+                    sim.id,
+                    sim.onboard_file.display()
+                );
+            }
+            let stop = AtomicBool::new(false);
+            let served = serve.run(&stop)?;
+            let path = served.write(&serve_dir(&dir))?;
+            print_summary(&served.summary);
+            print_realtime(&served);
+            println!("  wrote {}", path.display());
+            Ok(())
+        }
+        Command::Hil {
+            scenario,
+            out,
+            firmware,
+            duration_s,
+            control_priority,
+            pwm_priority,
+        } => {
+            let loaded = testbed_config::load_scenario(&scenario)?;
+            let firmware = firmware
+                .or_else(hil::default_firmware)
+                .context("no --firmware given and no executable path to look next to")?;
+            anyhow::ensure!(
+                firmware.is_file(),
+                "{} not found: build it (cargo build -p firmware-host) or pass --firmware",
+                firmware.display()
+            );
+            let served = hil::run(
+                &loaded,
+                ServeOptions {
+                    dir: out.clone(),
+                    duration_s,
+                    control_priority,
+                    pwm_priority,
+                },
+                &firmware,
+            )?;
+            print_summary(&served.summary);
+            print_realtime(&served);
+            println!("  wrote {}", out.join("summary.json").display());
+            Ok(())
+        }
         Command::Check { scenario } => {
             let loaded = testbed_config::load_scenario(&scenario)?;
             let s = &loaded.scenario;
@@ -162,6 +277,42 @@ fn execute(command: Command) -> Result<()> {
             }
             Ok(())
         }
+    }
+}
+
+fn serve_dir(dir: &std::path::Path) -> PathBuf {
+    std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf())
+}
+
+fn print_realtime(s: &ServeSummary) {
+    let r = &s.realtime;
+    let l = &r.links;
+    println!(
+        "  real time: {} steps, {} late (max {:.2} ms); {} watchdog cut(s); valve channel {} messages, {} malformed, {} late edges; {} fixes sent, {} TIMESYNC answered; {} gyro samples, {} dropped",
+        r.steps,
+        r.late_steps,
+        r.max_step_lateness_ms,
+        r.watchdog_cuts,
+        l.valve_messages,
+        l.valve_malformed,
+        l.valve_edges_late,
+        l.fixes_sent,
+        l.timesync_answered,
+        l.gyro_samples_sent,
+        l.gyro_write_drops
+    );
+    for o in &r.onboard {
+        println!(
+            "  simulator {} on board: {} cycles, {} missed deadlines (largest gap {:.1} ms), PWM edge lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms; exit {}",
+            o.simulator,
+            o.cycles,
+            o.missed_deadlines,
+            o.max_cycle_gap_ms,
+            o.edge_lateness_p50_ms,
+            o.edge_lateness_p99_ms,
+            o.edge_lateness_max_ms,
+            o.exit
+        );
     }
 }
 

@@ -1,0 +1,266 @@
+//! `sim-backend hil`: one command for a whole real-time HIL run. Serve, then the unmodified
+//! `firmware-host fly` as its own process per simulator; at the end SIGTERM, wait, and merge
+//! what each flight log says into the summary.
+
+use super::{Serve, ServeError, ServeOptions, ServeSummary};
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use serde::Serialize;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+use testbed_config::LoadedScenario;
+
+/// How long a fly process gets to exit after SIGTERM before it is killed.
+const EXIT_WAIT: Duration = Duration::from_secs(10);
+
+/// What one simulator's flight log says.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct OnboardFigures {
+    /// Simulator id.
+    pub simulator: u8,
+    /// The flight log read (null if none was found).
+    pub mcap: Option<PathBuf>,
+    /// Whether the log had its summary (a clean stop).
+    pub complete: bool,
+    /// `/onboard/cycle` records.
+    pub cycles: u64,
+    /// Cycles with `overrun` set in the record. `firmware-host fly`'s cycle clock sets it on
+    /// every cycle it slept to (it asks the inner clock to sleep again once the deadline has
+    /// passed), so this counts wake-ups, not overruns; see `missed_deadlines`.
+    pub overrun_flags: u64,
+    /// Control-cycle deadlines the loop skipped: gaps of more than one and a half cycles
+    /// between consecutive cycle records (the loop skips to the next grid point after a real
+    /// overrun). This is what `summary.json`'s `overruns` reports for a HIL run.
+    pub missed_deadlines: u64,
+    /// Largest gap between consecutive cycle records, ms.
+    pub max_cycle_gap_ms: f64,
+    /// The first safe-mode cycle's reason, if any.
+    pub safe_mode: Option<String>,
+    /// On-board time of the first safe-mode cycle, s.
+    pub safe_mode_at_s: Option<f64>,
+    /// Fixes the estimator used.
+    pub fixes_used: u64,
+    /// Fixes the innovation gate rejected.
+    pub fixes_rejected: u64,
+    /// `/onboard/valve_edge` records.
+    pub edges: u64,
+    /// PWM edge lateness, median, ms.
+    pub edge_lateness_p50_ms: f64,
+    /// PWM edge lateness, 99th percentile, ms.
+    pub edge_lateness_p99_ms: f64,
+    /// PWM edge lateness, largest, ms.
+    pub edge_lateness_max_ms: f64,
+    /// Seam errors in the last cycle record (gyro, feed, valve, reel).
+    pub seam_errors: Option<Value>,
+    /// The fly process's exit status as text.
+    pub exit: String,
+}
+
+/// Why a HIL run failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum HilError {
+    /// Serve failed.
+    #[error(transparent)]
+    Serve(#[from] ServeError),
+    /// The flight software could not be started.
+    #[error("starting {program}: {source}")]
+    Spawn {
+        /// The program.
+        program: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+    /// A file in the run directory could not be written.
+    #[error("writing {path}: {source}")]
+    Output {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        source: std::io::Error,
+    },
+}
+
+/// The `firmware-host` next to the running executable.
+pub fn default_firmware() -> Option<PathBuf> {
+    let exe = std::env::current_exe().ok()?;
+    Some(exe.parent()?.join("firmware-host"))
+}
+
+/// Run a whole HIL: serve `loaded` into `options.dir`, fly each simulator with `firmware`,
+/// stop, merge the flight logs and write `summary.json`.
+pub fn run(
+    loaded: &LoadedScenario,
+    options: ServeOptions,
+    firmware: &Path,
+) -> Result<ServeSummary, HilError> {
+    let serve = Serve::prepare(loaded, options)?;
+    let dir = serve.dir();
+    let mut children: Vec<(u8, Child, PathBuf)> = Vec::new();
+    for sim in serve.simulators() {
+        let log = dir.join(format!("fly-sim{}.log", sim.id));
+        let stderr = std::fs::File::create(&log).map_err(|source| HilError::Output {
+            path: log.clone(),
+            source,
+        })?;
+        let child = Command::new(firmware)
+            .args(["fly", "--onboard"])
+            .arg(&sim.onboard_file)
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or("info".into()),
+            )
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .spawn()
+            .map_err(|source| HilError::Spawn {
+                program: firmware.to_path_buf(),
+                source,
+            })?;
+        let pid_file = dir.join(format!("fly-sim{}.pid", sim.id));
+        std::fs::write(&pid_file, format!("{}\n", child.id())).map_err(|source| {
+            HilError::Output {
+                path: pid_file.clone(),
+                source,
+            }
+        })?;
+        tracing::info!(simulator = sim.id, pid = child.id(), "fly started");
+        children.push((sim.id, child, sim.log_dir.clone()));
+    }
+    let stop = AtomicBool::new(false);
+    let served = serve.run(&stop);
+    let mut exits = Vec::new();
+    for (id, child, _) in &mut children {
+        exits.push((*id, stop_child(child)));
+    }
+    let mut served = served?;
+    for ((id, _, log_dir), (_, exit)) in children.iter().zip(exits) {
+        let mut figures = read_flight_log(*id, log_dir, loaded.rig.cycle_s());
+        figures.exit = exit;
+        merge(&mut served, &figures);
+        served.realtime.onboard.push(figures);
+    }
+    served.write(&dir)?;
+    Ok(served)
+}
+
+fn stop_child(child: &mut Child) -> String {
+    if let Ok(Some(status)) = child.try_wait() {
+        return format!("{status}");
+    }
+    if let Ok(pid) = i32::try_from(child.id()) {
+        // A stopped process gets SIGCONT too, so that it can act on the SIGTERM.
+        let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
+        let _ = kill(Pid::from_raw(pid), Signal::SIGCONT);
+    }
+    let until = Instant::now() + EXIT_WAIT;
+    loop {
+        match child.try_wait() {
+            Ok(Some(status)) => return format!("{status}"),
+            Ok(None) if Instant::now() < until => std::thread::sleep(Duration::from_millis(20)),
+            _ => {
+                let _ = child.kill();
+                let status = child.wait().map(|s| format!("{s}")).unwrap_or_default();
+                return format!("killed after no exit on SIGTERM ({status})");
+            }
+        }
+    }
+}
+
+fn newest_mcap(dir: &Path) -> Option<PathBuf> {
+    std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .max_by_key(|p| std::fs::metadata(p).and_then(|m| m.modified()).ok())
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+/// The figures of the newest flight log in `log_dir`.
+/// A stop on request (SIGTERM at the end of the run) is not counted as a safe mode. `cycle_s`
+/// is the control cycle.
+pub fn read_flight_log(simulator: u8, log_dir: &Path, cycle_s: f64) -> OnboardFigures {
+    let mut f = OnboardFigures {
+        simulator,
+        ..OnboardFigures::default()
+    };
+    let Some(path) = newest_mcap(log_dir) else {
+        return f;
+    };
+    let Ok(bytes) = std::fs::read(&path) else {
+        return f;
+    };
+    f.mcap = Some(path);
+    let (messages, complete) = flight_log::read_messages_lenient(&bytes);
+    f.complete = complete;
+    let mut lateness = Vec::new();
+    let mut last_time_s: Option<f64> = None;
+    for m in &messages {
+        let Ok(v) = serde_json::from_slice::<Value>(&m.data) else {
+            continue;
+        };
+        match m.topic.as_str() {
+            "/onboard/cycle" => {
+                f.cycles += 1;
+                f.overrun_flags += u64::from(v["overrun"].as_bool().unwrap_or(false));
+                if let Some(t) = v["time_s"].as_f64() {
+                    if let Some(prev) = last_time_s {
+                        let gap_s = t - prev;
+                        f.max_cycle_gap_ms = f.max_cycle_gap_ms.max(gap_s * 1e3);
+                        if gap_s > 1.5 * cycle_s {
+                            f.missed_deadlines += 1;
+                        }
+                    }
+                    last_time_s = Some(t);
+                }
+                f.fixes_used += v["fixes_used"].as_u64().unwrap_or(0);
+                f.fixes_rejected += v["fixes_rejected"].as_u64().unwrap_or(0);
+                let shutdown = v["safe_reason"].as_str() == Some("Shutdown");
+                if f.safe_mode.is_none() && v["mode"].as_str() == Some("Safe") && !shutdown {
+                    f.safe_mode = Some(v["safe_reason"].to_string());
+                    f.safe_mode_at_s = v["time_s"].as_f64();
+                }
+                f.seam_errors = Some(v["seam_errors"].clone());
+            }
+            "/onboard/valve_edge" => {
+                f.edges += 1;
+                if let Some(ns) = v["lateness_ns"].as_f64() {
+                    lateness.push(ns * 1e-6);
+                }
+            }
+            _ => {}
+        }
+    }
+    lateness.sort_by(f64::total_cmp);
+    f.edge_lateness_p50_ms = percentile(&lateness, 0.5);
+    f.edge_lateness_p99_ms = percentile(&lateness, 0.99);
+    f.edge_lateness_max_ms = lateness.last().copied().unwrap_or(0.0);
+    f
+}
+
+/// What the flight log knows and the plant does not: overruns, safe mode, fixes.
+fn merge(served: &mut ServeSummary, f: &OnboardFigures) {
+    served.summary.overruns += f.missed_deadlines;
+    if let Some(s) = served
+        .summary
+        .simulators
+        .iter_mut()
+        .find(|s| s.id == f.simulator)
+    {
+        s.safe_mode.clone_from(&f.safe_mode);
+        s.safe_mode_at_s = f.safe_mode_at_s;
+        s.fixes_used = f.fixes_used;
+        s.fixes_rejected = f.fixes_rejected;
+    }
+}

@@ -1,0 +1,97 @@
+//! Serve's set-up without running it: the watchdog timeout's validation in `rig.toml`, and
+//! the on-board file serve writes for `firmware-host fly`.
+
+use firmware_host::onboard::OnboardConfig;
+use sim_backend::serve::{Serve, ServeOptions};
+use std::path::{Path, PathBuf};
+
+fn configs() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs")
+}
+
+fn rig_with_watchdog(value: &str) -> Result<testbed_config::Rig, testbed_config::ConfigError> {
+    let text = std::fs::read_to_string(configs().join("rig.toml")).expect("shipped rig");
+    let from = "watchdog_timeout_ms = 100.0";
+    assert!(text.contains(from), "`{from}` not in rig.toml");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("rig.toml");
+    std::fs::write(
+        &path,
+        text.replacen(from, &format!("watchdog_timeout_ms = {value}"), 1),
+    )
+    .expect("write");
+    testbed_config::load_rig(&path).map(|(rig, _)| rig)
+}
+
+#[test]
+fn the_watchdog_timeout_is_positive_and_at_most_120_ms() {
+    for good in ["100.0", "120.0", "0.5"] {
+        let rig = rig_with_watchdog(good).unwrap_or_else(|e| panic!("{good}: {e}"));
+        assert!(rig.valves.watchdog_timeout_ms > 0.0);
+    }
+    for bad in ["0.0", "-5.0", "120.5", "nan"] {
+        let err = rig_with_watchdog(bad).expect_err(bad);
+        let problems = err.problems();
+        assert!(
+            problems
+                .iter()
+                .any(|p| p.key == "valves.watchdog_timeout_ms"),
+            "{bad}: {problems:?}"
+        );
+    }
+}
+
+#[test]
+fn serve_writes_an_onboard_file_fly_loads_with_the_scenario_hold() {
+    let loaded = testbed_config::load_scenario(&configs().join("scenarios/station-keep.toml"))
+        .expect("station-keep loads");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let serve = Serve::prepare(
+        &loaded,
+        ServeOptions {
+            dir: dir.path().to_path_buf(),
+            duration_s: Some(1.0),
+            control_priority: 0,
+            pwm_priority: 0,
+        },
+    )
+    .expect("serve sets up");
+    let sims = serve.simulators();
+    assert_eq!(sims.len(), 1);
+    let onboard = OnboardConfig::load(&sims[0].onboard_file).expect("the on-board file loads");
+    assert_eq!(onboard.simulator, 1);
+    assert!(onboard.profile.is_none());
+    let reference = onboard.reference.expect("a [reference]");
+    assert_eq!(reference.initial, loaded.scenario.simulators[0].initial);
+    assert_eq!(reference.motion, loaded.scenario.simulators[0].reference);
+    assert!(onboard.heartbeat.channel);
+    assert!(
+        onboard
+            .valves
+            .channel
+            .expect("valve channel")
+            .socket
+            .exists()
+    );
+    assert!(onboard.gyro.port.exists(), "the gyro pty");
+    assert_eq!(onboard.log_dir, sims[0].log_dir);
+    assert_eq!(onboard.realtime.control_priority, 0);
+}
+
+#[test]
+fn serve_refuses_a_formation() {
+    let loaded = testbed_config::load_scenario(&configs().join("scenarios/floor-deploy-1.toml"))
+        .expect("floor-deploy-1 loads");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let err = Serve::prepare(
+        &loaded,
+        ServeOptions {
+            dir: dir.path().to_path_buf(),
+            duration_s: None,
+            control_priority: 0,
+            pwm_priority: 0,
+        },
+    )
+    .expect_err("a formation is refused");
+    assert!(err.to_string().contains("single simulators"), "{err}");
+}
