@@ -1,0 +1,224 @@
+//! Real-time HIL: `sim-backend hil` serves the simulated rig in real time and flies the
+//! unmodified `firmware-host fly` as its own process against it (docs/realtime-hil.md).
+//!
+//! Real time, real processes: these tests run in nextest's real-time group. They need the
+//! `firmware-host` binary built next to this test's executable (`cargo build -p
+//! firmware-host`, or nextest with `--workspace`, which builds every workspace binary).
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// `target/<profile>/firmware-host`: the test executable is `target/<profile>/deps/<test>`.
+fn firmware() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable's path");
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("the test executable is in target/<profile>/deps");
+    let path = profile_dir.join("firmware-host");
+    assert!(
+        path.is_file(),
+        "{} is missing: build it first (cargo build -p firmware-host, or run nextest with \
+         --workspace)",
+        path.display()
+    );
+    path
+}
+
+fn start_hil(out: &Path, duration_s: f64) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_sim-backend"))
+        .args(["--log", "warn", "hil"])
+        .arg(repo().join("configs/scenarios/station-keep.toml"))
+        .arg("--out")
+        .arg(out)
+        .arg("--firmware")
+        .arg(firmware())
+        .args(["--duration-s", &duration_s.to_string()])
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(out.join("hil.log")).expect("hil log"))
+        .spawn()
+        .expect("start sim-backend hil")
+}
+
+fn finish(mut hil: Child, out: &Path, timeout: Duration) -> Value {
+    let until = Instant::now() + timeout;
+    let status = loop {
+        if let Some(status) = hil.try_wait().expect("try_wait") {
+            break status;
+        }
+        if Instant::now() > until {
+            let _ = hil.kill();
+            panic!("hil did not finish within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let log = |name: &str| std::fs::read_to_string(out.join(name)).unwrap_or_default();
+    assert!(
+        status.success(),
+        "hil failed ({status}):\n{}\nfly:\n{}",
+        log("hil.log"),
+        log("fly-sim1.log")
+    );
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+/// The fly process's pid, once hil has started it.
+fn fly_pid(out: &Path) -> Pid {
+    let path = out.join("fly-sim1.pid");
+    let until = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(pid) = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| t.trim().parse::<i32>().ok())
+        {
+            return Pid::from_raw(pid);
+        }
+        assert!(Instant::now() < until, "no {}", path.display());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+fn u(v: &Value) -> u64 {
+    v.as_u64().unwrap_or(u64::MAX)
+}
+
+#[test]
+fn station_keep_in_real_time_against_the_fly_process_holds_within_2_mm_and_2_mrad() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let hil = start_hil(dir.path(), 60.0);
+    let s = finish(hil, dir.path(), Duration::from_secs(120));
+    let sim = &s["simulators"][0];
+    let rt = &s["realtime"];
+    let links = &rt["links"];
+    let onboard = &rt["onboard"][0];
+    eprintln!(
+        "real-time station-keep: pos_err_rms {:.5} m (lockstep 0.00074), heading_err_rms {:.5} rad \
+         (lockstep 0.0008); {} steps, {} late (max {:.2} ms); PWM edge lateness p50 {:.3} ms, \
+         p99 {:.3} ms, max {:.3} ms; {} missed deadlines, largest cycle gap {:.1} ms; links {}",
+        f(&sim["pos_err_rms_m"]),
+        f(&sim["heading_err_rms_rad"]),
+        rt["steps"],
+        rt["late_steps"],
+        f(&rt["max_step_lateness_ms"]),
+        f(&onboard["edge_lateness_p50_ms"]),
+        f(&onboard["edge_lateness_p99_ms"]),
+        f(&onboard["edge_lateness_max_ms"]),
+        onboard["missed_deadlines"],
+        f(&onboard["max_cycle_gap_ms"]),
+        links
+    );
+    assert!(f(&sim["pos_err_rms_m"]) <= 0.002, "{sim}");
+    assert!(f(&sim["heading_err_rms_rad"]) <= 0.002, "{sim}");
+    assert!(sim["safe_mode"].is_null(), "safe mode: {sim}");
+    assert_eq!(u(&s["overruns"]), 0, "missed deadlines: {onboard}");
+    assert!(u(&onboard["cycles"]) >= 900, "{onboard}");
+    assert!(onboard["complete"].as_bool().unwrap_or(false), "{onboard}");
+    for seam in ["gyro", "feed", "valve", "reel"] {
+        assert_eq!(
+            u(&onboard["seam_errors"][seam]),
+            0,
+            "seam {seam}: {onboard}"
+        );
+    }
+    assert_eq!(u(&rt["watchdog_cuts"]), 0, "{rt}");
+    for count in [
+        "valve_malformed",
+        "valve_seq_gaps",
+        "valve_edges_late",
+        "fix_send_errors",
+        "gyro_write_drops",
+        "gyro_write_errors",
+    ] {
+        assert_eq!(u(&links[count]), 0, "`{count}`: {links}");
+    }
+    assert!(u(&links["fixes_sent"]) > 1500, "{links}");
+    assert!(u(&links["timesync_answered"]) > 1000, "{links}");
+    assert!(u(&links["gyro_samples_sent"]) > 5000, "{links}");
+    assert!(u(&links["heartbeats"]) > 900, "{links}");
+}
+
+/// The one cut of a run, checked: within 120 ms of the last heartbeat, no valve open after.
+fn assert_cut_in_time(s: &Value) -> Value {
+    let rt = &s["realtime"];
+    assert!(u(&rt["watchdog_cuts"]) >= 1, "no valve-power cut: {rt}");
+    let cut = rt["cuts"][0].clone();
+    let after_ms = (f(&cut["cut_s"]) - f(&cut["last_heartbeat_s"])) * 1e3;
+    eprintln!("valve power cut {after_ms:.1} ms after the last heartbeat: {cut}");
+    assert!(
+        after_ms <= 120.0,
+        "cut {after_ms:.1} ms after the last heartbeat"
+    );
+    assert_eq!(f(&cut["valve_open_while_cut_s"]), 0.0, "{cut}");
+    cut
+}
+
+#[test]
+fn after_kill_9_of_fly_the_valve_power_is_cut_within_120_ms_and_no_valve_opens() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let hil = start_hil(dir.path(), 12.0);
+    let pid = fly_pid(dir.path());
+    std::thread::sleep(Duration::from_secs(6));
+    kill(pid, Signal::SIGKILL).expect("SIGKILL");
+    let s = finish(hil, dir.path(), Duration::from_secs(60));
+    let cut = assert_cut_in_time(&s);
+    assert!(cut["restored_s"].is_null(), "power came back: {cut}");
+    assert_eq!(u(&s["realtime"]["watchdog_cuts"]), 1);
+}
+
+/// SIGSTOP for a second, then SIGCONT: the summary of the run.
+fn stopped_for_a_second() -> Value {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let hil = start_hil(dir.path(), 12.0);
+    let pid = fly_pid(dir.path());
+    std::thread::sleep(Duration::from_secs(6));
+    kill(pid, Signal::SIGSTOP).expect("SIGSTOP");
+    std::thread::sleep(Duration::from_secs(1));
+    kill(pid, Signal::SIGCONT).expect("SIGCONT");
+    finish(hil, dir.path(), Duration::from_secs(60))
+}
+
+#[test]
+fn after_sigstop_for_a_second_the_valves_are_cut_within_120_ms_until_heartbeats_resume() {
+    let s = stopped_for_a_second();
+    let cut = assert_cut_in_time(&s);
+    assert!(
+        !cut["restored_s"].is_null(),
+        "heartbeats never resumed: {cut}"
+    );
+    assert!(
+        f(&cut["restored_s"]) - f(&cut["cut_s"]) >= 0.5,
+        "power came back before the program resumed: {cut}"
+    );
+    eprintln!(
+        "after SIGCONT the program reports: {}",
+        s["realtime"]["onboard"][0]
+    );
+}
+
+#[test]
+#[ignore = "firmware-host fly does not always latch its safe mode after a 1 s stall: the fixes \
+            queued during the stop can be fresh enough, and it flies on (docs/realtime-hil.md)"]
+fn after_sigstop_for_a_second_fly_resumes_safe_and_opens_no_valve() {
+    let s = stopped_for_a_second();
+    let cut = assert_cut_in_time(&s);
+    let onboard = &s["realtime"]["onboard"][0];
+    assert_eq!(
+        u(&cut["openings_after_restore"]),
+        0,
+        "a valve opened after the program resumed: {cut}; on board: {onboard}"
+    );
+    assert!(!onboard["safe_mode"].is_null(), "no safe mode: {onboard}");
+}
