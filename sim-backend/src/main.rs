@@ -102,6 +102,9 @@ enum Command {
         /// Run this long instead of the scenario's duration, s.
         #[arg(long)]
         duration_s: Option<f64>,
+        /// Start the flight software this long after serve, s (serve up first, as by hand).
+        #[arg(long, default_value_t = 0.0)]
+        fly_after_s: f64,
         /// SCHED_FIFO priority of the on-board control thread (0: normal scheduler).
         #[arg(long, default_value_t = 0)]
         control_priority: u8,
@@ -179,6 +182,7 @@ fn execute(command: Command) -> Result<()> {
             out,
             firmware,
             duration_s,
+            fly_after_s,
             control_priority,
             pwm_priority,
         } => {
@@ -200,6 +204,8 @@ fn execute(command: Command) -> Result<()> {
                     pwm_priority,
                 },
                 &firmware,
+                std::time::Duration::try_from_secs_f64(fly_after_s)
+                    .context("--fly-after-s must be a non-negative number of seconds")?,
             )?;
             print_summary(&served.summary);
             print_realtime(&served);

@@ -33,7 +33,9 @@ fn firmware() -> PathBuf {
     path
 }
 
-fn start_hil(out: &Path, duration_s: f64) -> Child {
+/// `hil` with `fly` started `fly_after_s` after serve, so the program's clock is well apart
+/// from serve's and the edges land at the right time only through the learnt epoch offset.
+fn start_hil(out: &Path, duration_s: f64, fly_after_s: f64) -> Child {
     Command::new(env!("CARGO_BIN_EXE_sim-backend"))
         .args(["--log", "warn", "hil"])
         .arg(repo().join("configs/scenarios/station-keep.toml"))
@@ -42,6 +44,7 @@ fn start_hil(out: &Path, duration_s: f64) -> Child {
         .arg("--firmware")
         .arg(firmware())
         .args(["--duration-s", &duration_s.to_string()])
+        .args(["--fly-after-s", &fly_after_s.to_string()])
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(out.join("hil.log")).expect("hil log"))
         .spawn()
@@ -98,7 +101,7 @@ fn u(v: &Value) -> u64 {
 #[test]
 fn station_keep_in_real_time_against_the_fly_process_holds_within_2_mm_and_2_mrad() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let hil = start_hil(dir.path(), 60.0);
+    let hil = start_hil(dir.path(), 62.0, 2.0);
     let s = finish(hil, dir.path(), Duration::from_secs(120));
     let sim = &s["simulators"][0];
     let rt = &s["realtime"];
@@ -168,7 +171,7 @@ fn assert_cut_in_time(s: &Value) -> Value {
 #[test]
 fn after_kill_9_of_fly_the_valve_power_is_cut_within_120_ms_and_no_valve_opens() {
     let dir = tempfile::tempdir().expect("tempdir");
-    let hil = start_hil(dir.path(), 12.0);
+    let hil = start_hil(dir.path(), 12.0, 0.0);
     let pid = fly_pid(dir.path());
     std::thread::sleep(Duration::from_secs(6));
     kill(pid, Signal::SIGKILL).expect("SIGKILL");
@@ -181,7 +184,7 @@ fn after_kill_9_of_fly_the_valve_power_is_cut_within_120_ms_and_no_valve_opens()
 /// SIGSTOP for a second, then SIGCONT: the summary of the run.
 fn stopped_for_a_second() -> Value {
     let dir = tempfile::tempdir().expect("tempdir");
-    let hil = start_hil(dir.path(), 12.0);
+    let hil = start_hil(dir.path(), 12.0, 0.0);
     let pid = fly_pid(dir.path());
     std::thread::sleep(Duration::from_secs(6));
     kill(pid, Signal::SIGSTOP).expect("SIGSTOP");

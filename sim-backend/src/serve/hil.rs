@@ -9,7 +9,8 @@ use serde::Serialize;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use testbed_config::LoadedScenario;
 
@@ -74,6 +75,9 @@ pub enum HilError {
         /// The error.
         source: std::io::Error,
     },
+    /// The thread starting the flight software panicked.
+    #[error("the thread starting the flight software failed")]
+    Launcher,
     /// A file in the run directory could not be written.
     #[error("writing {path}: {source}")]
     Output {
@@ -90,49 +94,39 @@ pub fn default_firmware() -> Option<PathBuf> {
     Some(exe.parent()?.join("firmware-host"))
 }
 
-/// Run a whole HIL: serve `loaded` into `options.dir`, fly each simulator with `firmware`,
-/// stop, merge the flight logs and write `summary.json`.
+/// Run a whole HIL: serve `loaded` into `options.dir`, fly each simulator with `firmware`
+/// once serve has run for `fly_after` (serve is up first, as when started by hand), stop,
+/// merge the flight logs and write `summary.json`.
 pub fn run(
     loaded: &LoadedScenario,
     options: ServeOptions,
     firmware: &Path,
+    fly_after: Duration,
 ) -> Result<ServeSummary, HilError> {
     let serve = Serve::prepare(loaded, options)?;
     let dir = serve.dir();
-    let mut children: Vec<(u8, Child, PathBuf)> = Vec::new();
-    for sim in serve.simulators() {
-        let log = dir.join(format!("fly-sim{}.log", sim.id));
-        let stderr = std::fs::File::create(&log).map_err(|source| HilError::Output {
-            path: log.clone(),
-            source,
-        })?;
-        let child = Command::new(firmware)
-            .args(["fly", "--onboard"])
-            .arg(&sim.onboard_file)
-            .env(
-                "RUST_LOG",
-                std::env::var("RUST_LOG").unwrap_or("info".into()),
-            )
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(stderr)
-            .spawn()
-            .map_err(|source| HilError::Spawn {
-                program: firmware.to_path_buf(),
-                source,
-            })?;
-        let pid_file = dir.join(format!("fly-sim{}.pid", sim.id));
-        std::fs::write(&pid_file, format!("{}\n", child.id())).map_err(|source| {
-            HilError::Output {
-                path: pid_file.clone(),
-                source,
+    let flights: Vec<(u8, PathBuf, PathBuf)> = serve
+        .simulators()
+        .iter()
+        .map(|s| (s.id, s.onboard_file.clone(), s.log_dir.clone()))
+        .collect();
+    let stop = Arc::new(AtomicBool::new(false));
+    let launcher = {
+        let (dir, firmware, stop) = (dir.clone(), firmware.to_path_buf(), Arc::clone(&stop));
+        std::thread::spawn(move || {
+            std::thread::sleep(fly_after);
+            let started = launch(&dir, &firmware, &flights);
+            if started.is_err() {
+                stop.store(true, Ordering::Relaxed);
             }
-        })?;
-        tracing::info!(simulator = sim.id, pid = child.id(), "fly started");
-        children.push((sim.id, child, sim.log_dir.clone()));
-    }
-    let stop = AtomicBool::new(false);
+            started
+        })
+    };
     let served = serve.run(&stop);
+    let mut children = match launcher.join() {
+        Ok(started) => started?,
+        Err(_) => return Err(HilError::Launcher),
+    };
     let mut exits = Vec::new();
     for (id, child, _) in &mut children {
         exits.push((*id, stop_child(child)));
@@ -146,6 +140,48 @@ pub fn run(
     }
     served.write(&dir)?;
     Ok(served)
+}
+
+type Flights = Vec<(u8, Child, PathBuf)>;
+
+/// Start `fly` per simulator: stderr to `fly-sim<N>.log`, the pid in `fly-sim<N>.pid`.
+fn launch(
+    dir: &Path,
+    firmware: &Path,
+    flights: &[(u8, PathBuf, PathBuf)],
+) -> Result<Flights, HilError> {
+    let mut children = Vec::new();
+    for (id, onboard_file, log_dir) in flights {
+        let log = dir.join(format!("fly-sim{id}.log"));
+        let stderr = std::fs::File::create(&log).map_err(|source| HilError::Output {
+            path: log.clone(),
+            source,
+        })?;
+        let child = Command::new(firmware)
+            .args(["fly", "--onboard"])
+            .arg(onboard_file)
+            .env(
+                "RUST_LOG",
+                std::env::var("RUST_LOG").unwrap_or("info".into()),
+            )
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .spawn()
+            .map_err(|source| HilError::Spawn {
+                program: firmware.to_path_buf(),
+                source,
+            })?;
+        let pid_file = dir.join(format!("fly-sim{id}.pid"));
+        let written = std::fs::write(&pid_file, format!("{}\n", child.id()));
+        tracing::info!(simulator = id, pid = child.id(), "fly started");
+        children.push((*id, child, log_dir.clone()));
+        written.map_err(|source| HilError::Output {
+            path: pid_file,
+            source,
+        })?;
+    }
+    Ok(children)
 }
 
 fn stop_child(child: &mut Child) -> String {
