@@ -225,6 +225,10 @@ pub struct Safety {
     /// Oldest reel measurement formation mode may fly on, ms: an older one counts as none,
     /// and none for this long while active trips the safe mode.
     pub reel_timeout_ms: f64,
+    /// Longest gap between two control cycles, ms: a longer one (the program was stopped,
+    /// a debugger held it, the machine starved it) trips the safe mode, so a loop that comes
+    /// back never flies on what it planned before the gap.
+    pub loop_stall_ms: f64,
 }
 
 /// One simulator on the rig.
@@ -382,6 +386,17 @@ impl Rig {
         c.positive("safety.gyro_timeout_ms", s.gyro_timeout_ms);
         c.non_negative("safety.edge_margin_m", s.edge_margin_m);
         c.positive("safety.reel_timeout_ms", s.reel_timeout_ms);
+        c.positive("safety.loop_stall_ms", s.loop_stall_ms);
+        if s.loop_stall_ms.is_finite() && s.loop_stall_ms <= f64::from(self.timing.control_cycle_ms)
+        {
+            c.fail(
+                "safety.loop_stall_ms",
+                format!(
+                    "must be longer than one control cycle ({} ms), got {}",
+                    self.timing.control_cycle_ms, s.loop_stall_ms
+                ),
+            );
+        }
 
         if self.simulators.is_empty() {
             c.fail("simulators", "at least one simulator is needed");

@@ -86,6 +86,10 @@ pub struct FlightSoftware {
     bad_input: bool,
     telemetry: CycleTelemetry,
     formation: Option<FormationMode>,
+    /// The previous cycle's number, for the stall check.
+    last_cycle: Option<u64>,
+    /// `safety.loop_stall_ms`, ns.
+    loop_stall_ns: u64,
     events: EventRing,
     /// The stamp of events: the most recent cycle that started.
     event_time: Timestamp,
@@ -127,6 +131,8 @@ impl FlightSoftware {
             bad_input: false,
             telemetry: CycleTelemetry::initial(),
             formation: None,
+            last_cycle: None,
+            loop_stall_ns: (rig.safety.loop_stall_ms * 1e6).round().max(0.0) as u64,
             events: EventRing::new(),
             event_time: Timestamp::ZERO,
             event_cycle: 0,
@@ -326,6 +332,21 @@ impl FlightSoftware {
         });
     }
 
+    /// Latch Safe when cycles were skipped for longer than `safety.loop_stall_ms`: a loop
+    /// that was stopped and resumes must not fly on its old plan and a backlog of samples.
+    fn check_cycle_gap(&mut self, cycle: u64) {
+        if let Some(previous) = self.last_cycle {
+            let gap_ns = cycle.saturating_sub(previous).saturating_mul(self.cycle_ns);
+            if gap_ns > self.loop_stall_ns && self.safety.mode() != Mode::Safe {
+                self.trip(
+                    SafeReason::LoopStalled,
+                    "no control cycle for longer than safety.loop_stall_ms",
+                );
+            }
+        }
+        self.last_cycle = Some(cycle);
+    }
+
     /// Run cycle `cycle` at time `now` (its deadline) and return its record.
     pub fn run_cycle(&mut self, cycle: u64, now: Timestamp, overrun: bool) -> &CycleTelemetry {
         let tick = Tick {
@@ -336,6 +357,7 @@ impl FlightSoftware {
         };
         self.event_time = now;
         self.event_cycle = cycle;
+        self.check_cycle_gap(cycle);
         self.take_handed_over_samples(now);
         let fixes = self.fuse_fixes(now);
         let estimate = self.estimate_at(now);

@@ -37,6 +37,9 @@ pub enum SafeReason {
     /// Formation mode: no reel measurement newer than the reel timeout, or the reel reports
     /// its link down.
     ReelLost,
+    /// No control cycle ran for longer than `safety.loop_stall_ms` (the program was stopped,
+    /// held or starved); what it planned before the gap is not flown.
+    LoopStalled,
 }
 
 impl SafeReason {
@@ -50,6 +53,7 @@ impl SafeReason {
             SafeReason::ValveFault => "the valve bank reported an error",
             SafeReason::Shutdown => "shutdown requested",
             SafeReason::ReelLost => "no fresh reel measurement, or the reel's link is down",
+            SafeReason::LoopStalled => "no control cycle within safety.loop_stall_ms",
         }
     }
 }

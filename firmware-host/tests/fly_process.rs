@@ -132,6 +132,11 @@ fn fly_flies_toggles_the_heartbeat_and_stops_on_sigterm_with_valves_closed_and_a
             rig.stderr()
         );
     }
+    let overruns = cycles
+        .iter()
+        .filter(|(_, c)| c["overrun"] == Value::Bool(true))
+        .count();
+    assert_eq!(overruns, 0, "cycles flagged as overruns");
     let modes: Vec<&str> = cycles
         .iter()
         .filter_map(|(_, c)| c["mode"].as_str())

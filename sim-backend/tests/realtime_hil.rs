@@ -212,8 +212,6 @@ fn after_sigstop_for_a_second_the_valves_are_cut_within_120_ms_until_heartbeats_
 }
 
 #[test]
-#[ignore = "firmware-host fly does not always latch its safe mode after a 1 s stall: the fixes \
-            queued during the stop can be fresh enough, and it flies on (docs/realtime-hil.md)"]
 fn after_sigstop_for_a_second_fly_resumes_safe_and_opens_no_valve() {
     let s = stopped_for_a_second();
     let cut = assert_cut_in_time(&s);

@@ -140,6 +140,33 @@ impl Default for MonotonicClock {
     }
 }
 
+impl MonotonicClock {
+    /// Sleep to `deadline` as [`CycleClock::sleep_until`] does, unless a signal arrives and
+    /// `interrupted` then says so: `None` means the sleep was cut short (no wake-up counted).
+    pub fn sleep_until_unless(
+        &mut self,
+        deadline: Timestamp,
+        interrupted: impl Fn() -> bool,
+    ) -> Option<Wake> {
+        if self.epoch.now() >= deadline {
+            self.overruns += 1;
+            return Some(Wake {
+                at: self.epoch.now(),
+                overrun: true,
+            });
+        }
+        if !self.epoch.sleep_until_unless(deadline, interrupted) {
+            return None;
+        }
+        let at = self.epoch.now();
+        let late = at.as_nanos().saturating_sub(deadline.as_nanos());
+        self.wakes += 1;
+        self.sum_wake_lateness_ns = self.sum_wake_lateness_ns.saturating_add(late);
+        self.max_wake_lateness_ns = self.max_wake_lateness_ns.max(late);
+        Some(Wake { at, overrun: false })
+    }
+}
+
 impl CycleClock for MonotonicClock {
     fn now(&self) -> Timestamp {
         self.epoch.now()

@@ -164,23 +164,13 @@ impl CycleClock for FlightClock {
     }
 
     fn sleep_until(&mut self, deadline: Timestamp) -> Wake {
-        if self.clock.now() >= deadline {
-            return self.clock.sleep_until(deadline);
-        }
         let stop = self.stop;
-        if self
-            .clock
-            .epoch()
+        self.clock
             .sleep_until_unless(deadline, || stop().is_some())
-        {
-            // Past the deadline already: the inner clock counts the wake-up as on time or late.
-            self.clock.sleep_until(deadline)
-        } else {
-            Wake {
+            .unwrap_or(Wake {
                 at: self.clock.now(),
                 overrun: false,
-            }
-        }
+            })
     }
 }
 
