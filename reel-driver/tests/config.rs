@@ -42,7 +42,8 @@ fn bad_reel_values_name_their_key() {
     assert!(e.contains("reel.limits.inner_tension_min_n"), "{e}");
     let e = rig_with("response_timeout_ms = 8", "response_timeout_ms = 50");
     assert!(e.contains("reel.link.response_timeout_ms"), "{e}");
-    let e = rig_with("watchdog_timeout_ms = 100", "watchdog_timeout_ms = 5");
+    // The reel controller's link watchdog (the valves' one reads `= 100.0`).
+    let e = rig_with("watchdog_timeout_ms = 100 ", "watchdog_timeout_ms = 5 ");
     assert!(e.contains("reel.link.watchdog_timeout_ms"), "{e}");
     let e = rig_with("slack_tension_n = 0.15", "slack_tension_n = 0.5");
     assert!(e.contains("reel.limits.slack_tension_n"), "{e}");
