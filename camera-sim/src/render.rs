@@ -172,8 +172,39 @@ pub struct CameraRenderer {
     simulators: Vec<DrawnSimulator>,
     /// The empty floor with its markers, already anti-aliased.
     background: Vec<f32>,
+    /// `background` after the optical blur: what every pixel away from the windows shows.
+    blurred_background: Vec<f32>,
+    /// The unblurred frame being drawn: `background` everywhere but the windows of the frame
+    /// in progress, which are restored from `background` once the frame is out.
+    work: Vec<f32>,
+    /// Pixels of `work` already shaded in the frame in progress (the exposure's windows of one
+    /// simulator overlap).
+    shaded: Vec<bool>,
+    /// Normalised blur kernel, `2 * blur_radius + 1` taps (one tap of 1 when there is no blur).
+    kernel: Vec<f32>,
+    blur_radius: usize,
+    /// Unit Gaussian sensor noise for every pixel, drawn once from the seed (empty without
+    /// noise); each frame reads it at a fresh random offset and sign (see `NoiseDraw`).
+    noise_field: Vec<f32>,
     rng: SplitMix64,
     scratch: Vec<f32>,
+    window_scratch: Vec<f32>,
+}
+
+/// Where one frame reads the pre-drawn noise field.
+///
+/// Pixel `i` (row-major) of the frame gets `sign * sigma * field[(i + offset) % len]`. The
+/// field holds one independent unit Gaussian per pixel, so within a frame the noise is, as
+/// when drawn afresh, independent, zero-mean and of the configured sigma at every pixel. From
+/// one frame to the next a pixel reads another entry of the field (the offsets differ unless
+/// a 1 in `width * height` draw repeats), so its noise is uncorrelated over time too. What is
+/// shared between frames is only the whole pattern, shifted along the rows by an unknown
+/// amount and perhaps negated; the tracker works on each frame alone (it thresholds and fits
+/// corners in one image and never differences frames), so it cannot tell.
+#[derive(Clone, Copy, Debug)]
+struct NoiseDraw {
+    offset: usize,
+    scale: f32,
 }
 
 impl CameraRenderer {
@@ -239,10 +270,29 @@ impl CameraRenderer {
             floor_markers,
             simulators,
             background: Vec::new(),
+            blurred_background: Vec::new(),
+            work: Vec::new(),
+            shaded: Vec::new(),
+            kernel: Vec::new(),
+            blur_radius: 0,
+            noise_field: Vec::new(),
             rng,
             scratch: Vec::new(),
+            window_scratch: Vec::new(),
         };
+        (renderer.kernel, renderer.blur_radius) = blur_kernel(renderer.settings.blur_sigma_px);
         renderer.background = renderer.draw_background();
+        let mut blurred = renderer.background.clone();
+        renderer.blur(&mut blurred);
+        renderer.blurred_background = blurred;
+        renderer.work = renderer.background.clone();
+        renderer.shaded = vec![false; renderer.background.len()];
+        if renderer.settings.noise_sigma_grey > 0.0 {
+            let rng = &mut renderer.rng;
+            renderer.noise_field = (0..renderer.background.len())
+                .map(|_| rng.gaussian() as f32)
+                .collect();
+        }
         Ok(renderer)
     }
 
@@ -253,8 +303,117 @@ impl CameraRenderer {
 
     /// Render one frame of the simulators (ids not in the config are ignored) with the given
     /// occluders.
+    ///
+    /// Only the windows around the simulators and occluders are drawn: each is ray-cast into
+    /// the unblurred floor, blurred over the window grown by the blur's reach, and written over
+    /// the floor blurred once at construction. Away from the windows the floor is static, so
+    /// its blurred pixels are those of a full-frame blur; inside them the blur reads the same
+    /// pixels in the same order, so the frame before noise equals the full-frame render's bit
+    /// for bit (`render_reference`, tested in `tests/camera_render.rs`). Sensor noise covers the
+    /// whole frame, read from a field drawn once (`NoiseDraw`).
     pub fn render(&mut self, views: &[SimulatorView], occluders: &[Occluder]) -> GreyFrame {
+        let (times, placed, regions) = self.scene(views, occluders);
+        let mut work = std::mem::take(&mut self.work);
+        let mut shaded = std::mem::take(&mut self.shaded);
+        for &region in &regions {
+            self.shade_region(
+                &mut work,
+                region,
+                &placed,
+                occluders,
+                &times,
+                Some(shaded.as_mut_slice()),
+            );
+        }
+        let noise = self.noise_draw();
+        let mut pixels = Vec::with_capacity(work.len());
+        quantise_frame(
+            &self.blurred_background,
+            &self.noise_field,
+            noise,
+            &mut pixels,
+        );
+        let (w, h) = (self.camera.lens.width_px, self.camera.lens.height_px);
+        let reach = self.blur_radius as u32;
+        let mut out = std::mem::take(&mut self.window_scratch);
+        let mut tmp = std::mem::take(&mut self.scratch);
+        for &[u0, v0, u1, v1] in &regions {
+            let window = [
+                u0.saturating_sub(reach),
+                v0.saturating_sub(reach),
+                u1.saturating_add(reach).min(w),
+                v1.saturating_add(reach).min(h),
+            ];
+            self.blur_window(&work, window, &mut tmp, &mut out);
+            let [wu0, wv0, wu1, wv1] = window;
+            let ww = (wu1 - wu0) as usize;
+            for (row, v) in (wv0..wv1).enumerate() {
+                let first = v as usize * w as usize + wu0 as usize;
+                for (k, &g) in out[row * ww..(row + 1) * ww].iter().enumerate() {
+                    let i = first + k;
+                    pixels[i] = quantise(g + noise.scale * self.noise_at(noise, i));
+                }
+            }
+        }
+        self.window_scratch = out;
+        self.scratch = tmp;
+        // Put the floor back under the windows for the next frame.
+        for &[u0, v0, u1, v1] in &regions {
+            for v in v0..v1 {
+                let a = v as usize * w as usize + u0 as usize;
+                let b = v as usize * w as usize + u1 as usize;
+                work[a..b].copy_from_slice(&self.background[a..b]);
+                shaded[a..b].fill(false);
+            }
+        }
+        self.work = work;
+        self.shaded = shaded;
+        GreyFrame {
+            width: w,
+            height: h,
+            pixels,
+        }
+    }
+
+    /// The frame as [`CameraRenderer::render`] drew it before it kept the blurred floor: the
+    /// windows shaded into a copy of the floor, then a full-frame blur, then a fresh Gaussian
+    /// draw for every pixel. Kept only to check `render` against and to time it by
+    /// (`examples/render_speed.rs`); it uses up this renderer's noise sequence differently, so
+    /// a renderer that has run it no longer gives the frames of one that has not.
+    #[doc(hidden)]
+    pub fn render_reference(
+        &mut self,
+        views: &[SimulatorView],
+        occluders: &[Occluder],
+    ) -> GreyFrame {
+        let (times, placed, regions) = self.scene(views, occluders);
         let mut image = self.background.clone();
+        for region in regions {
+            self.shade_region(&mut image, region, &placed, occluders, &times, None);
+        }
+        self.blur(&mut image);
+        let sigma = self.settings.noise_sigma_grey;
+        let pixels = image
+            .iter()
+            .map(|&g| {
+                let noisy = f64::from(g) + sigma * self.rng.gaussian();
+                noisy.round().clamp(0.0, 255.0) as u8
+            })
+            .collect();
+        GreyFrame {
+            width: self.camera.lens.width_px,
+            height: self.camera.lens.height_px,
+            pixels,
+        }
+    }
+
+    /// Each simulator's placements across the exposure and the pixel windows to shade.
+    #[allow(clippy::type_complexity)]
+    fn scene(
+        &self,
+        views: &[SimulatorView],
+        occluders: &[Occluder],
+    ) -> (Vec<f64>, Vec<(usize, Vec<Placement>)>, Vec<[u32; 4]>) {
         let times = self.exposure_offsets();
         let placed: Vec<(usize, Vec<Placement>)> = views
             .iter()
@@ -287,29 +446,87 @@ impl CameraRenderer {
         for o in occluders {
             regions.push(self.pixel_box([o.centre_m[0], o.centre_m[1], o.height_m], o.radius_m));
         }
-        for region in regions.into_iter().flatten() {
-            self.shade_region(&mut image, region, &placed, occluders, &times);
-        }
-        self.finish(image)
+        (times, placed, regions.into_iter().flatten().collect())
     }
 
-    /// Blur, add noise and quantise a rendered image.
+    /// Where this frame reads the noise field.
+    fn noise_draw(&mut self) -> NoiseDraw {
+        if self.noise_field.is_empty() {
+            return NoiseDraw {
+                offset: 0,
+                scale: 0.0,
+            };
+        }
+        let r = self.rng.next_u64();
+        let sigma = self.settings.noise_sigma_grey as f32;
+        NoiseDraw {
+            offset: ((r >> 1) % self.noise_field.len() as u64) as usize,
+            scale: if r & 1 == 0 { sigma } else { -sigma },
+        }
+    }
+
+    /// The unit noise pixel `i` reads this frame (0 without noise).
+    fn noise_at(&self, noise: NoiseDraw, i: usize) -> f32 {
+        let n = self.noise_field.len();
+        if n == 0 {
+            return 0.0;
+        }
+        let j = i + noise.offset;
+        self.noise_field[if j >= n { j - n } else { j }]
+    }
+
+    /// Blur, add noise and quantise a fully drawn image.
     pub(super) fn finish(&mut self, mut image: Vec<f32>) -> GreyFrame {
         self.blur(&mut image);
-        let w = self.camera.lens.width_px;
-        let h = self.camera.lens.height_px;
-        let sigma = self.settings.noise_sigma_grey;
-        let pixels = image
-            .iter()
-            .map(|&g| {
-                let noisy = f64::from(g) + sigma * self.rng.gaussian();
-                noisy.round().clamp(0.0, 255.0) as u8
-            })
-            .collect();
+        let noise = self.noise_draw();
+        let mut pixels = Vec::with_capacity(image.len());
+        quantise_frame(&image, &self.noise_field, noise, &mut pixels);
         GreyFrame {
-            width: w,
-            height: h,
+            width: self.camera.lens.width_px,
+            height: self.camera.lens.height_px,
             pixels,
+        }
+    }
+
+    /// The blurred pixels of `window` (`[u0, v0, u1, v1)`, row-major into `out`) of the
+    /// unblurred image `src`: the same sums, in the same order and with the same clamping at the
+    /// image's edges, as [`CameraRenderer::blur`] makes for those pixels.
+    fn blur_window(
+        &self,
+        src: &[f32],
+        [u0, v0, u1, v1]: [u32; 4],
+        tmp: &mut Vec<f32>,
+        out: &mut Vec<f32>,
+    ) {
+        let w = self.camera.lens.width_px as isize;
+        let h = self.camera.lens.height_px as isize;
+        let radius = self.blur_radius as isize;
+        let (u0, v0, u1, v1) = (u0 as isize, v0 as isize, u1 as isize, v1 as isize);
+        let ww = (u1 - u0) as usize;
+        // Rows the vertical pass reads.
+        let r0 = (v0 - radius).max(0);
+        let r1 = (v1 + radius).min(h);
+        tmp.clear();
+        for y in r0..r1 {
+            for x in u0..u1 {
+                let mut acc = 0.0;
+                for (k, kv) in self.kernel.iter().enumerate() {
+                    let xx = (x + k as isize - radius).clamp(0, w - 1);
+                    acc += kv * src[(y * w + xx) as usize];
+                }
+                tmp.push(acc);
+            }
+        }
+        out.clear();
+        for y in v0..v1 {
+            for x in u0..u1 {
+                let mut acc = 0.0;
+                for (k, kv) in self.kernel.iter().enumerate() {
+                    let yy = (y + k as isize - radius).clamp(0, h - 1);
+                    acc += kv * tmp[(yy - r0) as usize * ww + (x - u0) as usize];
+                }
+                out.push(acc);
+            }
         }
     }
 
@@ -373,12 +590,20 @@ impl CameraRenderer {
         placed: &[(usize, Vec<Placement>)],
         occluders: &[Occluder],
         times: &[f64],
+        mut shaded: Option<&mut [bool]>,
     ) {
         let w = self.camera.lens.width_px as usize;
         let n = self.settings.supersampling;
         let samples = f64::from(n * n) * times.len() as f64;
         for v in v0..v1 {
             for u in u0..u1 {
+                let i = v as usize * w + u as usize;
+                if let Some(done) = shaded.as_deref_mut() {
+                    // Every window shades a pixel alike; the first one does it.
+                    if std::mem::replace(&mut done[i], true) {
+                        continue;
+                    }
+                }
                 let mut sum = 0.0f64;
                 for (ti, _) in times.iter().enumerate() {
                     for sy in 0..n {
@@ -390,7 +615,7 @@ impl CameraRenderer {
                         }
                     }
                 }
-                image[v as usize * w + u as usize] = (sum / samples) as f32;
+                image[i] = (sum / samples) as f32;
             }
         }
     }
@@ -509,19 +734,13 @@ impl CameraRenderer {
         image
     }
 
-    /// Separable Gaussian blur in place.
+    /// Separable Gaussian blur of the whole image in place.
     fn blur(&mut self, image: &mut [f32]) {
-        let sigma = self.settings.blur_sigma_px;
-        if sigma <= 0.0 {
+        if self.settings.blur_sigma_px <= 0.0 {
             return;
         }
-        let radius = (3.0 * sigma).ceil() as isize;
-        let kernel: Vec<f32> = (-radius..=radius)
-            .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
-            .map(|x| x as f32)
-            .collect();
-        let total: f32 = kernel.iter().sum();
-        let kernel: Vec<f32> = kernel.iter().map(|k| k / total).collect();
+        let radius = self.blur_radius as isize;
+        let kernel = &self.kernel;
         let w = self.camera.lens.width_px as isize;
         let h = self.camera.lens.height_px as isize;
         self.scratch.resize(image.len(), 0.0);
@@ -547,4 +766,44 @@ impl CameraRenderer {
             }
         }
     }
+}
+
+/// The normalised Gaussian kernel of the optical blur and its reach, px: taps to three sigma,
+/// or the single tap 1 without blur.
+fn blur_kernel(sigma: f64) -> (Vec<f32>, usize) {
+    if sigma <= 0.0 {
+        return (vec![1.0], 0);
+    }
+    let radius = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f32> = (-radius..=radius)
+        .map(|k| (-(k * k) as f64 / (2.0 * sigma * sigma)).exp())
+        .map(|x| x as f32)
+        .collect();
+    let total: f32 = kernel.iter().sum();
+    (
+        kernel.iter().map(|k| k / total).collect(),
+        radius.unsigned_abs(),
+    )
+}
+
+/// A grey level to the sensor's 8 bits.
+fn quantise(g: f32) -> u8 {
+    g.round().clamp(0.0, 255.0) as u8
+}
+
+/// Quantise a whole image with the frame's noise (see `NoiseDraw`) into `out`.
+fn quantise_frame(src: &[f32], field: &[f32], noise: NoiseDraw, out: &mut Vec<u8>) {
+    if field.len() != src.len() || noise.scale == 0.0 {
+        out.extend(src.iter().map(|&g| quantise(g)));
+        return;
+    }
+    let (head, tail) = src.split_at(src.len() - noise.offset);
+    let (wrapped, from_offset) = field.split_at(noise.offset);
+    let s = noise.scale;
+    out.extend(
+        head.iter()
+            .zip(from_offset)
+            .chain(tail.iter().zip(wrapped))
+            .map(|(&g, &n)| quantise(g + s * n)),
+    );
 }

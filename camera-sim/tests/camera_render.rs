@@ -142,3 +142,134 @@ fn bad_settings_are_refused() {
     };
     assert!(CameraRenderer::new(&unknown, CameraModel::from_config(&cfg.camera), ok).is_err());
 }
+
+fn settings(noise: f64, supersampling: u32, exposure_samples: u32) -> RenderSettings {
+    RenderSettings {
+        noise_sigma_grey: noise,
+        blur_sigma_px: 0.7,
+        supersampling,
+        exposure_samples,
+        exposure_s: 0.02,
+        seed: 4,
+    }
+}
+
+/// Scenes that exercise the windows: three simulators apart, two whose windows overlap, one
+/// half out of the image (clipped windows), an occluder over a plate, and motion blur.
+fn scenes() -> Vec<(Vec<SimulatorView>, Vec<Occluder>)> {
+    let moving = |id, x, y, h| SimulatorView {
+        vx_m_s: 0.6,
+        vy_m_s: -0.3,
+        yaw_rate_rad_s: 1.5,
+        ..SimulatorView::at_rest(id, x, y, h)
+    };
+    vec![
+        (
+            vec![
+                SimulatorView::at_rest(1, 1.0, 1.0, 0.3),
+                SimulatorView::at_rest(2, 2.5, 1.8, -1.2),
+                SimulatorView::at_rest(3, 4.0, 1.2, 2.6),
+            ],
+            vec![],
+        ),
+        (
+            vec![moving(1, 2.0, 1.5, 0.1), moving(2, 2.55, 1.7, 0.9)],
+            vec![Occluder {
+                centre_m: [2.2, 1.6],
+                radius_m: 0.12,
+                height_m: 1.4,
+            }],
+        ),
+        (
+            vec![
+                moving(3, -0.2, 0.1, 0.7),
+                SimulatorView::at_rest(1, 5.1, 3.0, 0.0),
+            ],
+            vec![],
+        ),
+    ]
+}
+
+#[test]
+fn windowed_frames_equal_the_full_frame_reference_bit_for_bit() {
+    let cfg = config();
+    for (supersampling, exposure_samples) in [(2, 1), (2, 3)] {
+        let s = settings(0.0, supersampling, exposure_samples);
+        let camera = CameraModel::from_config(&cfg.camera);
+        let mut new = CameraRenderer::new(&cfg, camera.clone(), s.clone()).expect("renderer");
+        let mut old = CameraRenderer::new(&cfg, camera, s).expect("renderer");
+        // The same renderer through every scene in turn: each frame's windows must be undone
+        // before the next.
+        for _ in 0..2 {
+            for (k, (views, occluders)) in scenes().iter().enumerate() {
+                let a = new.render(views, occluders);
+                let b = old.render_reference(views, occluders);
+                let differing = a
+                    .pixels
+                    .iter()
+                    .zip(&b.pixels)
+                    .filter(|(x, y)| x != y)
+                    .count();
+                assert_eq!(
+                    differing, 0,
+                    "scene {k}, {supersampling}x{supersampling} samples, {exposure_samples} exposure samples"
+                );
+            }
+        }
+        // An empty frame after all that is the bare floor.
+        assert_eq!(new.render(&[], &[]), old.render_reference(&[], &[]));
+    }
+}
+
+/// Mean, sigma and correlation of two noise images.
+fn noise_stats(a: &[f64], b: &[f64]) -> (f64, f64, f64) {
+    let n = a.len() as f64;
+    let mean = a.iter().sum::<f64>() / n;
+    let sd = (a.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let mean_b = b.iter().sum::<f64>() / n;
+    let sd_b = (b.iter().map(|x| (x - mean_b).powi(2)).sum::<f64>() / n).sqrt();
+    let cov = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - mean) * (y - mean_b))
+        .sum::<f64>()
+        / n;
+    (mean, sd, cov / (sd * sd_b))
+}
+
+#[test]
+fn windowed_noise_keeps_its_statistics_in_the_windows_and_over_time() {
+    let cfg = config();
+    let camera = CameraModel::from_config(&cfg.camera);
+    let mut clean = CameraRenderer::new(&cfg, camera.clone(), settings(0.0, 2, 1)).expect("r");
+    let mut noisy = CameraRenderer::new(&cfg, camera, settings(2.0, 2, 1)).expect("r");
+    let views = [SimulatorView::at_rest(2, 2.5, 1.5, 0.5)];
+    let truth = clean.render(&views, &[]);
+    let centre = clean.camera().project([2.5, 1.5, 0.3]).expect("in view");
+    let w = truth.width as usize;
+    // Pixels of the simulator's window mid-grey enough that the noise is never clipped.
+    let window: Vec<usize> = (centre[1] as usize - 60..centre[1] as usize + 60)
+        .flat_map(|v| (centre[0] as usize - 60..centre[0] as usize + 60).map(move |u| v * w + u))
+        .filter(|&i| (15..=240).contains(&truth.pixels[i]))
+        .collect();
+    assert!(window.len() > 8000, "{} usable pixels", window.len());
+    let residual = |f: &GreyFrame, shift: usize| -> Vec<f64> {
+        window
+            .iter()
+            .map(|&i| f64::from(f.pixels[i + shift]) - f64::from(truth.pixels[i + shift]))
+            .collect()
+    };
+    let first = noisy.render(&views, &[]);
+    let second = noisy.render(&views, &[]);
+    let (mean, sd, over_time) = noise_stats(&residual(&first, 0), &residual(&second, 0));
+    // Quantising the noisy level adds 1/12 of a grey level squared.
+    let expected = (4.0f64 + 1.0 / 12.0).sqrt();
+    assert!(mean.abs() < 0.1, "noise mean {mean}");
+    assert!((sd - expected).abs() < 0.15, "noise sigma {sd}");
+    assert!(
+        over_time.abs() < 0.05,
+        "frame-to-frame correlation {over_time}"
+    );
+    let (_, _, across) = noise_stats(&residual(&first, 0), &residual(&first, 1));
+    assert!(across.abs() < 0.05, "neighbour correlation {across}");
+}
