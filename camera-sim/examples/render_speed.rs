@@ -15,6 +15,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some(a) => a.parse()?,
         None => 30,
     };
+    // For profiling the windowed path alone.
+    let windowed_only = std::env::var_os("WINDOWED_ONLY").is_some();
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/vision.toml");
     let (cfg, _) = testbed_config::load_vision(&path)?;
     for (name, supersampling, exposure_samples) in
@@ -54,16 +56,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let a = Instant::now();
             let f = new.render(&views, &[]);
             let b = Instant::now();
-            let g = old.render_reference(&views, &[]);
+            if !windowed_only {
+                let g = old.render_reference(&views, &[]);
+                assert_eq!(f.pixels.len(), g.pixels.len());
+            }
             let c = Instant::now();
-            assert_eq!(f.pixels.len(), g.pixels.len());
             t_new += (b - a).as_secs_f64();
             t_old += (c - b).as_secs_f64();
         }
         let n = f64::from(frames.max(1));
+        let a = Instant::now();
+        for _ in 0..frames {
+            new.render(&[], &[]);
+        }
+        let m_empty = a.elapsed().as_secs_f64() / n * 1e3;
         let (m_new, m_old) = (t_new / n * 1e3, t_old / n * 1e3);
         println!(
-            "{name} ({} simulators, {supersampling}x{supersampling} samples, {exposure_samples} exposure samples, {frames} frames): full-frame reference {m_old:.1} ms, windowed {m_new:.1} ms a frame, {:.1}x faster",
+            "{name} ({} simulators, {supersampling}x{supersampling} samples, {exposure_samples} exposure samples, {frames} frames): full-frame reference {m_old:.1} ms, windowed {m_new:.1} ms a frame ({m_empty:.1} ms of it the bare floor, blur and noise), {:.1}x faster",
             cfg.simulators.len(),
             m_old / m_new
         );

@@ -132,8 +132,8 @@ impl DrawnMarker {
         let b = -self.sin * d[0] + self.cos * d[1];
         let cell = self.size / f64::from(TAG36H11_CELLS);
         let half = self.size / 2.0;
-        let col = ((a + half) / cell).floor();
-        let row = ((half - b) / cell).floor();
+        let col = floor((a + half) / cell);
+        let row = floor((half - b) / cell);
         let n = f64::from(TAG36H11_CELLS);
         if (0.0..n).contains(&col) && (0.0..n).contains(&row) {
             let white = self.cells[row as usize][col as usize];
@@ -150,6 +150,87 @@ struct DrawnSimulator {
     height: f64,
     plate_half: f64,
     markers: Vec<DrawnMarker>,
+}
+
+/// Margin, m, by which a pixel corner must clear an edge for the test to trust its side.
+/// Rounding in the ray casts is some 1e-15 m; a pixel is some 5 mm across.
+const EDGE_MARGIN_M: f64 = 1e-9;
+
+/// Which surface of a plate a point lies on, exactly enough to say that a pixel whose four
+/// corners agree has all its samples there: for each marker in turn, the cell it is in, or
+/// which of the eight convex regions around the marker holds it (7 bits a marker), with the
+/// grey level the renderer shades that surface; `None` within `EDGE_MARGIN_M` of any edge or
+/// for more than 9 markers.
+type Surface = Option<(u64, f32)>;
+
+impl DrawnSimulator {
+    fn surface(&self, body: [f64; 2]) -> Surface {
+        let inner = self.plate_half - EDGE_MARGIN_M;
+        if body[0].abs() > inner || body[1].abs() > inner || self.markers.len() > 9 {
+            return None;
+        }
+        let n = f64::from(TAG36H11_CELLS);
+        let mut code = 0u64;
+        let mut grey = None;
+        for (k, m) in self.markers.iter().enumerate() {
+            let d = [body[0] - m.centre[0], body[1] - m.centre[1]];
+            let a = m.cos * d[0] + m.sin * d[1];
+            let b = -m.sin * d[0] + m.cos * d[1];
+            let cell = m.size / n;
+            let half = m.size / 2.0;
+            let col = (a + half) / cell;
+            let row = (half - b) / cell;
+            let margin = EDGE_MARGIN_M / cell;
+            let (c, r) = (floor(col), floor(row));
+            // Near a cell edge (the marker's own edges included) a pixel may straddle it.
+            let near = |x: f64, f: f64| x - f < margin || f + 1.0 - x < margin;
+            if near(col, c) || near(row, r) {
+                return None;
+            }
+            let band = |x: f64| {
+                if x < 0.0 {
+                    0
+                } else if x < n {
+                    1
+                } else {
+                    2
+                }
+            };
+            let region = if band(c) == 1 && band(r) == 1 {
+                if grey.is_none() {
+                    let white = m.cells[r as usize][c as usize];
+                    grey = Some(if white { WHITE_GREY } else { BLACK_GREY });
+                }
+                1 + r as u64 * 8 + c as u64
+            } else {
+                65 + band(c) * 3 + band(r)
+            };
+            code |= region << (7 * k);
+        }
+        Some((code, grey.unwrap_or(PLATE_GREY)))
+    }
+}
+
+/// A pixel corner on a plate: where, in the plate's body frame, and on which surface.
+#[derive(Clone, Copy, Debug)]
+struct PlateCorner {
+    body: [f64; 2],
+    surface: Surface,
+}
+
+/// Whether any sample of a pixel with these corners (`None`: not cast onto the plate's plane)
+/// can land on a plate of half-size `half`: not when all four lie beyond one side.
+fn reaches(quad: [Option<PlateCorner>; 4], half: f64) -> bool {
+    let [Some(a), Some(b), Some(c), Some(d)] = quad else {
+        return true;
+    };
+    let lim = half + EDGE_MARGIN_M;
+    let [a, b, c, d] = [a.body, b.body, c.body, d.body];
+    let min_x = a[0].min(b[0]).min(c[0]).min(d[0]);
+    let max_x = a[0].max(b[0]).max(c[0]).max(d[0]);
+    let min_y = a[1].min(b[1]).min(c[1]).min(d[1]);
+    let max_y = a[1].max(b[1]).max(c[1]).max(d[1]);
+    min_x <= lim && max_x >= -lim && min_y <= lim && max_y >= -lim
 }
 
 /// A simulator's placement at one instant.
@@ -189,6 +270,7 @@ pub struct CameraRenderer {
     rng: SplitMix64,
     scratch: Vec<f32>,
     window_scratch: Vec<f32>,
+    corner_scratch: Vec<Option<PlateCorner>>,
 }
 
 /// Where one frame reads the pre-drawn noise field.
@@ -279,6 +361,7 @@ impl CameraRenderer {
             rng,
             scratch: Vec::new(),
             window_scratch: Vec::new(),
+            corner_scratch: Vec::new(),
         };
         (renderer.kernel, renderer.blur_radius) = blur_kernel(renderer.settings.blur_sigma_px);
         renderer.background = renderer.draw_background();
@@ -315,16 +398,19 @@ impl CameraRenderer {
         let (times, placed, regions) = self.scene(views, occluders);
         let mut work = std::mem::take(&mut self.work);
         let mut shaded = std::mem::take(&mut self.shaded);
+        let mut corners = std::mem::take(&mut self.corner_scratch);
         for &region in &regions {
-            self.shade_region(
+            self.shade_window(
                 &mut work,
                 region,
                 &placed,
                 occluders,
                 &times,
-                Some(shaded.as_mut_slice()),
+                &mut shaded,
+                &mut corners,
             );
         }
+        self.corner_scratch = corners;
         let noise = self.noise_draw();
         let mut pixels = Vec::with_capacity(work.len());
         quantise_frame(
@@ -593,8 +679,6 @@ impl CameraRenderer {
         mut shaded: Option<&mut [bool]>,
     ) {
         let w = self.camera.lens.width_px as usize;
-        let n = self.settings.supersampling;
-        let samples = f64::from(n * n) * times.len() as f64;
         for v in v0..v1 {
             for u in u0..u1 {
                 let i = v as usize * w + u as usize;
@@ -604,20 +688,186 @@ impl CameraRenderer {
                         continue;
                     }
                 }
-                let mut sum = 0.0f64;
-                for (ti, _) in times.iter().enumerate() {
-                    for sy in 0..n {
-                        for sx in 0..n {
-                            let fx = (f64::from(sx) + 0.5) / f64::from(n);
-                            let fy = (f64::from(sy) + 0.5) / f64::from(n);
-                            let ray = self.ray(u, v, fx, fy);
-                            sum += f64::from(self.shade(ray, placed, ti, occluders));
-                        }
-                    }
+                image[i] = self.shade_pixel(u, v, placed, occluders, times);
+            }
+        }
+    }
+
+    /// One pixel: the mean of its sub-pixel samples across the exposure.
+    fn shade_pixel(
+        &self,
+        u: u32,
+        v: u32,
+        placed: &[(usize, Vec<Placement>)],
+        occluders: &[Occluder],
+        times: &[f64],
+    ) -> f32 {
+        let n = self.settings.supersampling;
+        let samples = f64::from(n * n) * times.len() as f64;
+        let mut sum = 0.0f64;
+        for (ti, _) in times.iter().enumerate() {
+            for sy in 0..n {
+                for sx in 0..n {
+                    let fx = (f64::from(sx) + 0.5) / f64::from(n);
+                    let fy = (f64::from(sy) + 0.5) / f64::from(n);
+                    let ray = self.ray(u, v, fx, fy);
+                    sum += f64::from(self.shade(ray, placed, ti, occluders));
                 }
+            }
+        }
+        (sum / samples) as f32
+    }
+
+    /// Shade the pixels of a window that can see a simulator's plate, leaving the rest of the
+    /// window as the floor `image` already holds.
+    ///
+    /// A pixel's samples are bilinear blends of its corners' image points, so their rays are
+    /// positive blends of the corners' rays and, on any horizontal plane the rays all reach,
+    /// their hits lie in the convex hull of the corners' hits. Where all four corner hits lie
+    /// beyond one side of a plate's square (by a nanometre, for rounding), no sample meets
+    /// that plate. A pixel no plate can reach sees only the floor, whose anti-aliased value is
+    /// the background's: the same samples of the same integer grey levels, summed exactly in
+    /// `f64`, over the same count (times the exposure samples, which divides out exactly).
+    /// Where, at one exposure sample, a single plate reaches the pixel and all four corners
+    /// lie on one of its surfaces (`DrawnSimulator::surface`: the same cell of every marker,
+    /// all convex), every sample shades that surface's grey, and the pixel takes it without
+    /// casting them. Windows with an occluder over them shade every pixel.
+    #[allow(clippy::too_many_arguments)]
+    fn shade_window(
+        &self,
+        image: &mut [f32],
+        region: [u32; 4],
+        placed: &[(usize, Vec<Placement>)],
+        occluders: &[Occluder],
+        times: &[f64],
+        shaded: &mut [bool],
+        corners: &mut Vec<Option<PlateCorner>>,
+    ) {
+        let [u0, v0, u1, v1] = region;
+        let meets = |b: Option<[u32; 4]>| {
+            b.is_some_and(|b| b[0] < u1 && u0 < b[2] && b[1] < v1 && v0 < b[3])
+        };
+        let under_occluder = occluders
+            .iter()
+            .any(|o| meets(self.pixel_box([o.centre_m[0], o.centre_m[1], o.height_m], o.radius_m)));
+        if under_occluder {
+            self.shade_region(image, region, placed, occluders, times, Some(shaded));
+            return;
+        }
+        // The plates (exposure sample, simulator) whose windows overlap this one.
+        let mut plates = Vec::new();
+        for (k, at) in placed {
+            let s = &self.simulators[*k];
+            let r = s.plate_half * std::f64::consts::SQRT_2;
+            for (ti, p) in at.iter().enumerate() {
+                if meets(self.pixel_box([p.x, p.y, s.height], r)) {
+                    plates.push((ti, *k, *p));
+                }
+            }
+        }
+        // Corners of the window's pixels on each plate, `(u1 - u0 + 1) x (v1 - v0 + 1)` per
+        // plate.
+        let cw = (u1 - u0 + 1) as usize;
+        let ch = (v1 - v0 + 1) as usize;
+        let stride = self.camera.lens.width_px as usize + 1;
+        corners.clear();
+        for &(_, k, p) in &plates {
+            let s = &self.simulators[k];
+            for j in v0..=v1 {
+                for i in u0..=u1 {
+                    let c = self.corner_rays[j as usize * stride + i as usize];
+                    let ray = self.camera.mount.to_floor_direction([c[0], c[1], 1.0]);
+                    corners.push(self.hit(ray, s.height).map(|h| {
+                        let d = [h[0] - p.x, h[1] - p.y];
+                        let body = [p.cos * d[0] + p.sin * d[1], -p.sin * d[0] + p.cos * d[1]];
+                        PlateCorner {
+                            body,
+                            surface: s.surface(body),
+                        }
+                    }));
+                }
+            }
+        }
+        let n = self.settings.supersampling;
+        let per_time = f64::from(n * n);
+        let samples = per_time * times.len() as f64;
+        let w = self.camera.lens.width_px as usize;
+        for v in v0..v1 {
+            for u in u0..u1 {
+                let i = v as usize * w + u as usize;
+                if std::mem::replace(&mut shaded[i], true) {
+                    continue;
+                }
+                let (du, dv) = ((u - u0) as usize, (v - v0) as usize);
+                let quad = |q: usize| {
+                    let at = |a: usize, b: usize| corners[q * cw * ch + (dv + b) * cw + du + a];
+                    [at(0, 0), at(1, 0), at(0, 1), at(1, 1)]
+                };
+                let mut sum = 0.0f64;
+                let mut any_plate = false;
+                // Exposure samples at which no plate reaches the pixel (at most 64).
+                let mut floor_only = 0u64;
+                for ti in 0..times.len() {
+                    let mut reachable = plates
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, (t, ..))| *t == ti)
+                        .filter(|&(q, &(_, k, _))| reaches(quad(q), self.simulators[k].plate_half))
+                        .map(|(q, _)| q);
+                    let (first, second) = (reachable.next(), reachable.next());
+                    if first.is_none() {
+                        floor_only |= 1 << ti;
+                        continue;
+                    }
+                    any_plate = true;
+                    // One plate, and every corner on one of its surfaces: every sample is.
+                    if let (Some(q), None) = (first, second)
+                        && let [Some(a), Some(b), Some(c), Some(d)] = quad(q)
+                        && let (Some(sa), Some(sb), Some(sc), Some(sd)) =
+                            (a.surface, b.surface, c.surface, d.surface)
+                        && sa == sb
+                        && sa == sc
+                        && sa == sd
+                    {
+                        sum += per_time * f64::from(sa.1);
+                        continue;
+                    }
+                    sum += self.sample_time(u, v, ti, placed, occluders);
+                }
+                // A pixel no plate reaches keeps the floor's value.
+                if !any_plate {
+                    continue;
+                }
+                for ti in (0..times.len()).filter(|ti| floor_only & (1 << ti) != 0) {
+                    sum += self.sample_time(u, v, ti, placed, occluders);
+                }
+                // Sums of whole grey levels are exact in any order, so this is the reference's
+                // value.
                 image[i] = (sum / samples) as f32;
             }
         }
+    }
+
+    /// The sum of pixel `(u, v)`'s sub-pixel samples at exposure sample `ti`.
+    fn sample_time(
+        &self,
+        u: u32,
+        v: u32,
+        ti: usize,
+        placed: &[(usize, Vec<Placement>)],
+        occluders: &[Occluder],
+    ) -> f64 {
+        let n = self.settings.supersampling;
+        let mut sum = 0.0f64;
+        for sy in 0..n {
+            for sx in 0..n {
+                let fx = (f64::from(sx) + 0.5) / f64::from(n);
+                let fy = (f64::from(sy) + 0.5) / f64::from(n);
+                let ray = self.ray(u, v, fx, fy);
+                sum += f64::from(self.shade(ray, placed, ti, occluders));
+            }
+        }
+        sum
     }
 
     /// Floor-frame direction of the ray through a point inside pixel `(u, v)`, by bilinear
@@ -786,6 +1036,16 @@ fn blur_kernel(sigma: f64) -> (Vec<f32>, usize) {
     )
 }
 
+/// `x.floor()` for the bounded coordinates here (|x| < 2^52, or NaN, which gives NaN), without
+/// the library call `f64::floor` costs on CPUs without SSE4.1.
+fn floor(x: f64) -> f64 {
+    if x.is_nan() || x.abs() >= 4.0e15 {
+        return x.floor();
+    }
+    let t = x as i64 as f64;
+    if t > x { t - 1.0 } else { t }
+}
+
 /// A grey level to the sensor's 8 bits.
 fn quantise(g: f32) -> u8 {
     g.round().clamp(0.0, 255.0) as u8
@@ -806,4 +1066,44 @@ fn quantise_frame(src: &[f32], field: &[f32], noise: NoiseDraw, out: &mut Vec<u8
             .chain(tail.iter().zip(wrapped))
             .map(|(&g, &n)| quantise(g + s * n)),
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::floor;
+
+    #[test]
+    fn fast_floor_is_floor() {
+        let xs = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            7.999_999_999,
+            -7.999_999_999,
+            8.0,
+            -8.0,
+            1e15,
+            -1e15,
+            3.9e15 + 0.5,
+            1e300,
+            -1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ];
+        for x in xs {
+            // `==`: -0.0 may come back as 0.0, which indexes and compares alike.
+            assert!(floor(x) == x.floor(), "{x}");
+        }
+        assert!(floor(f64::NAN).is_nan());
+        let mut v = -50.0;
+        while v < 50.0 {
+            assert_eq!(floor(v), v.floor(), "{v}");
+            v += 0.013_7;
+        }
+    }
 }
