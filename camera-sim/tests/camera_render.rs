@@ -144,9 +144,13 @@ fn bad_settings_are_refused() {
 }
 
 fn settings(noise: f64, supersampling: u32, exposure_samples: u32) -> RenderSettings {
+    blurred(noise, 0.7, supersampling, exposure_samples)
+}
+
+fn blurred(noise: f64, blur: f64, supersampling: u32, exposure_samples: u32) -> RenderSettings {
     RenderSettings {
         noise_sigma_grey: noise,
-        blur_sigma_px: 0.7,
+        blur_sigma_px: blur,
         supersampling,
         exposure_samples,
         exposure_s: 0.02,
@@ -187,14 +191,25 @@ fn scenes() -> Vec<(Vec<SimulatorView>, Vec<Occluder>)> {
             ],
             vec![],
         ),
+        // Plate corners pointing at the window's edges, where the blur reaches furthest out.
+        (
+            vec![
+                SimulatorView::at_rest(1, 1.2, 2.2, std::f64::consts::FRAC_PI_4),
+                SimulatorView::at_rest(2, 3.8, 0.8, -std::f64::consts::FRAC_PI_4),
+                SimulatorView::at_rest(3, 2.5, 1.5, 3.0 * std::f64::consts::FRAC_PI_4),
+            ],
+            vec![],
+        ),
     ]
 }
 
 #[test]
 fn windowed_frames_equal_the_full_frame_reference_bit_for_bit() {
     let cfg = config();
-    for (supersampling, exposure_samples) in [(2, 1), (2, 3)] {
-        let s = settings(0.0, supersampling, exposure_samples);
+    // The camera-in-the-loop settings, motion blur, and a blur reaching well out of the
+    // windows.
+    for (blur, supersampling, exposure_samples) in [(0.7, 2, 1), (0.7, 2, 3), (2.5, 1, 1)] {
+        let s = blurred(0.0, blur, supersampling, exposure_samples);
         let camera = CameraModel::from_config(&cfg.camera);
         let mut new = CameraRenderer::new(&cfg, camera.clone(), s.clone()).expect("renderer");
         let mut old = CameraRenderer::new(&cfg, camera, s).expect("renderer");
@@ -212,7 +227,7 @@ fn windowed_frames_equal_the_full_frame_reference_bit_for_bit() {
                     .count();
                 assert_eq!(
                     differing, 0,
-                    "scene {k}, {supersampling}x{supersampling} samples, {exposure_samples} exposure samples"
+                    "scene {k}, blur {blur} px, {supersampling}x{supersampling} samples, {exposure_samples} exposure samples"
                 );
             }
         }
