@@ -7,6 +7,9 @@
 //! truth for the vision tests and benchmark, and feed the real vision pipeline in
 //! camera-in-the-loop runs. [`PlanarTarget`] draws a calibration board held anywhere in view.
 //!
+//! Per frame only the windows around the simulators and occluders are drawn over the floor,
+//! which is anti-aliased and blurred once (the README's "Drawing only the windows").
+//!
 //! Sensor noise comes from `rig_api::planar::SplitMix64`, so a seed gives the same frame bit
 //! for bit. The crate depends only on `rig-api` and `testbed-config`: neither the simulator,
 //! nor the flight software, nor OpenCV.
