@@ -111,7 +111,14 @@ fn fault_case(fault: InjectedFault, count: usize) -> LinkStats {
 #[test]
 fn corrupted_bytes_are_counted_as_corrupt_replies() {
     let s = fault_case(InjectedFault::CorruptByte, 3);
-    assert!(s.corrupt_replies >= 3, "{s:?}");
+    // Most flipped bytes fail the CRC. One that lands on the function code reads as a reply
+    // to another function, and one on the byte count as a frame cut short: refused all the
+    // same, but counted under those errors.
+    assert!(s.corrupt_replies >= 1, "{s:?}");
+    assert!(
+        s.corrupt_replies + s.other_errors + s.timeouts >= 3,
+        "every corrupted reply refused: {s:?}"
+    );
     assert!(
         s.reconnects >= 1,
         "the port must be reopened to resynchronise: {s:?}"
