@@ -59,7 +59,10 @@ impl GyroTwin {
         let flags = nix::fcntl::OFlag::from_bits_truncate(flags) | nix::fcntl::OFlag::O_NONBLOCK;
         nix::fcntl::fcntl(&pty.master, nix::fcntl::FcntlArg::F_SETFL(flags)).expect("F_SETFL");
         let mut master = std::fs::File::from(pty.master);
+        let priority = device_priority();
         let thread = std::thread::spawn(move || {
+            // Punctual like the device it stands for (SCHED_FIFO where permitted).
+            reel_driver::driver::set_realtime_priority(priority);
             let wire = GyroWire::new(30);
             let start = Instant::now();
             let mut counter = 0u32;
@@ -95,6 +98,13 @@ impl Drop for GyroTwin {
     }
 }
 
+/// The real-time priority the simulated devices run at: the reel loop's, from the rig file.
+fn device_priority() -> u8 {
+    testbed_config::load_rig(&repo().join("configs/rig.toml"))
+        .map(|(rig, _)| rig.reel.map_or(0, |r| r.loop_rt_priority))
+        .unwrap_or(0)
+}
+
 /// The reel twin on the reel bench's spring anchor, served as a Modbus RTU slave on a pty.
 fn reel_twin() -> ServedTwin {
     let loaded = testbed_config::load_scenario(&repo().join("configs/scenarios/reel-bench.toml"))
@@ -109,7 +119,9 @@ fn reel_twin() -> ServedTwin {
         Box::new(SpringAnchor::from_bench(&bench)) as Box<dyn OuterLoad>,
         7,
     );
-    ServedTwin::start(twin, rig.link.slave_id, 0).expect("served twin")
+    // At the reel loop's own priority, as the reel tests serve it: a twin starved by the
+    // other tests on a loaded machine would look like a reel that stopped answering.
+    ServedTwin::start(twin, rig.link.slave_id, rig.loop_rt_priority).expect("served twin")
 }
 
 /// Every valve-channel message with the test host's receive time.
