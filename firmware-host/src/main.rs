@@ -30,9 +30,10 @@ struct Cli {
 enum Command {
     /// Fly this simulator: the on-board program.
     ///
-    /// Requests every valve low first, arms on the profile the on-board file names, takes
-    /// SCHED_FIFO, locked memory and the CPU affinity where permitted (saying once what it
-    /// could not get), starts the drivers and flies until SIGINT or SIGTERM. Every stop
+    /// Requests every valve low first, arms on the profile the on-board file names (or holds
+    /// or slews on its `[reference]`), takes SCHED_FIFO, locked memory and the CPU affinity
+    /// where permitted (saying once what it could not get), starts the drivers and flies
+    /// until SIGINT or SIGTERM. Every stop
     /// closes every valve, brakes the reel and completes the flight log (an MCAP file in the
     /// on-board file's log_dir).
     ///
