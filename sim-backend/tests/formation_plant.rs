@@ -70,7 +70,15 @@ fn three_simulators_at_equilibrium_tension_spin_and_hold_their_radius_without_th
         );
     }
     world
-        .attach_tethers(&model, &reel_rig, &reel_gains, slots, [length; 3], 7)
+        .attach_tethers(
+            &model,
+            &reel_rig,
+            &reel_gains,
+            slots,
+            [length; 3],
+            7,
+            sim_backend::world::ReelHosting::InProcess,
+        )
         .expect("tethers attach");
 
     let mut worst_radius_m: f64 = 0.0;

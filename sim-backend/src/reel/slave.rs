@@ -10,7 +10,7 @@
 //! input read with the number of the request it answers, or step the gauges at a known
 //! request.
 
-use crate::reel::twin::{ReelTwin, TwinRefusal};
+use crate::reel::twin::{OuterLoad, ReelTwin, TwinRefusal};
 use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
 use nix::pty::openpty;
 use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
@@ -109,21 +109,41 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Who advances the served twin's clock.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TwinClock {
+    /// The serving thread, with the wall clock (the bench).
+    Wall,
+    /// Its owner, through [`ServedTwin::shared`]: the real-time plant steps it with the
+    /// tether it pays out, on the plant's clock.
+    Owner,
+}
+
 /// The served twin. Dropping it stops the thread.
 #[derive(Debug)]
-pub struct ServedTwin {
-    twin: Arc<Mutex<ReelTwin>>,
+pub struct ServedTwin<L: OuterLoad + 'static = Box<dyn OuterLoad>> {
+    twin: Arc<Mutex<ReelTwin<L>>>,
     control: Arc<Mutex<Control>>,
     stop: Arc<AtomicBool>,
     path: PathBuf,
     thread: Option<JoinHandle<()>>,
 }
 
-impl ServedTwin {
+impl<L: OuterLoad + 'static> ServedTwin<L> {
     /// Serve `twin` as slave `slave_id`. The twin's clock runs with the wall clock from now.
     /// `rt_priority` (SCHED_FIFO, 0 for normal) keeps the emulated controller as punctual as
     /// the real one on a loaded host.
-    pub fn start(twin: ReelTwin, slave_id: u8, rt_priority: u8) -> Result<Self, SlaveError> {
+    pub fn start(twin: ReelTwin<L>, slave_id: u8, rt_priority: u8) -> Result<Self, SlaveError> {
+        Self::start_with_clock(twin, slave_id, rt_priority, TwinClock::Wall)
+    }
+
+    /// Serve `twin` as slave `slave_id`, its clock advanced by `clock`.
+    pub fn start_with_clock(
+        twin: ReelTwin<L>,
+        slave_id: u8,
+        rt_priority: u8,
+        clock: TwinClock,
+    ) -> Result<Self, SlaveError> {
         let pty = openpty(None, None).map_err(|e| SlaveError::Pty(e.to_string()))?;
         for fd in [&pty.master, &pty.slave] {
             let mut t = tcgetattr(fd).map_err(|e| SlaveError::Pty(e.to_string()))?;
@@ -142,6 +162,7 @@ impl ServedTwin {
             control: Arc::clone(&control),
             stop: Arc::clone(&stop),
             slave_id,
+            clock,
         };
         let thread = std::thread::Builder::new()
             .name("reel-twin-slave".into())
@@ -165,8 +186,14 @@ impl ServedTwin {
     }
 
     /// The twin, for truth and for the test's own checks (hold the lock briefly).
-    pub fn twin(&self) -> MutexGuard<'_, ReelTwin> {
+    pub fn twin(&self) -> MutexGuard<'_, ReelTwin<L>> {
         lock(&self.twin)
+    }
+
+    /// The twin as the serving thread shares it, for an owner that advances it
+    /// ([`TwinClock::Owner`]).
+    pub fn shared(&self) -> Arc<Mutex<ReelTwin<L>>> {
+        Arc::clone(&self.twin)
     }
 
     /// Inject `fault` into the next `count` replies.
@@ -209,7 +236,7 @@ impl ServedTwin {
     }
 
     /// Stop serving and hand the twin back.
-    pub fn stop(mut self) -> Arc<Mutex<ReelTwin>> {
+    pub fn stop(mut self) -> Arc<Mutex<ReelTwin<L>>> {
         self.halt();
         Arc::clone(&self.twin)
     }
@@ -224,19 +251,20 @@ impl ServedTwin {
     }
 }
 
-impl Drop for ServedTwin {
+impl<L: OuterLoad + 'static> Drop for ServedTwin<L> {
     fn drop(&mut self) {
         self.halt();
     }
 }
 
-struct Server {
+struct Server<L: OuterLoad> {
     master: OwnedFd,
     _slave: OwnedFd,
-    twin: Arc<Mutex<ReelTwin>>,
+    twin: Arc<Mutex<ReelTwin<L>>>,
     control: Arc<Mutex<Control>>,
     stop: Arc<AtomicBool>,
     slave_id: u8,
+    clock: TwinClock,
 }
 
 /// Bytes a request of this function needs in all, if the header says enough to tell.
@@ -270,8 +298,8 @@ fn words_reply(id: u8, function: u8, words: &[u16]) -> Vec<u8> {
 }
 
 /// The input registers as served to request `number`, with the test marks applied.
-fn marked_inputs(
-    twin: &mut ReelTwin,
+fn marked_inputs<L: OuterLoad>(
+    twin: &mut ReelTwin<L>,
     marks: Marks,
     number: u64,
 ) -> [u16; registers::INPUT_MAP_COUNT as usize] {
@@ -295,8 +323,8 @@ fn marked_inputs(
 }
 
 /// Input registers `address..address + count`.
-fn read_input_map(
-    twin: &mut ReelTwin,
+fn read_input_map<L: OuterLoad>(
+    twin: &mut ReelTwin<L>,
     address: u16,
     count: u16,
     marks: Marks,
@@ -311,8 +339,8 @@ fn read_input_map(
 
 /// Holding registers `address..address + count`: the read/write registers, or the input
 /// mirror from [`registers::MIRROR_BASE`].
-fn read_holding_map(
-    twin: &mut ReelTwin,
+fn read_holding_map<L: OuterLoad>(
+    twin: &mut ReelTwin<L>,
     address: u16,
     count: u16,
     marks: Marks,
@@ -324,7 +352,7 @@ fn read_holding_map(
     }
 }
 
-impl Server {
+impl<L: OuterLoad> Server<L> {
     fn run(self) {
         let mut buf: Vec<u8> = Vec::with_capacity(512);
         let mut outgoing: Vec<Outgoing> = Vec::new();
@@ -347,7 +375,9 @@ impl Server {
                 }
             };
             let now = Instant::now();
-            lock(&self.twin).advance(now.duration_since(last_advance).as_secs_f64());
+            if self.clock == TwinClock::Wall {
+                lock(&self.twin).advance(now.duration_since(last_advance).as_secs_f64());
+            }
             last_advance = now;
             if readable {
                 let mut chunk = [0u8; 256];

@@ -8,7 +8,7 @@
 
 mod tethered;
 
-pub use tethered::{TetherEnd, TetheredFormation};
+pub use tethered::{ReelHosting, ServedFormationError, TetherEnd, TetheredFormation};
 
 use crate::plant::{Plant, PlantError};
 use crate::tether::TetherError;
@@ -27,6 +27,9 @@ pub enum TieError {
     /// The tether model refused the lines.
     #[error("tying the tethers on: {0}")]
     Tether(#[from] TetherError),
+    /// A served reel could not start.
+    #[error("tying the tethers on: {0}")]
+    Served(#[from] ServedFormationError),
 }
 
 /// The plant and, once tied on, the formation's tethers and reels, on the plant's clock.
@@ -86,6 +89,9 @@ impl SimWorld {
 
     /// Tie the formation's three tethers on (see [`TetheredFormation::new`]), from the
     /// bodies' present states. From now on every plant step steps the reels and the lines.
+    /// `hosting` says whether the reels' tension loops run in process or on the simulators'
+    /// programs over served Modbus links.
+    #[allow(clippy::too_many_arguments)]
     pub fn attach_tethers(
         &mut self,
         model: &TetherModel,
@@ -94,6 +100,7 @@ impl SimWorld {
         slots: [u8; 3],
         lengths_m: [f64; 3],
         seed: u64,
+        hosting: ReelHosting,
     ) -> Result<(), TieError> {
         let mut bodies = [Default::default(); 3];
         for (b, id) in bodies.iter_mut().zip(slots) {
@@ -103,8 +110,21 @@ impl SimWorld {
                 .ok_or(TieError::UnknownSimulator(id))?
                 .kinematics();
         }
-        let formation =
-            TetheredFormation::new(model, reel_rig, reel_gains, slots, &bodies, lengths_m, seed)?;
+        let formation = match hosting {
+            ReelHosting::InProcess => TetheredFormation::new(
+                model, reel_rig, reel_gains, slots, &bodies, lengths_m, seed,
+            )?,
+            ReelHosting::Served { rt_priority } => TetheredFormation::served(
+                model,
+                reel_rig,
+                reel_gains,
+                slots,
+                &bodies,
+                lengths_m,
+                seed,
+                rt_priority,
+            )?,
+        };
         self.formation = Some(Box::new(formation));
         Ok(())
     }

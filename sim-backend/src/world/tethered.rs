@@ -3,10 +3,13 @@
 //! reels' lengths, and the tethers' pull acts on the bodies over the step.
 
 use crate::plant::{ExternalLoads, ExternalWrench, LoadsFailed};
+use crate::reel::slave::{ServedTwin, SlaveError, SlaveStats, TwinClock};
 use crate::reel::{LockstepReel, OuterLoad, ReelTwin, TwinTruth};
 use crate::tether::{BodyKinematics, BodyLoad, ReelEnd, TetherError, TetherReadout, TetherSet};
 use reel_driver::controller::ControllerCounters;
 use rig_api::{Reel, ReelError, ReelMode, ReelSetpoint, ReelState};
+use std::path::Path;
+use std::sync::{Arc, Mutex, MutexGuard};
 use testbed_config::reel::{ReelGains, ReelRig};
 use testbed_config::tether::TetherModel;
 
@@ -26,19 +29,89 @@ impl OuterLoad for TetherEnd {
     }
 }
 
+/// Where each reel's tension loop runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ReelHosting {
+    /// In process, stepped with the plant (lockstep): the twin and the real tension-loop step.
+    InProcess,
+    /// On the simulator's own program: the twin is served as a Modbus RTU slave on a
+    /// pseudo-terminal (real-time HIL), its clock the plant's; the serving thread runs at
+    /// `rt_priority` (SCHED_FIFO, 0 for the normal scheduler).
+    Served {
+        /// The serving threads' priority.
+        rt_priority: u8,
+    },
+}
+
+/// One reel end: the twin with its loop in process, or the twin served to a program.
+#[derive(Debug)]
+enum FormationReel {
+    InProcess(Box<LockstepReel<TetherEnd>>),
+    Served {
+        slave: ServedTwin<TetherEnd>,
+        twin: Arc<Mutex<ReelTwin<TetherEnd>>>,
+    },
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl FormationReel {
+    fn advance_to(&mut self, time_s: f64) {
+        match self {
+            FormationReel::InProcess(r) => r.advance_to(time_s),
+            FormationReel::Served { twin, .. } => lock(twin).advance_to(time_s),
+        }
+    }
+
+    fn truth(&self) -> TwinTruth {
+        match self {
+            FormationReel::InProcess(r) => r.truth(),
+            FormationReel::Served { twin, .. } => lock(twin).truth(),
+        }
+    }
+
+    fn set_load(&mut self, end: TetherEnd) {
+        match self {
+            FormationReel::InProcess(r) => *r.twin_mut().load_mut() = end,
+            FormationReel::Served { twin, .. } => *lock(twin).load_mut() = end,
+        }
+    }
+
+    fn outer_tension_n(&mut self) -> f64 {
+        match self {
+            FormationReel::InProcess(r) => r.twin_mut().load_mut().latest.outer_tension_n,
+            FormationReel::Served { twin, .. } => lock(twin).load_mut().latest.outer_tension_n,
+        }
+    }
+}
+
 /// The three tethers with a reel twin and its tension loop at each reel end.
 #[derive(Debug)]
 pub struct TetheredFormation {
     /// Simulator ids by tether slot: tether j runs from slots[j] to slots[(j + 1) % 3].
     slots: [u8; 3],
     tethers: TetherSet,
-    reels: [LockstepReel<TetherEnd>; 3],
+    reels: [FormationReel; 3],
     /// Why the lines stopped, once they have.
     failure: Option<TetherError>,
     slack: [bool; 3],
     slack_events: [u32; 3],
     /// Longest joint step of the reels and the lines, s (the reel twin's step).
     substep_s: f64,
+}
+
+/// Why served reels could not be tied on.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ServedFormationError {
+    /// The tether model refused the lines.
+    #[error(transparent)]
+    Tether(#[from] TetherError),
+    /// A reel's Modbus slave could not start.
+    #[error("serving a reel: {0}")]
+    Slave(#[from] SlaveError),
 }
 
 /// One body's wrench from the tethers for the coming step: force (N, floor frame), torque
@@ -67,19 +140,21 @@ impl TetheredFormation {
             });
         }
         let tethers = TetherSet::new(model, bodies, lengths_m)?;
-        let reels = std::array::from_fn(|j| {
+        let twins: [ReelTwin<TetherEnd>; 3] = std::array::from_fn(|j| {
             let load = TetherEnd {
                 latest: tethers.reel_end(j).unwrap_or_default(),
                 at_s: 0.0,
             };
             // Each reel's gauge noise has its own stream, apart from every plant stream.
-            let twin = ReelTwin::new(
+            ReelTwin::new(
                 reel_rig,
                 lengths_m[j],
                 reel_gains.inner.setpoint_n,
                 load,
                 seed ^ (0x7e7e_0000 + j as u64),
-            );
+            )
+        });
+        let reels = twins.map(|twin| {
             let mut reel = LockstepReel::new(twin, reel_rig, reel_gains);
             // Braked until the flight software commands it: the laid-out line keeps its
             // length instead of running free off an unpowered spool.
@@ -89,9 +164,9 @@ impl TetheredFormation {
                 speed_m_s: 0.0,
             };
             if reel.command(&braked).is_err() {
-                tracing::error!(tether = j, "reel refused the brake");
+                tracing::error!("reel refused the brake");
             }
-            reel
+            FormationReel::InProcess(Box::new(reel))
         });
         Ok(TetheredFormation {
             slots,
@@ -102,6 +177,66 @@ impl TetheredFormation {
             slack_events: [0; 3],
             substep_s: substep_ms * 1e-3,
         })
+    }
+
+    /// As [`TetheredFormation::new`], with each reel twin served as Modbus RTU slave
+    /// `slave_id` on a pseudo-terminal of its own for the simulator's program to run the
+    /// tension loop over ([`ReelHosting::Served`]). The twins power up as the controller does,
+    /// brake on and motors off, until the program writes its outputs.
+    #[allow(clippy::too_many_arguments)]
+    pub fn served(
+        model: &TetherModel,
+        reel_rig: &ReelRig,
+        reel_gains: &ReelGains,
+        slots: [u8; 3],
+        bodies: &[BodyKinematics; 3],
+        lengths_m: [f64; 3],
+        seed: u64,
+        rt_priority: u8,
+    ) -> Result<Self, ServedFormationError> {
+        let mut formation = Self::new(model, reel_rig, reel_gains, slots, bodies, lengths_m, seed)?;
+        let mut served = Vec::with_capacity(3);
+        for (j, length_m) in lengths_m.iter().enumerate() {
+            let load = TetherEnd {
+                latest: formation.tethers.reel_end(j).unwrap_or_default(),
+                at_s: 0.0,
+            };
+            let twin = ReelTwin::new(
+                reel_rig,
+                *length_m,
+                reel_gains.inner.setpoint_n,
+                load,
+                seed ^ (0x7e7e_0000 + j as u64),
+            );
+            let slave = ServedTwin::start_with_clock(
+                twin,
+                reel_rig.link.slave_id,
+                rt_priority,
+                TwinClock::Owner,
+            )?;
+            let twin = slave.shared();
+            served.push(FormationReel::Served { slave, twin });
+        }
+        for (reel, s) in formation.reels.iter_mut().zip(served) {
+            *reel = s;
+        }
+        Ok(formation)
+    }
+
+    /// The pseudo-terminal tether j's served reel answers on (None for a reel in process).
+    pub fn reel_port(&self, tether: usize) -> Option<&Path> {
+        match self.reels.get(tether)? {
+            FormationReel::Served { slave, .. } => Some(slave.port_path()),
+            FormationReel::InProcess(_) => None,
+        }
+    }
+
+    /// What tether j's served reel has seen on its link (None for a reel in process).
+    pub fn reel_link_stats(&self, tether: usize) -> Option<SlaveStats> {
+        match self.reels.get(tether)? {
+            FormationReel::Served { slave, .. } => Some(slave.stats()),
+            FormationReel::InProcess(_) => None,
+        }
     }
 
     /// The tethers and reels over one plant step of `dt_s` ending at `end_s`, from the bodies
@@ -148,16 +283,16 @@ impl TetheredFormation {
             }
             for (j, reel) in self.reels.iter_mut().enumerate() {
                 if let Some(r) = self.tethers.reel_end(j) {
-                    *reel.twin_mut().load_mut() = TetherEnd {
+                    reel.set_load(TetherEnd {
                         latest: r,
                         at_s: sub_end_s,
-                    };
+                    });
                 }
             }
         }
         for (j, reel) in self.reels.iter_mut().enumerate() {
             if let Some(t) = self.tethers.tether(j) {
-                let outer = reel.twin_mut().load_mut().latest.outer_tension_n;
+                let outer = reel.outer_tension_n();
                 let slack = outer <= 0.0 || t.far_tension_n() <= 0.0;
                 if slack && !self.slack[j] {
                     self.slack_events[j] += 1;
@@ -181,7 +316,10 @@ impl TetheredFormation {
         setpoint: &ReelSetpoint,
     ) -> Result<(), ReelError> {
         match self.reels.get_mut(tether) {
-            Some(reel) => reel.command(setpoint),
+            Some(FormationReel::InProcess(reel)) => reel.command(setpoint),
+            Some(FormationReel::Served { .. }) => Err(ReelError::Controller(format!(
+                "tether {tether}'s reel is served: its program commands it over the link"
+            ))),
             None => Err(ReelError::Controller(format!(
                 "no reel on tether {tether}: the formation has tethers 0, 1 and 2"
             ))),
@@ -191,19 +329,23 @@ impl TetheredFormation {
     /// Tether j's reel measurement since the last call, as the reel loop reported it.
     pub fn take_reel_state(&mut self, tether: usize) -> Result<Option<ReelState>, ReelError> {
         match self.reels.get_mut(tether) {
-            Some(reel) => reel.state(),
-            None => Ok(None),
+            Some(FormationReel::InProcess(reel)) => reel.state(),
+            Some(FormationReel::Served { .. }) | None => Ok(None),
         }
     }
 
     /// Tether j's reel, its true state (tension, length, rate).
     pub fn reel_truth(&self, tether: usize) -> Option<TwinTruth> {
-        self.reels.get(tether).map(LockstepReel::truth)
+        self.reels.get(tether).map(FormationReel::truth)
     }
 
-    /// Slack and over-tension events tether j's reel loop detected.
+    /// Slack and over-tension events tether j's reel loop detected (None for a served reel:
+    /// its loop runs on the simulator's program, which logs them).
     pub fn reel_counters(&self, tether: usize) -> Option<ControllerCounters> {
-        self.reels.get(tether).map(LockstepReel::counters)
+        match self.reels.get(tether)? {
+            FormationReel::InProcess(reel) => Some(reel.counters()),
+            FormationReel::Served { .. } => None,
+        }
     }
 
     /// Tether j's newest read-out (tensions, deployed length, masses, slack elements).
