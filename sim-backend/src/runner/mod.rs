@@ -11,7 +11,7 @@
 //! faults, fix and overrun counts, the flight log and the summary are the pipeline's own.
 
 mod faults;
-mod formation;
+pub(crate) mod formation;
 mod plots;
 mod record;
 pub mod reel_bench;
@@ -20,6 +20,7 @@ pub mod summary;
 
 use crate::devices::{Lockstep, SimClock, SimGyro, SimReel, SimValves, WorldBusy};
 use crate::plant::{BodyTruth, PlantError};
+use crate::tether::TetherReadout;
 use crate::world::SimWorld;
 use faults::{FaultPlan, FaultyFeed, FaultyGyro};
 use firmware_host::{CycleTelemetry, FlightError, FlightLoop, FlightSoftware, Mode};
@@ -242,16 +243,40 @@ pub(crate) fn simulator_summary(
 }
 
 /// What turns each flown cycle into the figures a kind of run is judged by.
+/// What a judge needs of a flown cycle: the flight software's record in lockstep, the flight
+/// log's in real-time HIL.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FlownCycle {
+    /// The force the cycle's valve schedule delivers, body frame (fx, fy), N.
+    pub delivered_force_n: [f64; 2],
+    /// The reel's tension set-point, when the reel holds tension, N.
+    pub tension_setpoint_n: Option<f64>,
+}
+
+impl FlownCycle {
+    /// The judge's part of a cycle's record.
+    pub fn of(tm: &CycleTelemetry) -> Self {
+        FlownCycle {
+            delivered_force_n: [tm.delivered.fx_n, tm.delivered.fy_n],
+            tension_setpoint_n: tm
+                .reel_setpoint
+                .filter(|s| s.mode == rig_api::ReelMode::Tension)
+                .map(|s| s.tension_n),
+        }
+    }
+}
+
 pub(crate) trait Judge {
-    /// Simulator `slot` flew a cycle (`tm`), or, with `tm` None, every loop was stalled and
-    /// only the plant moved on to `t_s`. Returns the (position, heading) error to log.
+    /// Simulator `slot` flew a cycle (`flown`), or, with `flown` None, every loop was stalled
+    /// and only the plant moved on to `t_s`. `line` is the tether slot `slot`'s reel pays out,
+    /// as it is now. Returns the (position, heading) error to log.
     fn cycle(
         &mut self,
         slot: usize,
         t_s: f64,
-        tm: Option<&CycleTelemetry>,
+        flown: Option<&FlownCycle>,
         truth: &BodyTruth,
-        world: &SimWorld,
+        line: Option<&TetherReadout>,
     ) -> (f64, f64);
 
     /// The tracking figures of simulator `slot`.
@@ -373,8 +398,14 @@ pub(crate) fn fly<J: Judge>(
                 f.valve_open_at_safe_s = world.plant().stats(f.id).map_or(0.0, |s| s.valve_open_s);
             }
             if let Some(truth) = world.plant().truth(f.id) {
-                let (pos_err, heading_err) =
-                    judge.cycle(slot, tm.time_s, Some(&tm), &truth, &world);
+                let line = world.formation().and_then(|l| l.tether_readout(slot));
+                let (pos_err, heading_err) = judge.cycle(
+                    slot,
+                    tm.time_s,
+                    Some(&FlownCycle::of(&tm)),
+                    &truth,
+                    line.as_ref(),
+                );
                 if let Some(rec) = recorder.as_deref_mut() {
                     rec.cycle(f.id, &tm, &truth, pos_err, heading_err)?;
                 }
@@ -389,7 +420,8 @@ pub(crate) fn fly<J: Judge>(
             let world = lockstep.world()?;
             for (slot, f) in flights.iter().enumerate() {
                 if let Some(truth) = world.plant().truth(f.id) {
-                    judge.cycle(slot, t_s, None, &truth, &world);
+                    let line = world.formation().and_then(|l| l.tether_readout(slot));
+                    judge.cycle(slot, t_s, None, &truth, line.as_ref());
                 }
             }
         }

@@ -3,11 +3,12 @@
 //! against its final target's tolerances.
 
 use super::summary::SettleTracker;
-use super::{Judge, RunError, Setup, Tracking};
+use super::{FlownCycle, Judge, RunError, Setup, Tracking};
 use crate::plant::BodyTruth;
+use crate::tether::TetherReadout;
 use crate::world::SimWorld;
+use firmware_host::FlightSoftware;
 use firmware_host::reference::ReferenceTrajectory;
-use firmware_host::{CycleTelemetry, FlightSoftware};
 use rig_api::planar::wrap_angle;
 use testbed_config::LoadedScenario;
 
@@ -75,9 +76,9 @@ impl Judge for ReferenceJudge {
         &mut self,
         slot: usize,
         t_s: f64,
-        _tm: Option<&CycleTelemetry>,
+        _flown: Option<&FlownCycle>,
         truth: &BodyTruth,
-        _world: &SimWorld,
+        _line: Option<&TetherReadout>,
     ) -> (f64, f64) {
         let Some(s) = self.slots.get_mut(slot) else {
             return (0.0, 0.0);

@@ -17,10 +17,12 @@ use super::record::Recorder;
 use super::summary::{
     ErrorStats, FormationFigures, SimulatorSummary, Summary, THRUST_WINDOW_CYCLES,
 };
-use super::{FeedFactory, Judge, RunError, Setup, Tracking, fly};
+use super::{FeedFactory, FlownCycle, Judge, RunError, Setup, Tracking, fly};
 use crate::plant::BodyTruth;
+use crate::tether::TetherReadout;
+use crate::world::ReelHosting;
 use crate::world::{SimWorld, TieError};
-use firmware_host::{CycleTelemetry, FlightSoftware};
+use firmware_host::FlightSoftware;
 use guidance::GuidanceError;
 use guidance::profile::{Profile, ProfileSample};
 use rig_api::planar::{footprint_reach_m, wrap_angle};
@@ -132,12 +134,21 @@ fn unstretched_length_m(span_m: f64, tension_n: f64, axial_stiffness_n: f64) -> 
     span_m / (1.0 + tension_n.max(0.0) / axial_stiffness_n)
 }
 
-/// Plan the deployment as `kind`, put the bodies on their slots moving as the profiles start,
-/// tie the lines on, and arm each simulator's flight software on its profile.
-fn setup(
+/// A deployment's world on the floor: the bodies on their slots, the lines tied on, and each
+/// slot's profile (slot j's simulator `slots[j]` reels out tether j).
+pub(crate) struct PreparedDeployment {
+    pub world: SimWorld,
+    pub slots: [u8; 3],
+    pub profiles: Vec<Profile>,
+}
+
+/// Plan the deployment as `kind`, put the bodies on their slots moving as the profiles start
+/// and tie the lines on, their reels' loops hosted as `hosting` says.
+pub(crate) fn prepare_deployment(
     loaded: &LoadedScenario,
     kind: DeploymentKind,
-) -> Result<Setup<DeploymentJudge>, RunError> {
+    hosting: ReelHosting,
+) -> Result<PreparedDeployment, RunError> {
     let scenario = &loaded.scenario;
     let rig = &loaded.rig;
     let deployment = scenario
@@ -218,8 +229,35 @@ fn setup(
         lengths[j] = unstretched_length_m(start.tether_length_m, laid_tension_n, ea);
     }
     world
-        .attach_tethers(model, reel_rig, reel_gains, slots, lengths, scenario.seed)
+        .attach_tethers(
+            model,
+            reel_rig,
+            reel_gains,
+            slots,
+            lengths,
+            scenario.seed,
+            hosting,
+        )
         .map_err(FormationError::Tie)?;
+    Ok(PreparedDeployment {
+        world,
+        slots,
+        profiles,
+    })
+}
+
+/// Plan the deployment as `kind`, put the bodies on their slots moving as the profiles start,
+/// tie the lines on, and arm each simulator's flight software on its profile.
+fn setup(
+    loaded: &LoadedScenario,
+    kind: DeploymentKind,
+) -> Result<Setup<DeploymentJudge>, RunError> {
+    let rig = &loaded.rig;
+    let PreparedDeployment {
+        world,
+        slots,
+        profiles,
+    } = prepare_deployment(loaded, kind, ReelHosting::InProcess)?;
 
     let mut crew = Vec::with_capacity(3);
     for (j, (id, profile)) in slots.iter().zip(&profiles).enumerate() {
@@ -262,7 +300,7 @@ pub(crate) struct DeploymentJudge {
 }
 
 impl DeploymentJudge {
-    fn new(
+    pub(crate) fn new(
         loaded: &LoadedScenario,
         kind: DeploymentKind,
         slots: [u8; 3],
@@ -321,7 +359,11 @@ impl DeploymentJudge {
 
     /// The formation's figures over the flight, with the lines' counts from `world` and the
     /// air used from the simulators' summaries.
-    fn figures(&self, world: &SimWorld, simulators: &[SimulatorSummary]) -> FormationFigures {
+    pub(crate) fn figures(
+        &self,
+        world: &SimWorld,
+        simulators: &[SimulatorSummary],
+    ) -> FormationFigures {
         let formation = world.formation();
         if let Some(reason) = formation.and_then(|f| f.failure()) {
             tracing::error!(%reason, "the tethers failed during the run");
@@ -379,13 +421,13 @@ impl Judge for DeploymentJudge {
         &mut self,
         slot: usize,
         t_s: f64,
-        tm: Option<&CycleTelemetry>,
+        flown: Option<&FlownCycle>,
         truth: &BodyTruth,
-        world: &SimWorld,
+        line: Option<&TetherReadout>,
     ) -> (f64, f64) {
         // With every loop stalled there is no cycle to judge: the deployment's figures are
         // about the flown cycles.
-        let (Some(tm), Some(profile)) = (tm, self.profiles.get(slot)) else {
+        let (Some(flown), Some(profile)) = (flown, self.profiles.get(slot)) else {
             return (0.0, 0.0);
         };
         let want = profile.sample_at(t_s);
@@ -397,17 +439,14 @@ impl Judge for DeploymentJudge {
             angle_of(want.position_m[0], want.position_m[1]) - angle_of(truth.x_m, truth.y_m),
         );
         let radius = (truth.x_m - centre[0]).hypot(truth.y_m - centre[1]);
-        let readout = world.formation().and_then(|f| f.tether_readout(slot));
-        if let Some(r) = &readout {
+        if let Some(r) = line {
             self.elements_min = self.elements_min.min(r.masses + 1);
             self.elements_max = self.elements_max.max(r.masses + 1);
         }
-        let line = readout.unwrap_or_default();
-        let thrust = tm.delivered.fx_n.hypot(tm.delivered.fy_n);
-        let cmd = tm
-            .reel_setpoint
-            .filter(|s| s.mode == rig_api::ReelMode::Tension)
-            .map_or(f64::NAN, |s| s.tension_n);
+        let line = line.cloned().unwrap_or_default();
+        let [fx_n, fy_n] = flown.delivered_force_n;
+        let thrust = fx_n.hypot(fy_n);
+        let cmd = flown.tension_setpoint_n.unwrap_or(f64::NAN);
 
         self.theta.add(theta_err);
         self.heading.add(heading_err);
@@ -422,7 +461,7 @@ impl Judge for DeploymentJudge {
         self.tension_profile
             .add(line.outer_tension_n - want.tension_n);
         self.peak_cycle_thrust_n = self.peak_cycle_thrust_n.max(thrust);
-        let force = [tm.delivered.fx_n, tm.delivered.fy_n];
+        let force = flown.delivered_force_n;
         let window = &mut self.thrust_windows[slot];
         let sum = &mut self.thrust_sums[slot];
         window.push_back(force);
