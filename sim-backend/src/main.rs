@@ -62,12 +62,14 @@ enum Command {
     },
     /// Serve the simulated rig in real time to `firmware-host fly` processes (real-time HIL).
     ///
-    /// For a single-simulator scenario (station-keep, slew): writes
-    /// <dir>/onboard-sim<N>.toml (the gyro's pseudo-terminal, the valve channel's socket, the
-    /// ground station's address, the scenario's hold or slew) for
+    /// Writes <dir>/onboard-sim<N>.toml per simulator (the gyro's pseudo-terminal, the valve
+    /// channel's socket, the ground station's address; the scenario's hold or slew, or for a
+    /// deployment its profile-sim<N>.csv and its reel's pseudo-terminal) for
     /// `firmware-host fly --onboard <dir>/onboard-sim<N>.toml`, runs the plant in real time
-    /// for the duration, then writes <dir>/summary.json with a `realtime` object
-    /// (docs/realtime-hil.md).
+    /// for the duration, then judges the run with the flight logs found in <dir>/sim<N> and
+    /// writes <dir>/summary.json with a `realtime` object (docs/realtime-hil.md). A
+    /// deployment's programs must start together: give --start-in-s and pass the printed
+    /// instant to each `fly --start-at`.
     Serve {
         /// The scenario file, e.g. configs/scenarios/station-keep.toml.
         scenario: PathBuf,
@@ -83,13 +85,27 @@ enum Command {
         /// SCHED_FIFO priority of the on-board PWM thread (0: normal scheduler).
         #[arg(long, default_value_t = 0)]
         pwm_priority: u8,
+        /// SCHED_FIFO priority of the served reels' Modbus threads (0: normal scheduler;
+        /// default: the on-board reel loop's, rig.toml [reel] loop_rt_priority).
+        #[arg(long)]
+        reel_priority: Option<u8>,
+        /// SCHED_FIFO priority of serve's plant loop (0: normal scheduler).
+        #[arg(long, default_value_t = 0)]
+        plant_priority: u8,
+        /// Start the plant this long from now, s, frozen until then (printed as the instant
+        /// for `fly --start-at`); without it the plant starts at once.
+        #[arg(long)]
+        start_in_s: Option<f64>,
     },
     /// A whole real-time HIL run: serve, plus `firmware-host fly` as its own process per
-    /// simulator, stopped with SIGTERM at the end.
+    /// simulator, all given the same start instant, stopped with SIGTERM at the end.
     ///
-    /// Leaves in the output directory summary.json (with the flight logs' overruns and PWM
-    /// edge lateness merged into `realtime`), fly-sim<N>.log (each fly's stderr),
-    /// fly-sim<N>.pid and sim<N>/flight-*.mcap. Serve logs to this command's stderr.
+    /// One simulator (station-keep, slew) or a tethered deployment of three (floor-deploy-2,
+    /// each program running its reel over a served Modbus link). Leaves in the output
+    /// directory summary.json (judged as lockstep is, with the flight logs' overruns, wake-up
+    /// and PWM edge lateness merged into `realtime`), fly-sim<N>.log (each fly's stderr),
+    /// fly-sim<N>.pid, onboard-sim<N>.toml and sim<N>/flight-*.mcap. Serve logs to this
+    /// command's stderr.
     Hil {
         /// The scenario file.
         scenario: PathBuf,
@@ -111,6 +127,13 @@ enum Command {
         /// SCHED_FIFO priority of the on-board PWM thread (0: normal scheduler).
         #[arg(long, default_value_t = 0)]
         pwm_priority: u8,
+        /// SCHED_FIFO priority of the served reels' Modbus threads (0: normal scheduler;
+        /// default: the on-board reel loop's, rig.toml [reel] loop_rt_priority).
+        #[arg(long)]
+        reel_priority: Option<u8>,
+        /// SCHED_FIFO priority of serve's plant loop (0: normal scheduler).
+        #[arg(long, default_value_t = 0)]
+        plant_priority: u8,
     },
     /// Validate a scenario with its rig and gains files and say what it would run.
     Check {
@@ -151,8 +174,18 @@ fn execute(command: Command) -> Result<()> {
             duration_s,
             control_priority,
             pwm_priority,
+            reel_priority,
+            plant_priority,
+            start_in_s,
         } => {
             let loaded = testbed_config::load_scenario(&scenario)?;
+            let start_at = start_in_s
+                .map(|s| {
+                    std::time::Duration::try_from_secs_f64(s)
+                        .map(|d| std::time::SystemTime::now() + d)
+                        .context("--start-in-s must be a non-negative number of seconds")
+                })
+                .transpose()?;
             let serve = Serve::prepare(
                 &loaded,
                 ServeOptions {
@@ -160,22 +193,39 @@ fn execute(command: Command) -> Result<()> {
                     duration_s,
                     control_priority,
                     pwm_priority,
+                    reel_priority,
+                    plant_priority,
+                    start_at,
                 },
             )?;
+            let start_flag = start_at
+                .map(|t| format!(" --start-at {:.6}", hil::unix_seconds(t)))
+                .unwrap_or_default();
             for sim in serve.simulators() {
                 println!(
-                    "simulator {}: firmware-host fly --onboard {}",
+                    "simulator {}: firmware-host fly --onboard {}{start_flag}",
                     sim.id,
                     sim.onboard_file.display()
                 );
             }
             let stop = AtomicBool::new(false);
             let served = serve.run(&stop)?;
+            let logs: Vec<_> = served
+                .log_dirs()
+                .iter()
+                .map(|(id, log_dir)| {
+                    (
+                        *id,
+                        hil::read_flight_log(*id, log_dir, loaded.rig.cycle_s()).1,
+                    )
+                })
+                .collect();
+            let served = served.judge(&logs);
             let path = served.write(&serve_dir(&dir))?;
             print_summary(&served.summary);
             print_realtime(&served);
             println!("  wrote {}", path.display());
-            Ok(())
+            kept_up(&served)
         }
         Command::Hil {
             scenario,
@@ -185,6 +235,8 @@ fn execute(command: Command) -> Result<()> {
             fly_after_s,
             control_priority,
             pwm_priority,
+            reel_priority,
+            plant_priority,
         } => {
             let loaded = testbed_config::load_scenario(&scenario)?;
             let firmware = firmware
@@ -202,6 +254,9 @@ fn execute(command: Command) -> Result<()> {
                     duration_s,
                     control_priority,
                     pwm_priority,
+                    reel_priority,
+                    plant_priority,
+                    start_at: None,
                 },
                 &firmware,
                 std::time::Duration::try_from_secs_f64(fly_after_s)
@@ -210,7 +265,7 @@ fn execute(command: Command) -> Result<()> {
             print_summary(&served.summary);
             print_realtime(&served);
             println!("  wrote {}", out.join("summary.json").display());
-            Ok(())
+            kept_up(&served)
         }
         Command::Check { scenario } => {
             let loaded = testbed_config::load_scenario(&scenario)?;
@@ -290,6 +345,18 @@ fn serve_dir(dir: &std::path::Path) -> PathBuf {
     std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf())
 }
 
+/// A run whose plant fell behind real time is written but fails.
+fn kept_up(s: &ServeSummary) -> Result<()> {
+    match s.realtime.fell_behind_at_s {
+        Some(t) => anyhow::bail!(
+            "the plant fell more than {} s behind real time at {t:.3} s of plant time; the \
+             run stopped there and its figures are not a flight's",
+            sim_backend::serve::MAX_PLANT_BEHIND.as_secs_f64()
+        ),
+        None => Ok(()),
+    }
+}
+
 fn print_realtime(s: &ServeSummary) {
     let r = &s.realtime;
     let l = &r.links;
@@ -307,13 +374,22 @@ fn print_realtime(s: &ServeSummary) {
         l.gyro_samples_sent,
         l.gyro_write_drops
     );
+    if l.reel_requests > 0 {
+        println!(
+            "  served reels: {} Modbus requests, {} with a bad CRC",
+            l.reel_requests, l.reel_bad_requests
+        );
+    }
     for o in &r.onboard {
         println!(
-            "  simulator {} on board: {} cycles, {} missed deadlines (largest gap {:.1} ms), PWM edge lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms; exit {}",
+            "  simulator {} on board: {} cycles, {} missed deadlines (largest gap {:.1} ms), wake-up lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, PWM edge lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms; exit {}",
             o.simulator,
             o.cycles,
             o.missed_deadlines,
             o.max_cycle_gap_ms,
+            o.wake_late_p50_ms,
+            o.wake_late_p99_ms,
+            o.wake_late_max_ms,
             o.edge_lateness_p50_ms,
             o.edge_lateness_p99_ms,
             o.edge_lateness_max_ms,
@@ -371,6 +447,18 @@ fn print_summary(s: &Summary) {
                 .as_ref()
                 .map(|r| format!("; SAFE MODE: {r}"))
                 .unwrap_or_default()
+        );
+    }
+    if let Some(f) = &s.formation {
+        println!(
+            "  deployment {}: theta rms {:.4} rad, position rms {:.2} mm while deploying, tension against the reel's set-point rms {:.4} N, against the profile {:.4} N; {} slack event(s); final radius {:.3} m",
+            f.deployment,
+            f.theta_err_rms_rad,
+            f.pos_err_rms_m * 1e3,
+            f.tension_err_rms_n,
+            f.tension_err_vs_profile_rms_n,
+            f.slack_events,
+            f.final_radius_m
         );
     }
 }

@@ -36,9 +36,13 @@ fn firmware() -> PathBuf {
 /// `hil` with `fly` started `fly_after_s` after serve, so the program's clock is well apart
 /// from serve's and the edges land at the right time only through the learnt epoch offset.
 fn start_hil(out: &Path, duration_s: f64, fly_after_s: f64) -> Child {
+    start_hil_of("station-keep", out, duration_s, fly_after_s)
+}
+
+fn start_hil_of(scenario: &str, out: &Path, duration_s: f64, fly_after_s: f64) -> Child {
     Command::new(env!("CARGO_BIN_EXE_sim-backend"))
         .args(["--log", "warn", "hil"])
-        .arg(repo().join("configs/scenarios/station-keep.toml"))
+        .arg(repo().join(format!("configs/scenarios/{scenario}.toml")))
         .arg("--out")
         .arg(out)
         .arg("--firmware")
@@ -68,7 +72,9 @@ fn finish(mut hil: Child, out: &Path, timeout: Duration) -> Value {
         status.success(),
         "hil failed ({status}):\n{}\nfly:\n{}",
         log("hil.log"),
-        log("fly-sim1.log")
+        [1, 2, 3]
+            .map(|id| log(&format!("fly-sim{id}.log")))
+            .join("\n")
     );
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
     serde_json::from_str(&text).expect("summary.json is JSON")
@@ -222,4 +228,84 @@ fn after_sigstop_for_a_second_fly_resumes_safe_and_opens_no_valve() {
         "a valve opened after the program resumed: {cut}; on board: {onboard}"
     );
     assert!(!onboard["safe_mode"].is_null(), "no safe mode: {onboard}");
+}
+
+/// The shortened floor-deploy-2: the spin-up, the hold and the start of the deployment.
+const DEPLOY_SHORT_S: f64 = 35.0;
+
+#[test]
+fn floor_deploy_2_shortened_with_three_fly_processes_tracks_as_lockstep_does() {
+    // Lockstep first, same seed and duration, for the comparison.
+    let mut loaded =
+        testbed_config::load_scenario(&repo().join("configs/scenarios/floor-deploy-2.toml"))
+            .expect("floor-deploy-2 loads");
+    loaded.scenario.duration_s = DEPLOY_SHORT_S;
+    let lockstep_dir = tempfile::tempdir().expect("tempdir");
+    let lockstep = sim_backend::runner::run_scenario(&loaded, lockstep_dir.path(), &mut |_| {})
+        .expect("the lockstep run");
+    let want = lockstep
+        .summary
+        .formation
+        .clone()
+        .expect("lockstep formation figures");
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let hil = start_hil_of("floor-deploy-2", dir.path(), DEPLOY_SHORT_S, 0.0);
+    let s = finish(hil, dir.path(), Duration::from_secs(120));
+    let got = &s["formation"];
+    let rt = &s["realtime"];
+    let links = &rt["links"];
+    eprintln!(
+        "real-time floor-deploy-2 ({DEPLOY_SHORT_S} s): theta rms {:.5} rad (lockstep {:.5}), \
+         position rms {:.5} m (lockstep {:.5}), tension against the set-point rms {:.4} N \
+         (lockstep {:.4}), {} slack events; {} late steps (max {:.1} ms); links {links}; \
+         on board {}",
+        f(&got["theta_err_rms_rad"]),
+        want.theta_err_rms_rad,
+        f(&got["pos_err_rms_m"]),
+        want.pos_err_rms_m,
+        f(&got["tension_err_rms_N"]),
+        want.tension_err_rms_n,
+        got["slack_events"],
+        rt["late_steps"],
+        f(&rt["max_step_lateness_ms"]),
+        rt["onboard"]
+    );
+    // 1 mrad and 1 mm of slack so that a lockstep figure near zero does not demand zero.
+    assert!(
+        f(&got["theta_err_rms_rad"]) <= 1.5 * want.theta_err_rms_rad + 1e-3,
+        "theta: {got}"
+    );
+    assert!(
+        f(&got["pos_err_rms_m"]) <= 1.5 * want.pos_err_rms_m + 1e-3,
+        "position: {got}"
+    );
+    assert!(f(&got["tension_err_rms_N"]) <= 0.03, "tension: {got}");
+    assert_eq!(u(&got["slack_events"]), 0, "{got}");
+    assert_eq!(u(&s["overruns"]), 0, "missed deadlines: {rt}");
+    assert_eq!(u(&rt["watchdog_cuts"]), 0, "{rt}");
+    for count in [
+        "valve_malformed",
+        "valve_seq_gaps",
+        "valve_edges_late",
+        "fix_send_errors",
+        "gyro_write_drops",
+        "gyro_write_errors",
+        "reel_bad_requests",
+    ] {
+        assert_eq!(u(&links[count]), 0, "`{count}`: {links}");
+    }
+    assert!(u(&links["reel_requests"]) > 1000, "{links}");
+    let onboard = rt["onboard"].as_array().expect("three flight logs");
+    assert_eq!(onboard.len(), 3);
+    for o in onboard {
+        assert!(o["safe_mode"].is_null(), "safe mode: {o}");
+        assert!(o["complete"].as_bool().unwrap_or(false), "{o}");
+        for seam in ["gyro", "feed", "valve", "reel"] {
+            assert_eq!(u(&o["seam_errors"][seam]), 0, "seam {seam}: {o}");
+        }
+    }
+    for sim in s["simulators"].as_array().expect("simulators") {
+        assert_eq!(u(&sim["floor_contacts"]), 0, "{sim}");
+    }
 }

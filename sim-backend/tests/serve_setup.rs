@@ -53,6 +53,9 @@ fn serve_writes_an_onboard_file_fly_loads_with_the_scenario_hold() {
             duration_s: Some(1.0),
             control_priority: 0,
             pwm_priority: 0,
+            reel_priority: None,
+            plant_priority: 0,
+            start_at: None,
         },
     )
     .expect("serve sets up");
@@ -78,20 +81,59 @@ fn serve_writes_an_onboard_file_fly_loads_with_the_scenario_hold() {
     assert_eq!(onboard.realtime.control_priority, 0);
 }
 
+fn options(dir: &Path) -> ServeOptions {
+    ServeOptions {
+        dir: dir.to_path_buf(),
+        duration_s: None,
+        control_priority: 0,
+        pwm_priority: 0,
+        reel_priority: None,
+        plant_priority: 0,
+        start_at: None,
+    }
+}
+
 #[test]
-fn serve_refuses_a_formation() {
-    let loaded = testbed_config::load_scenario(&configs().join("scenarios/floor-deploy-1.toml"))
-        .expect("floor-deploy-1 loads");
+fn serve_writes_each_formation_program_its_profile_and_its_reels_port() {
+    let loaded = testbed_config::load_scenario(&configs().join("scenarios/floor-deploy-2.toml"))
+        .expect("floor-deploy-2 loads");
     let dir = tempfile::tempdir().expect("tempdir");
-    let err = Serve::prepare(
-        &loaded,
-        ServeOptions {
-            dir: dir.path().to_path_buf(),
-            duration_s: None,
-            control_priority: 0,
-            pwm_priority: 0,
-        },
-    )
-    .expect_err("a formation is refused");
-    assert!(err.to_string().contains("single simulators"), "{err}");
+    let serve = Serve::prepare(&loaded, options(dir.path())).expect("serve sets up");
+    let sims = serve.simulators();
+    assert_eq!(sims.len(), 3);
+    let mut ports = Vec::new();
+    for sim in sims {
+        let onboard = OnboardConfig::load(&sim.onboard_file).expect("the on-board file loads");
+        assert!(onboard.reference.is_none(), "a formation flies its profile");
+        let profile = onboard.profile.expect("a profile");
+        let text = std::fs::read_to_string(&profile).expect("the profile is written");
+        let parsed = guidance::profile::parse_profile(&text).expect("the profile parses");
+        assert_eq!(parsed.header.simulator_id, sim.id);
+        let port = onboard.reel.expect("a reel port").port;
+        assert!(port.exists(), "the served reel's pty {}", port.display());
+        ports.push(port);
+    }
+    ports.sort();
+    ports.dedup();
+    assert_eq!(ports.len(), 3, "each simulator its own reel");
+}
+
+#[test]
+fn serve_refuses_a_reel_bench_and_a_start_instant_gone_by() {
+    let bench = testbed_config::load_scenario(&configs().join("scenarios/reel-bench.toml"))
+        .expect("reel-bench loads");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let err = Serve::prepare(&bench, options(dir.path())).expect_err("a bench is refused");
+    assert!(err.to_string().contains("reel bench"), "{err}");
+
+    let keep = testbed_config::load_scenario(&configs().join("scenarios/station-keep.toml"))
+        .expect("station-keep loads");
+    let mut late = options(dir.path());
+    late.start_at = Some(std::time::SystemTime::now() - std::time::Duration::from_secs(5));
+    let serve = Serve::prepare(&keep, late).expect("serve sets up");
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let err = serve
+        .run(&stop)
+        .expect_err("a start instant gone by is refused");
+    assert!(err.to_string().contains("passed"), "{err}");
 }

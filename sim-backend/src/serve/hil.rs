@@ -1,7 +1,9 @@
 //! `sim-backend hil`: one command for a whole real-time HIL run. Serve, then the unmodified
-//! `firmware-host fly` as its own process per simulator; at the end SIGTERM, wait, and merge
-//! what each flight log says into the summary.
+//! `firmware-host fly` as its own process per simulator, every one given the same start
+//! instant; at the end SIGTERM, wait, judge the run with what each flight log says was
+//! flown, and merge the logs' own figures into the summary.
 
+use super::judge::FlownLog;
 use super::{Serve, ServeError, ServeOptions, ServeSummary};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -11,11 +13,14 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 use testbed_config::LoadedScenario;
 
 /// How long a fly process gets to exit after SIGTERM before it is killed.
 const EXIT_WAIT: Duration = Duration::from_secs(10);
+/// The start instant is this long after the programs are launched: time to come up, open
+/// their devices and learn the ground station's clock by TIMESYNC.
+pub const START_LEAD: Duration = Duration::from_secs(2);
 
 /// What one simulator's flight log says.
 #[derive(Clone, Debug, Default, Serialize)]
@@ -46,6 +51,12 @@ pub struct OnboardFigures {
     pub fixes_used: u64,
     /// Fixes the innovation gate rejected.
     pub fixes_rejected: u64,
+    /// How late the control thread woke after each cycle's deadline, median, ms.
+    pub wake_late_p50_ms: f64,
+    /// The same, 99th percentile, ms.
+    pub wake_late_p99_ms: f64,
+    /// The same, largest, ms.
+    pub wake_late_max_ms: f64,
     /// `/onboard/valve_edge` records.
     pub edges: u64,
     /// PWM edge lateness, median, ms.
@@ -94,15 +105,19 @@ pub fn default_firmware() -> Option<PathBuf> {
     Some(exe.parent()?.join("firmware-host"))
 }
 
-/// Run a whole HIL: serve `loaded` into `options.dir`, fly each simulator with `firmware`
-/// once serve has run for `fly_after` (serve is up first, as when started by hand), stop,
-/// merge the flight logs and write `summary.json`.
+/// Run a whole HIL: serve `loaded` into `options.dir`, launch `fly` for each simulator once
+/// serve has run for `fly_after` (serve is up first, as when started by hand), every one with
+/// the same start instant ([`START_LEAD`] after the launch, unless `options.start_at` says),
+/// stop them at the end, judge the run with their flight logs and write `summary.json`.
 pub fn run(
     loaded: &LoadedScenario,
-    options: ServeOptions,
+    mut options: ServeOptions,
     firmware: &Path,
     fly_after: Duration,
 ) -> Result<ServeSummary, HilError> {
+    let start_at = *options
+        .start_at
+        .get_or_insert_with(|| SystemTime::now() + fly_after + START_LEAD);
     let serve = Serve::prepare(loaded, options)?;
     let dir = serve.dir();
     let flights: Vec<(u8, PathBuf, PathBuf)> = serve
@@ -115,7 +130,7 @@ pub fn run(
         let (dir, firmware, stop) = (dir.clone(), firmware.to_path_buf(), Arc::clone(&stop));
         std::thread::spawn(move || {
             std::thread::sleep(fly_after);
-            let started = launch(&dir, &firmware, &flights);
+            let started = launch(&dir, &firmware, &flights, start_at);
             if started.is_err() {
                 stop.store(true, Ordering::Relaxed);
             }
@@ -131,15 +146,28 @@ pub fn run(
     for (id, child, _) in &mut children {
         exits.push((*id, stop_child(child)));
     }
-    let mut served = served?;
+    let served = served?;
+    let mut logs = Vec::new();
+    let mut onboard = Vec::new();
     for ((id, _, log_dir), (_, exit)) in children.iter().zip(exits) {
-        let mut figures = read_flight_log(*id, log_dir, loaded.rig.cycle_s());
+        let (mut figures, flown) = read_flight_log(*id, log_dir, loaded.rig.cycle_s());
         figures.exit = exit;
-        merge(&mut served, &figures);
-        served.realtime.onboard.push(figures);
+        logs.push((*id, flown));
+        onboard.push(figures);
     }
-    served.write(&dir)?;
-    Ok(served)
+    let mut summary = served.judge(&logs);
+    for figures in onboard {
+        merge(&mut summary, &figures);
+        summary.realtime.onboard.push(figures);
+    }
+    summary.write(&dir)?;
+    Ok(summary)
+}
+
+/// Unix time of `t`, s, as `fly --start-at` takes it.
+pub fn unix_seconds(t: SystemTime) -> f64 {
+    t.duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 type Flights = Vec<(u8, Child, PathBuf)>;
@@ -149,7 +177,9 @@ fn launch(
     dir: &Path,
     firmware: &Path,
     flights: &[(u8, PathBuf, PathBuf)],
+    start_at: SystemTime,
 ) -> Result<Flights, HilError> {
+    let start_at = format!("{:.6}", unix_seconds(start_at));
     let mut children = Vec::new();
     for (id, onboard_file, log_dir) in flights {
         let log = dir.join(format!("fly-sim{id}.log"));
@@ -160,6 +190,7 @@ fn launch(
         let child = Command::new(firmware)
             .args(["fly", "--onboard"])
             .arg(onboard_file)
+            .args(["--start-at", &start_at])
             .env(
                 "RUST_LOG",
                 std::env::var("RUST_LOG").unwrap_or("info".into()),
@@ -223,24 +254,26 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[i.min(sorted.len() - 1)]
 }
 
-/// The figures of the newest flight log in `log_dir`.
+/// The figures of the newest flight log in `log_dir`, and the cycles it says were flown.
 /// A stop on request (SIGTERM at the end of the run) is not counted as a safe mode. `cycle_s`
 /// is the control cycle.
-pub fn read_flight_log(simulator: u8, log_dir: &Path, cycle_s: f64) -> OnboardFigures {
+pub fn read_flight_log(simulator: u8, log_dir: &Path, cycle_s: f64) -> (OnboardFigures, FlownLog) {
     let mut f = OnboardFigures {
         simulator,
         ..OnboardFigures::default()
     };
+    let mut flown = FlownLog::default();
     let Some(path) = newest_mcap(log_dir) else {
-        return f;
+        return (f, flown);
     };
     let Ok(bytes) = std::fs::read(&path) else {
-        return f;
+        return (f, flown);
     };
     f.mcap = Some(path);
     let (messages, complete) = flight_log::read_messages_lenient(&bytes);
     f.complete = complete;
     let mut lateness = Vec::new();
+    let mut wake_late = Vec::new();
     let mut last_time_s: Option<f64> = None;
     for m in &messages {
         let Ok(v) = serde_json::from_slice::<Value>(&m.data) else {
@@ -249,6 +282,10 @@ pub fn read_flight_log(simulator: u8, log_dir: &Path, cycle_s: f64) -> OnboardFi
         match m.topic.as_str() {
             "/onboard/cycle" => {
                 f.cycles += 1;
+                flown.record(&v);
+                if let Some(us) = v["wake_late_us"].as_f64() {
+                    wake_late.push(us * 1e-3);
+                }
                 f.overrun_flags += u64::from(v["overrun"].as_bool().unwrap_or(false));
                 if let Some(t) = v["time_s"].as_f64() {
                     if let Some(prev) = last_time_s {
@@ -282,7 +319,11 @@ pub fn read_flight_log(simulator: u8, log_dir: &Path, cycle_s: f64) -> OnboardFi
     f.edge_lateness_p50_ms = percentile(&lateness, 0.5);
     f.edge_lateness_p99_ms = percentile(&lateness, 0.99);
     f.edge_lateness_max_ms = lateness.last().copied().unwrap_or(0.0);
-    f
+    wake_late.sort_by(f64::total_cmp);
+    f.wake_late_p50_ms = percentile(&wake_late, 0.5);
+    f.wake_late_p99_ms = percentile(&wake_late, 0.99);
+    f.wake_late_max_ms = wake_late.last().copied().unwrap_or(0.0);
+    (f, flown)
 }
 
 /// What the flight log knows and the plant does not: overruns, safe mode, fixes.

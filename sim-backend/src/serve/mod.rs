@@ -1,13 +1,17 @@
 //! Real-time hardware-in-the-loop: the simulated rig served to the unmodified on-board
-//! program (`firmware-host fly`, its own process) over the real transports.
+//! program (`firmware-host fly`, one process per simulator) over the real transports.
 //!
 //! - the plant advances in real time on the host's monotonic clock, in absolute 1 ms steps
 //!   trailing the wall clock by [`PLANT_LAG`] (so an edge that arrives within that lag is
-//!   applied at its exact time); a step that wakes a whole step late is counted;
+//!   applied at its exact time); a step that wakes a whole step late is counted. Plant time
+//!   zero is the run's start instant: the plant waits, frozen, until then;
 //! - the gyro model's samples go out as the device's bytes ([`GyroWire`]) on a
 //!   pseudo-terminal (raw, master non-blocking: a missing reader drops samples, counted);
 //! - the camera-fix model's fixes (noise, latency, dropouts as in lockstep) go out as
 //!   ODOMETRY from a [`GroundStation`] that answers TIMESYNC, capture time on its clock;
+//! - a formation's three reel twins are Modbus RTU slaves on pseudo-terminals, stepped by the
+//!   plant with the tethers they pay out; each program runs its reel's tension loop over
+//!   its own link;
 //! - the valve channel's edges are applied to the plant at their on-board time mapped onto
 //!   serve's clock (the epoch offset learnt as the minimum of receive time minus on-board
 //!   stamp over recent messages), through the plant's valve delays;
@@ -15,36 +19,39 @@
 //!   cuts the simulator's valve power (every valve closed at the cut time, edges ignored)
 //!   until heartbeats resume.
 //!
-//! At the end the truth record is judged by the lockstep runner's judge and written as
-//! `summary.json` with a `realtime` object (docs/realtime-hil.md).
+//! At the end the truth record is judged by the lockstep runner's judges, with what each
+//! flight log says the program flew ([`judge`]), and written as `summary.json` with a
+//! `realtime` object (docs/realtime-hil.md).
 
+mod board;
+mod gyro;
 pub mod hil;
+pub mod judge;
 
 use crate::gyro_wire::GyroWire;
-use crate::plant::Plant;
+use crate::runner::formation::{DeploymentJudge, PreparedDeployment, prepare_deployment};
 use crate::runner::single::ReferenceJudge;
 use crate::runner::summary::Summary;
-use crate::runner::{Judge, OnboardCounts, simulator_summary};
-use crate::world::SimWorld;
-use firmware_host::hw::valve_channel::{MessageKind, ValveChannelReceiver, ValveMessage};
+use crate::runner::{OnboardCounts, RunError, simulator_summary};
+use crate::world::{ReelHosting, SimWorld};
+use board::ValveBoard;
+use firmware_host::hw::valve_channel::{ValveChannelReceiver, ValveMessage};
 use firmware_host::onboard::config::{
     GroundLinkSettings, GyroPort, HeartbeatBackend, OnboardConfig, OnboardReference,
-    RealtimeConfig, ValveBackend, ValveChannelSocket,
+    RealtimeConfig, ReelPort, ValveBackend, ValveChannelSocket,
 };
 use ground_link::station::{GroundStation, GroundStationConfig, StationFix};
-use nix::pty::openpty;
-use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
-use rig_api::{THRUSTER_COUNT, Timestamp, ValveCommand};
+use gyro::{GyroOut, open_gyro_pty};
+use judge::{FlownLog, ServeJudge, SlotTruth, Tick};
+use rig_api::Timestamp;
 use serde::Serialize;
-use std::collections::VecDeque;
-use std::io::Write;
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::OwnedFd;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, mpsc};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 use testbed_config::LoadedScenario;
 
 /// The plant's step on the host clock.
@@ -54,22 +61,26 @@ pub const PLANT_LAG: Duration = Duration::from_millis(5);
 /// The ground station's clock runs this far ahead of serve's clock (any offset works: the
 /// on-board program learns it by TIMESYNC).
 pub const STATION_AHEAD_NS: i64 = 5_000_000_000;
-/// Messages over which the epoch offset's minimum is taken (about two seconds).
-const OFFSET_WINDOW: usize = 64;
-/// Gyro bytes kept for a slow reader before samples are dropped.
-const GYRO_PENDING_MAX: usize = 4096;
 const GROUND_SYSTEM: u8 = 255;
+/// A plant this far behind real time cannot be caught up (an integration slower than real
+/// time, as of slack lines in a lumped-mass model): the run stops and says so.
+pub const MAX_PLANT_BEHIND: Duration = Duration::from_secs(1);
+/// A start instant further ahead than this is refused (as `fly` refuses it).
+const START_AHEAD_MAX: Duration = Duration::from_secs(3600);
 
 /// Why serve could not run.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ServeError {
-    /// The scenario is not a single-simulator one.
+    /// The scenario is not one serve can fly.
     #[error("{0}")]
     Unsupported(String),
     /// The plant could not be built.
     #[error("building the plant: {0}")]
     Plant(#[from] crate::plant::PlantError),
+    /// The deployment could not be planned or tied on.
+    #[error("setting up the deployment: {0}")]
+    Deployment(Box<RunError>),
     /// A transport could not be set up.
     #[error("{what}: {source}")]
     Io {
@@ -84,6 +95,9 @@ pub enum ServeError {
     /// The on-board file serve wrote does not load.
     #[error("the on-board file serve wrote: {0}")]
     Onboard(#[from] testbed_config::ConfigError),
+    /// The start instant is not usable.
+    #[error("start instant: {0}")]
+    StartAt(String),
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> ServeError {
@@ -102,6 +116,15 @@ pub struct ServeOptions {
     pub control_priority: u8,
     /// The PWM thread's priority, above the control thread's (0: normal scheduler).
     pub pwm_priority: u8,
+    /// SCHED_FIFO priority of the served reels' Modbus threads (0: normal scheduler; None:
+    /// the on-board reel loop's, `rig.toml [reel] loop_rt_priority`), so that a loaded host
+    /// does not starve the emulated reel controllers.
+    pub reel_priority: Option<u8>,
+    /// SCHED_FIFO priority of serve's plant loop (0: normal scheduler).
+    pub plant_priority: u8,
+    /// The run's start instant (plant time zero), as given to every `fly --start-at`; None:
+    /// the plant starts at once.
+    pub start_at: Option<SystemTime>,
 }
 
 /// A valve power cut by the watchdog.
@@ -128,6 +151,12 @@ pub struct WatchdogCut {
 /// Serve's own figures and per-link counts: the `realtime` object of `summary.json`.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct RealtimeFigures {
+    /// The run's start instant on serve's clock, s: plant time zero, and on-board time zero
+    /// of every program given the same start instant.
+    pub start_s: f64,
+    /// Plant time at which the plant fell more than [`MAX_PLANT_BEHIND`] behind real time
+    /// and the run was stopped, s (null in a run that kept up).
+    pub fell_behind_at_s: Option<f64>,
     /// Plant steps run.
     pub steps: u64,
     /// Steps that woke a whole step or more after their deadline.
@@ -177,6 +206,10 @@ pub struct LinkCounts {
     pub gyro_write_drops: u64,
     /// Gyro write errors other than a full buffer.
     pub gyro_write_errors: u64,
+    /// Modbus requests the served reels heard (formation runs).
+    pub reel_requests: u64,
+    /// Modbus requests with a bad CRC the served reels refused.
+    pub reel_bad_requests: u64,
 }
 
 /// One simulator's transports, as bound.
@@ -200,6 +233,9 @@ pub struct Serve {
     options: ServeOptions,
     epoch: Instant,
     world: SimWorld,
+    judge: ServeJudge,
+    /// Simulator ids in judge-slot order (a deployment's slots, or the scenario's order).
+    judge_ids: Vec<u8>,
     station: GroundStation,
     sims: Vec<SimulatorLinks>,
     receivers: Vec<ValveChannelReceiver>,
@@ -224,22 +260,6 @@ pub struct ServeSummary {
     pub realtime: RealtimeFigures,
 }
 
-fn open_gyro_pty() -> Result<(std::fs::File, OwnedFd, PathBuf), ServeError> {
-    let pty = openpty(None, None).map_err(|e| io("openpty")(e.into()))?;
-    for fd in [&pty.master, &pty.slave] {
-        let mut t = tcgetattr(fd).map_err(|e| io("tcgetattr")(e.into()))?;
-        cfmakeraw(&mut t);
-        tcsetattr(fd, SetArg::TCSANOW, &t).map_err(|e| io("tcsetattr")(e.into()))?;
-    }
-    let path = nix::unistd::ttyname(&pty.slave).map_err(|e| io("ttyname")(e.into()))?;
-    let flags = nix::fcntl::fcntl(&pty.master, nix::fcntl::FcntlArg::F_GETFL)
-        .map_err(|e| io("F_GETFL")(e.into()))?;
-    let flags = nix::fcntl::OFlag::from_bits_truncate(flags) | nix::fcntl::OFlag::O_NONBLOCK;
-    nix::fcntl::fcntl(&pty.master, nix::fcntl::FcntlArg::F_SETFL(flags))
-        .map_err(|e| io("F_SETFL")(e.into()))?;
-    Ok((std::fs::File::from(pty.master), pty.slave, path))
-}
-
 fn free_udp_port() -> Result<SocketAddr, ServeError> {
     UdpSocket::bind("127.0.0.1:0")
         .and_then(|s| s.local_addr())
@@ -250,20 +270,84 @@ fn absolute(p: &Path) -> PathBuf {
     std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf())
 }
 
+/// The world of a scenario, its judge and the simulator ids in judge order, and for a
+/// deployment each simulator's profile and reel port.
+struct Built {
+    world: SimWorld,
+    judge: ServeJudge,
+    judge_ids: Vec<u8>,
+    /// Per simulator id: (profile, reel port).
+    formation: Vec<(u8, guidance::profile::Profile, PathBuf)>,
+}
+
+fn build(loaded: &LoadedScenario, options: &ServeOptions) -> Result<Built, ServeError> {
+    let scenario = &loaded.scenario;
+    if scenario.reel_bench.is_some() {
+        return Err(ServeError::Unsupported(format!(
+            "scenario `{}` is a reel bench: run it with `sim-backend run --reel-link pty`",
+            scenario.name
+        )));
+    }
+    let Some(deployment) = &scenario.deployment else {
+        return Ok(Built {
+            world: SimWorld::new(loaded)?,
+            judge: ServeJudge::Reference(ReferenceJudge::new(loaded)),
+            judge_ids: scenario.simulators.iter().map(|s| s.id).collect(),
+            formation: Vec::new(),
+        });
+    };
+    // The real-time run flies the scenario's own deployment kind only.
+    let PreparedDeployment {
+        world,
+        slots,
+        profiles,
+    } = prepare_deployment(
+        loaded,
+        deployment.kind,
+        ReelHosting::Served {
+            rt_priority: options
+                .reel_priority
+                .or(loaded.rig.reel.as_ref().map(|r| r.loop_rt_priority))
+                .unwrap_or(0),
+        },
+    )
+    .map_err(|e| ServeError::Deployment(Box::new(e)))?;
+    let mut formation = Vec::new();
+    for (j, (id, profile)) in slots.iter().zip(&profiles).enumerate() {
+        let port = world
+            .formation()
+            .and_then(|f| f.reel_port(j))
+            .map(Path::to_path_buf)
+            .ok_or_else(|| ServeError::Unsupported(format!("tether {j} has no served reel")))?;
+        formation.push((*id, profile.clone(), port));
+    }
+    Ok(Built {
+        world,
+        judge: ServeJudge::Deployment(Box::new(DeploymentJudge::new(
+            loaded,
+            deployment.kind,
+            slots,
+            profiles,
+        ))),
+        judge_ids: slots.to_vec(),
+        formation,
+    })
+}
+
 impl Serve {
-    /// Build the plant, bind every transport and write `<dir>/onboard-sim<N>.toml`.
+    /// Build the plant (and a formation's tethers and served reels), bind every transport
+    /// and write `<dir>/onboard-sim<N>.toml` (and a formation's `profile-sim<N>.csv`).
     pub fn prepare(loaded: &LoadedScenario, options: ServeOptions) -> Result<Serve, ServeError> {
         let scenario = &loaded.scenario;
-        if scenario.deployment.is_some() || scenario.reel_bench.is_some() {
-            return Err(ServeError::Unsupported(format!(
-                "scenario `{}`: serve flies single simulators only (no deployment, no reel bench)",
-                scenario.name
-            )));
-        }
         let dir = absolute(&options.dir);
         std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
         let epoch = Instant::now();
-        let world = SimWorld::new(loaded)?;
+        let Built {
+            world,
+            judge,
+            judge_ids,
+            formation,
+        } = build(loaded, &options)?;
         let station = GroundStation::start(
             GroundStationConfig::new(
                 "127.0.0.1:0"
@@ -294,15 +378,34 @@ impl Serve {
                 .map_err(io(format!("binding {}", valve_socket.display())))?;
             let fly_bind = free_udp_port()?;
             let log_dir = dir.join(format!("sim{}", sim.id));
+            // A formation's simulator flies its profile with its reel; one alone, its hold
+            // or slew.
+            let (profile, reference, reel) = match formation.iter().find(|(id, _, _)| *id == sim.id)
+            {
+                Some((_, profile, port)) => {
+                    let path = dir.join(format!("profile-sim{}.csv", sim.id));
+                    std::fs::write(
+                        &path,
+                        guidance::profile::write_profile(&profile.header, &profile.samples),
+                    )
+                    .map_err(io(format!("writing {}", path.display())))?;
+                    (Some(path), None, Some(ReelPort { port: port.clone() }))
+                }
+                None => (
+                    None,
+                    Some(OnboardReference {
+                        initial: sim.initial,
+                        motion: sim.reference.clone(),
+                    }),
+                    None,
+                ),
+            };
             let onboard = OnboardConfig {
                 simulator: sim.id,
                 rig: rig_file.clone(),
                 gains: gains_file.clone(),
-                profile: None,
-                reference: Some(OnboardReference {
-                    initial: sim.initial,
-                    motion: sim.reference.clone(),
-                }),
+                profile,
+                reference,
                 log_dir: log_dir.clone(),
                 valves: ValveBackend {
                     gpio: None,
@@ -318,7 +421,7 @@ impl Serve {
                     port: gyro_path,
                     baud_rate_bit_s: 921_600,
                 },
-                reel: None,
+                reel,
                 ground_link: GroundLinkSettings {
                     bind: fly_bind,
                     ground_station: station.local_addr(),
@@ -358,6 +461,8 @@ impl Serve {
             options,
             epoch,
             world,
+            judge,
+            judge_ids,
             station,
             sims,
             receivers,
@@ -381,14 +486,51 @@ impl Serve {
             .unwrap_or(self.loaded.scenario.duration_s)
     }
 
-    /// Run in real time for the duration (or until `stop` is set), then judge.
-    pub fn run(self, stop: &AtomicBool) -> Result<ServeSummary, ServeError> {
+    /// Serve's clock (ns since serve was prepared) at the start instant.
+    fn origin_ns(&self) -> Result<u64, ServeError> {
+        let Some(start_at) = self.options.start_at else {
+            return Ok(0);
+        };
+        let (now_sys, now_ns) = (SystemTime::now(), elapsed_ns(self.epoch));
+        let ahead = start_at.duration_since(now_sys).map_err(|e| {
+            ServeError::StartAt(format!(
+                "it passed {:.3} s ago; give an instant ahead of now",
+                e.duration().as_secs_f64()
+            ))
+        })?;
+        if ahead > START_AHEAD_MAX {
+            return Err(ServeError::StartAt(format!(
+                "it is {:.0} s ahead, more than {} s",
+                ahead.as_secs_f64(),
+                START_AHEAD_MAX.as_secs()
+            )));
+        }
+        Ok(now_ns + u64::try_from(ahead.as_nanos()).unwrap_or(u64::MAX))
+    }
+
+    /// Run in real time from the start instant for the duration (or until `stop` is set).
+    /// The result is judged with [`Served::judge`] once the flight logs are complete.
+    pub fn run(self, stop: &AtomicBool) -> Result<Served, ServeError> {
         let duration_s = self.duration_s();
+        let origin_ns = self.origin_ns()?;
+        if self.options.plant_priority > 0 {
+            if let Err(e) =
+                firmware_host::hw::realtime::set_thread_fifo(self.options.plant_priority)
+            {
+                tracing::warn!(
+                    priority = self.options.plant_priority,
+                    error = %e,
+                    "SCHED_FIFO refused for the plant loop; it runs at normal priority"
+                );
+            }
+        }
         let Serve {
             loaded,
             options: _,
             epoch,
             mut world,
+            judge,
+            judge_ids,
             station,
             sims,
             receivers,
@@ -432,86 +574,111 @@ impl Serve {
         }
         drop(tx);
 
-        let mut state: Vec<SimState> = sims.iter().map(|s| SimState::new(s.id)).collect();
-        let mut gyro_out: Vec<GyroOut> = sims
+        let mut boards: Vec<ValveBoard> = sims.iter().map(|s| ValveBoard::new(s.id)).collect();
+        let mut gyro_out: Vec<GyroOut> =
+            sims.iter().map(|s| GyroOut::new(&s.gyro_master)).collect();
+        // Judge slot -> index into sims/boards.
+        let judge_index: Vec<Option<usize>> = judge_ids
             .iter()
-            .map(|s| GyroOut {
-                file: &s.gyro_master,
-                pending: Vec::with_capacity(GYRO_PENDING_MAX),
-            })
+            .map(|id| sims.iter().position(|s| s.id == *id))
             .collect();
         let wire = GyroWire::new(30);
-        let mut judge = ReferenceJudge::new(&loaded);
         let mut figures = RealtimeFigures {
             watchdog_timeout_ms: rig.valves.watchdog_timeout_ms,
+            start_s: origin_ns as f64 * 1e-9,
             ..RealtimeFigures::default()
         };
         let lag_ns = PLANT_LAG.as_nanos() as u64;
         let step_ns = STEP.as_nanos() as u64;
-        let end_ns = (duration_s * 1e9).round() as u64 + lag_ns;
-        let mut next_judge_ns = cycle_ns;
+        // Plant time at the end of the run.
+        let end_ns = (duration_s * 1e9).round() as u64;
+        let mut next_tick_ns = cycle_ns;
+        let mut ticks: Vec<Tick> = Vec::with_capacity((end_ns / cycle_ns) as usize + 1);
         let mut batch: Vec<(usize, u64, ValveMessage)> = Vec::new();
-        let started = Instant::now();
+        let mut started: Option<Instant> = None;
         let mut k: u64 = 1;
-        tracing::info!(duration_s, "serving in real time");
+        tracing::info!(
+            duration_s,
+            start_in_s = origin_ns.saturating_sub(elapsed_ns(epoch)) as f64 * 1e-9,
+            "serving in real time"
+        );
         loop {
-            let deadline_ns = (k * step_ns).min(end_ns);
+            // Serve's clock at this step's deadline: the plant trails it by the lag.
+            let deadline_ns = origin_ns + (k * step_ns).min(end_ns + lag_ns);
             sleep_until(epoch, deadline_ns);
             let woke_ns = elapsed_ns(epoch);
+            started.get_or_insert_with(Instant::now);
             let late_ns = woke_ns.saturating_sub(deadline_ns);
             figures.max_step_lateness_ms = figures.max_step_lateness_ms.max(late_ns as f64 * 1e-6);
             if late_ns >= step_ns {
                 figures.late_steps += 1;
             }
             figures.steps += 1;
-            let target_ns = woke_ns.saturating_sub(lag_ns).min(end_ns - lag_ns);
+            let target_ns = woke_ns
+                .saturating_sub(lag_ns)
+                .saturating_sub(origin_ns)
+                .min(end_ns);
 
             batch.clear();
             batch.extend(rx.try_iter());
             batch.sort_by_key(|(slot, _, m)| (*slot, m.seq));
             for (slot, recv_ns, m) in batch.drain(..) {
-                let (Some(st), Some(links)) = (state.get_mut(slot), sims.get(slot)) else {
-                    continue;
-                };
-                st.receive(
-                    &mut world,
-                    links.id,
-                    recv_ns,
-                    &m,
-                    watchdog_ns,
-                    &mut figures.links,
-                );
-            }
-            for st in &mut state {
-                st.watchdog(&mut world, target_ns, watchdog_ns, &mut figures);
-            }
-            // Advance, judging each control cycle on the on-board program's clock.
-            while next_judge_ns <= target_ns {
-                advance(&mut world, &mut state, next_judge_ns, cycle_ns);
-                for (slot, st) in state.iter().enumerate() {
-                    let (Some(offset), Some(truth)) = (st.offset_ns, world.plant().truth(st.id))
-                    else {
-                        continue;
-                    };
-                    let t_s = (next_judge_ns as i128 - offset as i128) as f64 * 1e-9;
-                    if t_s >= 0.0 {
-                        judge.cycle(slot, t_s, None, &truth, &world);
-                    }
+                if let Some(b) = boards.get_mut(slot) {
+                    b.receive(&mut world, recv_ns, origin_ns, &m, &mut figures.links);
                 }
-                next_judge_ns += cycle_ns;
             }
-            advance(&mut world, &mut state, target_ns, cycle_ns);
+            for b in &mut boards {
+                b.watchdog(&mut world, woke_ns, origin_ns, watchdog_ns, &mut figures);
+            }
+            // Advance, keeping the truth of each control cycle of the plant.
+            while next_tick_ns <= target_ns {
+                advance(&mut world, &boards, next_tick_ns, cycle_ns);
+                let slots = judge_index
+                    .iter()
+                    .enumerate()
+                    .map(|(slot, index)| {
+                        let b = boards.get((*index)?)?;
+                        let truth = world.plant().truth(b.id)?;
+                        Some(SlotTruth {
+                            onboard_s: b.offset_ns.map(|offset| {
+                                (next_tick_ns as i128 + i128::from(origin_ns) - i128::from(offset))
+                                    as f64
+                                    * 1e-9
+                            }),
+                            truth,
+                            line: world.formation().and_then(|f| f.tether_readout(slot)),
+                        })
+                    })
+                    .collect();
+                ticks.push(Tick { slots });
+                next_tick_ns += cycle_ns;
+            }
+            advance(&mut world, &boards, target_ns, cycle_ns);
+            let behind_ns = elapsed_ns(epoch)
+                .saturating_sub(origin_ns + lag_ns)
+                .saturating_sub(world.now().as_nanos())
+                .min(end_ns.saturating_sub(world.now().as_nanos()));
+            if behind_ns > MAX_PLANT_BEHIND.as_nanos() as u64 {
+                let at_s = world.now().as_secs_f64();
+                tracing::error!(
+                    plant_s = at_s,
+                    behind_s = behind_ns as f64 * 1e-9,
+                    "the plant cannot keep up with real time; stopping the run"
+                );
+                figures.fell_behind_at_s = Some(at_s);
+                break;
+            }
 
             // Sensors out: only once the program is up (its first valve message), so a
             // backlog of stale samples never waits for it.
-            for (slot, st) in state.iter().enumerate() {
+            for (slot, b) in boards.iter().enumerate() {
                 let plant = world.plant_mut();
-                let sample = plant.take_gyro(st.id);
+                let sample = plant.take_gyro(b.id);
                 let mut fixes = Vec::new();
-                while let Some(f) = plant.take_fix(st.id) {
+                while let Some(f) = plant.take_fix(b.id) {
                     fixes.push(f);
                 }
-                if st.offset_ns.is_none() {
+                if !b.heard {
                     continue;
                 }
                 if let (Some(sample), Some(out)) = (sample, gyro_out.get_mut(slot)) {
@@ -521,8 +688,10 @@ impl Serve {
                     for f in fixes {
                         let fix = StationFix {
                             capture_time: Timestamp::from_nanos(
-                                (f.capture_time.as_nanos() as i128 + i128::from(STATION_AHEAD_NS))
-                                    .clamp(0, i128::from(u64::MAX))
+                                (f.capture_time.as_nanos() as i128
+                                    + i128::from(origin_ns)
+                                    + i128::from(STATION_AHEAD_NS))
+                                .clamp(0, i128::from(u64::MAX))
                                     as u64,
                             ),
                             x_m: f.x_m,
@@ -543,41 +712,121 @@ impl Serve {
                     }
                 }
             }
-            if deadline_ns >= end_ns || stop.load(Ordering::Relaxed) {
+            if target_ns >= end_ns || stop.load(Ordering::Relaxed) {
                 break;
             }
             k += 1;
         }
-        let wall_time_s = started.elapsed().as_secs_f64();
+        let wall_time_s = started.map_or(0.0, |s| s.elapsed().as_secs_f64());
         done.store(true, Ordering::Relaxed);
         for t in threads {
             let _ = t.join();
         }
-        for (slot, bad) in malformed.iter().enumerate() {
-            let _ = slot;
+        for bad in &malformed {
             figures.links.valve_malformed += bad.load(Ordering::Relaxed);
         }
         figures.links.timesync_answered = station.answered();
-        for st in &mut state {
-            st.finish(&world, &mut figures);
+        if let Some(f) = world.formation() {
+            for j in 0..3 {
+                if let Some(s) = f.reel_link_stats(j) {
+                    figures.links.reel_requests += s.requests_heard;
+                    figures.links.reel_bad_requests += s.bad_requests;
+                }
+            }
         }
-        for s in &sims {
-            let _ = std::fs::remove_file(&s.valve_socket);
+        for b in &mut boards {
+            b.finish(&world, &mut figures);
         }
-        let simulators = state
+        Ok(Served {
+            loaded,
+            world,
+            judge,
+            judge_ids,
+            ticks,
+            figures,
+            wall_time_s,
+            log_dirs: sims.iter().map(|s| (s.id, s.log_dir.clone())).collect(),
+            links: sims,
+        })
+    }
+}
+
+/// A finished real-time run, not judged yet: the truth record, the world as it ended (a
+/// formation's reels still answer, so the programs can stop theirs), serve's figures.
+pub struct Served {
+    loaded: LoadedScenario,
+    world: SimWorld,
+    judge: ServeJudge,
+    judge_ids: Vec<u8>,
+    ticks: Vec<Tick>,
+    figures: RealtimeFigures,
+    wall_time_s: f64,
+    log_dirs: Vec<(u8, PathBuf)>,
+    /// Kept open until judged: a program still flying sees its devices, not a hang-up,
+    /// until it is stopped.
+    links: Vec<SimulatorLinks>,
+}
+
+impl Drop for SimulatorLinks {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.valve_socket);
+    }
+}
+
+impl std::fmt::Debug for Served {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Served")
+            .field("scenario", &self.loaded.scenario.name)
+            .field("ticks", &self.ticks.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Served {
+    /// Each simulator's flight-log directory.
+    pub fn log_dirs(&self) -> &[(u8, PathBuf)] {
+        &self.log_dirs
+    }
+
+    /// Judge the run by the lockstep runner's judge, each simulator's cycles paired with
+    /// what its flight log `flown` says it flew then (a simulator without a log is judged
+    /// on the plant alone).
+    pub fn judge(self, flown: &[(u8, FlownLog)]) -> ServeSummary {
+        let Served {
+            loaded,
+            world,
+            mut judge,
+            judge_ids,
+            ticks,
+            figures,
+            wall_time_s,
+            log_dirs: _,
+            links,
+        } = self;
+        drop(links);
+        let logs: Vec<Option<&FlownLog>> = judge_ids
+            .iter()
+            .map(|id| flown.iter().find(|(f, _)| f == id).map(|(_, l)| l))
+            .collect();
+        judge::judge_ticks(&mut judge, &ticks, &logs, loaded.rig.cycle_s());
+        let simulators: Vec<_> = judge_ids
             .iter()
             .enumerate()
-            .map(|(slot, st)| {
-                let stats = world.plant().stats(st.id).copied().unwrap_or_default();
+            .map(|(slot, id)| {
+                let stats = world.plant().stats(*id).copied().unwrap_or_default();
                 simulator_summary(
                     &loaded,
-                    st.id,
+                    *id,
                     &judge.tracking(slot),
                     &stats,
                     &OnboardCounts::default(),
                 )
             })
             .collect();
+        let formation = match &judge {
+            ServeJudge::Deployment(j) => Some(j.figures(&world, &simulators)),
+            ServeJudge::Reference(_) => None,
+        };
         let sim_time_s = world.now().as_secs_f64();
         let cycles = (sim_time_s / loaded.rig.cycle_s()).floor() as u64;
         let summary = Summary {
@@ -589,13 +838,13 @@ impl Serve {
             cycles,
             overruns: 0,
             simulators,
-            formation: None,
+            formation,
             formation_comparison: None,
         };
-        Ok(ServeSummary {
+        ServeSummary {
             summary,
             realtime: figures,
-        })
+        }
     }
 }
 
@@ -634,250 +883,14 @@ fn sleep_until(epoch: Instant, deadline_ns: u64) {
 
 /// Advance the plant to `t_ns`, keeping every powered, open valve open (a held valve is
 /// re-commanded at each step, so it stays open however long the program holds it).
-fn advance(world: &mut SimWorld, state: &mut [SimState], t_ns: u64, cycle_ns: u64) {
+fn advance(world: &mut SimWorld, boards: &[ValveBoard], t_ns: u64, cycle_ns: u64) {
     if t_ns <= world.now().as_nanos() {
         return;
     }
     world.advance_to(Timestamp::from_nanos(t_ns));
-    for st in state.iter() {
-        if st.powered && st.levels.iter().any(|l| *l) {
-            st.command(world.plant_mut(), cycle_ns);
-        }
-    }
-}
-
-struct GyroOut<'a> {
-    file: &'a std::fs::File,
-    pending: Vec<u8>,
-}
-
-impl GyroOut<'_> {
-    fn send(&mut self, wire: &GyroWire, sample: &rig_api::GyroSample, links: &mut LinkCounts) {
-        let frame = wire.frame(sample);
-        if self.pending.len() + frame.len() > GYRO_PENDING_MAX {
-            links.gyro_write_drops += 1;
-        } else {
-            self.pending.extend_from_slice(&frame);
-            links.gyro_samples_sent += 1;
-        }
-        while !self.pending.is_empty() {
-            match self.file.write(&self.pending) {
-                Ok(0) => break,
-                Ok(n) => {
-                    self.pending.drain(..n);
-                }
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => {
-                    if links.gyro_write_errors == 0 {
-                        tracing::warn!(error = %e, "gyro pty write failed");
-                    }
-                    links.gyro_write_errors += 1;
-                    self.pending.clear();
-                    break;
-                }
-            }
-        }
-    }
-}
-
-/// One simulator's valve board: levels, epoch offset, watchdog.
-struct SimState {
-    id: u8,
-    levels: [bool; THRUSTER_COUNT],
-    powered: bool,
-    offsets: VecDeque<i64>,
-    offset_ns: Option<i64>,
-    last_seq: Option<u64>,
-    last_heartbeat_ns: Option<u64>,
-    cut: Option<WatchdogCut>,
-    open_at_cut_valve_s: f64,
-    restored: bool,
-}
-
-impl SimState {
-    fn new(id: u8) -> Self {
-        SimState {
-            id,
-            levels: [false; THRUSTER_COUNT],
-            powered: true,
-            offsets: VecDeque::with_capacity(OFFSET_WINDOW),
-            offset_ns: None,
-            last_seq: None,
-            last_heartbeat_ns: None,
-            cut: None,
-            open_at_cut_valve_s: 0.0,
-            restored: false,
-        }
-    }
-
-    /// Command the present levels from now on, for one cycle (re-commanded while held).
-    fn command(&self, plant: &mut Plant, cycle_ns: u64) {
-        if !self.levels.iter().any(|l| *l) {
-            plant.close_valves(self.id, "valve channel: every valve closed");
-            return;
-        }
-        let now = plant.now();
-        let mut on_time = [Duration::ZERO; THRUSTER_COUNT];
-        for (t, open) in on_time.iter_mut().zip(self.levels) {
-            if open {
-                *t = Duration::from_nanos(cycle_ns);
-            }
-        }
-        let cmd = ValveCommand {
-            cycle: 0,
-            start: now,
-            on_time,
-        };
-        if let Err(e) = plant.apply_valves(self.id, &cmd) {
-            tracing::error!(simulator = self.id, error = %e, "valve levels refused by the plant");
-        }
-    }
-
-    fn receive(
-        &mut self,
-        world: &mut SimWorld,
-        id: u8,
-        recv_ns: u64,
-        m: &ValveMessage,
-        _watchdog_ns: u64,
-        links: &mut LinkCounts,
-    ) {
-        links.valve_messages += 1;
-        if let Some(last) = self.last_seq {
-            if m.seq > last + 1 {
-                links.valve_seq_gaps += m.seq - last - 1;
-            }
-            if m.seq < last {
-                // A new sender (the program restarted): forget what was learnt of the old one.
-                self.offsets.clear();
-            }
-        }
-        self.last_seq = Some(self.last_seq.map_or(m.seq, |l| l.max(m.seq)).max(m.seq));
-        let sample = recv_ns as i64 - m.onboard.as_nanos() as i64;
-        if self.offsets.len() == OFFSET_WINDOW {
-            self.offsets.pop_front();
-        }
-        self.offsets.push_back(sample);
-        let offset = self.offsets.iter().copied().min().unwrap_or(sample);
-        self.offset_ns = Some(offset);
-        links.valve_transit_max_ms = links
-            .valve_transit_max_ms
-            .max((sample - offset) as f64 * 1e-6);
-        let at_ns = u64::try_from(m.onboard.as_nanos() as i64 + offset).unwrap_or(0);
-
-        match m.kind {
-            MessageKind::Heartbeat => {
-                links.heartbeats += 1;
-                self.last_heartbeat_ns = Some(recv_ns);
-                if !self.powered {
-                    self.powered = true;
-                    self.restored = true;
-                    let open_s = world.plant().stats(id).map_or(0.0, |s| s.valve_open_s);
-                    if let Some(c) = self.cut.as_mut() {
-                        c.restored_s = Some(recv_ns as f64 * 1e-9);
-                        c.valve_open_while_cut_s = open_s - self.open_at_cut_valve_s;
-                    }
-                    tracing::warn!(
-                        simulator = id,
-                        t_s = recv_ns as f64 * 1e-9,
-                        "heartbeats resumed: valve power restored, every valve closed until the next edge"
-                    );
-                }
-            }
-            MessageKind::Edge | MessageKind::AllClosed => {
-                if !self.powered {
-                    if let Some(c) = self.cut.as_mut() {
-                        c.edges_ignored += 1;
-                    }
-                    return;
-                }
-                let plant_now = world.now().as_nanos();
-                let apply_ns = if at_ns < plant_now {
-                    links.valve_edges_late += 1;
-                    links.valve_edge_late_max_ms = links
-                        .valve_edge_late_max_ms
-                        .max((plant_now - at_ns) as f64 * 1e-6);
-                    plant_now
-                } else {
-                    at_ns
-                };
-                world.advance_to(Timestamp::from_nanos(apply_ns));
-                let levels = firmware_host::hw::valve_channel::mask_to_levels(m.mask);
-                let opens = levels
-                    .iter()
-                    .zip(self.levels)
-                    .any(|(new, old)| *new && !old);
-                if opens && self.restored {
-                    if let Some(c) = self.cut.as_mut() {
-                        c.openings_after_restore += 1;
-                    }
-                }
-                self.levels = levels;
-                let cycle_ns = world.plant().control_cycle().as_nanos() as u64;
-                self.command(world.plant_mut(), cycle_ns);
-            }
-        }
-    }
-
-    /// Cut the valve power if no heartbeat arrived for the timeout (by serve time `now_ns`).
-    fn watchdog(
-        &mut self,
-        world: &mut SimWorld,
-        now_ns: u64,
-        watchdog_ns: u64,
-        figures: &mut RealtimeFigures,
-    ) {
-        let Some(last) = self.last_heartbeat_ns else {
-            return;
-        };
-        let cut_ns = last.saturating_add(watchdog_ns);
-        if !self.powered || now_ns < cut_ns {
-            return;
-        }
-        if cut_ns > world.now().as_nanos() {
-            world.advance_to(Timestamp::from_nanos(cut_ns));
-        }
-        let at_ns = world.now().as_nanos();
-        let plant = world.plant_mut();
-        let open_at_cut = plant
-            .valve_levels(self.id)
-            .map_or(0, |l| l.iter().filter(|o| **o).count() as u32);
-        plant.close_valves(self.id, "valve-power watchdog: heartbeat missing");
-        self.open_at_cut_valve_s = plant.stats(self.id).map_or(0.0, |s| s.valve_open_s);
-        self.levels = [false; THRUSTER_COUNT];
-        self.powered = false;
-        self.restored = false;
-        figures.watchdog_cuts += 1;
-        tracing::warn!(
-            simulator = self.id,
-            last_heartbeat_s = last as f64 * 1e-9,
-            cut_s = at_ns as f64 * 1e-9,
-            open_at_cut,
-            "valve-power watchdog: no heartbeat for the timeout, valve power cut"
-        );
-        if let Some(prev) = self.cut.take() {
-            figures.cuts.push(prev);
-        }
-        self.cut = Some(WatchdogCut {
-            simulator: self.id,
-            last_heartbeat_s: last as f64 * 1e-9,
-            cut_s: at_ns as f64 * 1e-9,
-            restored_s: None,
-            open_at_cut,
-            valve_open_while_cut_s: 0.0,
-            edges_ignored: 0,
-            openings_after_restore: 0,
-        });
-    }
-
-    fn finish(&mut self, world: &SimWorld, figures: &mut RealtimeFigures) {
-        if let Some(mut c) = self.cut.take() {
-            if c.restored_s.is_none() {
-                let now = world.plant().stats(self.id).map_or(0.0, |s| s.valve_open_s);
-                c.valve_open_while_cut_s = now - self.open_at_cut_valve_s;
-            }
-            figures.cuts.push(c);
+    for b in boards {
+        if b.holding_open() {
+            b.command(world.plant_mut(), cycle_ns);
         }
     }
 }

@@ -1,0 +1,182 @@
+//! Judging a real-time run with the lockstep runner's judges.
+//!
+//! Serve keeps the truth at every control cycle of the plant: each body, and the line its
+//! reel pays out. What the judges also need of the flight software (the force each cycle
+//! delivered, the reel's tension set-point) is in each program's flight log, so the run is
+//! judged once the logs are complete: every recorded cycle is paired with the cycle the
+//! program was flying at that instant of its own clock.
+
+use crate::plant::BodyTruth;
+use crate::runner::formation::DeploymentJudge;
+use crate::runner::single::ReferenceJudge;
+use crate::runner::{FlownCycle, Judge, Tracking};
+use crate::tether::TetherReadout;
+use serde_json::Value;
+
+/// One simulator at one recorded cycle.
+#[derive(Clone, Debug)]
+pub(super) struct SlotTruth {
+    /// The program's on-board time at this instant, s (None until its clock is learnt).
+    pub onboard_s: Option<f64>,
+    pub truth: BodyTruth,
+    pub line: Option<TetherReadout>,
+}
+
+/// The truth at one control cycle of the plant, by judge slot.
+#[derive(Clone, Debug)]
+pub(super) struct Tick {
+    pub slots: Vec<Option<SlotTruth>>,
+}
+
+/// The judge of the scenario's kind.
+pub(super) enum ServeJudge {
+    Reference(ReferenceJudge),
+    Deployment(Box<DeploymentJudge>),
+}
+
+impl ServeJudge {
+    fn cycle(
+        &mut self,
+        slot: usize,
+        t_s: f64,
+        flown: Option<&FlownCycle>,
+        truth: &BodyTruth,
+        line: Option<&TetherReadout>,
+    ) {
+        match self {
+            ServeJudge::Reference(j) => {
+                j.cycle(slot, t_s, flown, truth, line);
+            }
+            ServeJudge::Deployment(j) => {
+                j.cycle(slot, t_s, flown, truth, line);
+            }
+        }
+    }
+
+    pub fn tracking(&self, slot: usize) -> Tracking {
+        match self {
+            ServeJudge::Reference(j) => j.tracking(slot),
+            ServeJudge::Deployment(j) => j.tracking(slot),
+        }
+    }
+}
+
+/// The cycles one program flew, by on-board time, from its flight log's `/onboard/cycle`
+/// records (time order).
+#[derive(Clone, Debug, Default)]
+pub struct FlownLog {
+    /// (cycle time s, what the judge needs of it).
+    pub cycles: Vec<(f64, FlownCycle)>,
+}
+
+impl FlownLog {
+    /// The judge's part of one `/onboard/cycle` record, as JSON.
+    pub fn record(&mut self, v: &Value) {
+        let Some(t) = v["time_s"].as_f64() else {
+            return;
+        };
+        let setpoint = &v["reel_setpoint"];
+        let tension_setpoint_n = (setpoint["mode"].as_str() == Some("Tension"))
+            .then(|| setpoint["tension_n"].as_f64())
+            .flatten();
+        self.cycles.push((
+            t,
+            FlownCycle {
+                delivered_force_n: [
+                    v["delivered"]["fx_n"].as_f64().unwrap_or(0.0),
+                    v["delivered"]["fy_n"].as_f64().unwrap_or(0.0),
+                ],
+                tension_setpoint_n,
+            },
+        ));
+    }
+
+    /// The cycle being flown at on-board time `t_s`: the last that started at or before it,
+    /// and not more than `stale_s` before it (a program that stopped flies nothing).
+    fn at(&self, t_s: f64, stale_s: f64) -> Option<&FlownCycle> {
+        let i = self.cycles.partition_point(|(c, _)| *c <= t_s + 1e-9);
+        let (start, flown) = self.cycles.get(i.checked_sub(1)?)?;
+        (t_s - start <= stale_s).then_some(flown)
+    }
+}
+
+/// Judge every recorded tick: slot `s` against `logs[s]` (None: no log, only the plant is
+/// judged, as for a stalled loop). `cycle_s` is the control cycle.
+pub(super) fn judge_ticks(
+    judge: &mut ServeJudge,
+    ticks: &[Tick],
+    logs: &[Option<&FlownLog>],
+    cycle_s: f64,
+) {
+    for tick in ticks {
+        for (slot, st) in tick.slots.iter().enumerate() {
+            let Some(SlotTruth {
+                onboard_s: Some(t_s),
+                truth,
+                line,
+            }) = st
+            else {
+                continue;
+            };
+            if *t_s < 0.0 {
+                continue;
+            }
+            let flown = logs
+                .get(slot)
+                .copied()
+                .flatten()
+                .and_then(|l| l.at(*t_s, 1.5 * cycle_s));
+            judge.cycle(slot, *t_s, flown, truth, line.as_ref());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tick_is_paired_with_the_cycle_flying_then() {
+        let mut log = FlownLog::default();
+        for (t, fx) in [(0.06, 1.0), (0.12, 2.0), (0.18, 3.0)] {
+            log.record(&serde_json::json!({
+                "time_s": t,
+                "delivered": {"fx_n": fx, "fy_n": 0.0},
+                "reel_setpoint": {"mode": "Tension", "tension_n": 1.5, "speed_m_s": 0.0},
+            }));
+        }
+        assert!(
+            log.at(0.05, 0.09).is_none(),
+            "nothing flew before the first cycle"
+        );
+        assert_eq!(
+            log.at(0.13, 0.09).map(|f| f.delivered_force_n[0]),
+            Some(2.0)
+        );
+        assert_eq!(
+            log.at(0.12, 0.09).map(|f| f.delivered_force_n[0]),
+            Some(2.0)
+        );
+        assert_eq!(
+            log.at(0.13, 0.09).and_then(|f| f.tension_setpoint_n),
+            Some(1.5)
+        );
+        assert!(
+            log.at(0.40, 0.09).is_none(),
+            "a program that stopped flies nothing"
+        );
+    }
+
+    #[test]
+    fn a_reel_not_holding_tension_has_no_set_point() {
+        let mut log = FlownLog::default();
+        log.record(&serde_json::json!({
+            "time_s": 0.06,
+            "delivered": {"fx_n": 0.0, "fy_n": 0.0},
+            "reel_setpoint": {"mode": "Brake", "tension_n": 0.3, "speed_m_s": 0.0},
+        }));
+        log.record(&serde_json::json!({"time_s": 0.12, "reel_setpoint": null}));
+        assert_eq!(log.at(0.07, 0.09).and_then(|f| f.tension_setpoint_n), None);
+        assert_eq!(log.at(0.13, 0.09).and_then(|f| f.tension_setpoint_n), None);
+    }
+}
