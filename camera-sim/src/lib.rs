@@ -11,12 +11,16 @@
 //! which is anti-aliased and blurred once (the README's "Drawing only the windows").
 //!
 //! Sensor noise comes from `rig_api::planar::SplitMix64`, so a seed gives the same frame bit
-//! for bit. The crate depends only on `rig-api` and `testbed-config`: neither the simulator,
-//! nor the flight software, nor OpenCV.
+//! for bit. The crate depends only on `rig-api`, `testbed-config` and `nix` (the clock): neither
+//! the simulator, nor the flight software, nor OpenCV.
+//!
+//! [`stream`] is the wire format that carries rendered frames to the vision service
+//! (docs/camera-stream.md).
 #![warn(missing_docs)]
 
 mod lens;
 mod render;
+pub mod stream;
 pub mod tag36h11;
 mod target;
 
