@@ -34,6 +34,9 @@ pub enum VisionError {
     /// Calibration could not be computed from the images given.
     #[error("calibration failed: {0}")]
     CalibrationFailed(String),
+    /// A frame stream is malformed.
+    #[error("frame stream: {0}")]
+    Stream(#[from] camera_sim::stream::StreamError),
     /// File or socket I/O.
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),

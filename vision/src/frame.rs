@@ -1,11 +1,19 @@
-//! Frame sources (a V4L2 camera, a video file, a folder of images) and mid-exposure stamps.
+//! Frame sources (a V4L2 camera, a video file, a folder of images, a renderer's frame stream)
+//! and mid-exposure stamps.
+//!
+//! Capture times: a V4L2 camera stamps its buffers on CLOCK_MONOTONIC, and a frame stream
+//! carries CLOCK_MONOTONIC stamps (`camera_sim::stream`), so both are on the host's
+//! monotonic clock; a video or a folder is stamped from its frame index, from 0.
 
 use crate::error::VisionError;
+use camera_sim::stream::{StreamError, read_frame};
 use opencv::core::{CV_8UC1, Mat};
 use opencv::imgcodecs;
 use opencv::imgproc;
 use opencv::prelude::*;
 use opencv::videoio::{self, VideoCapture};
+use std::io::BufReader;
+use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 
 /// One frame as read.
@@ -52,6 +60,15 @@ pub enum FrameSource {
         exposure_s: f64,
         /// Next file.
         next: usize,
+    },
+    /// Frames from a renderer over a Unix stream socket (docs/camera-stream.md).
+    Stream {
+        /// The socket, read through a buffer.
+        reader: BufReader<UnixStream>,
+        /// The socket's path, for messages.
+        path: PathBuf,
+        /// The last frame's pixels, reused.
+        pixels: Vec<u8>,
     },
 }
 
@@ -115,6 +132,27 @@ impl FrameSource {
         })
     }
 
+    /// Connect to the renderer's frame stream at `path`.
+    pub fn stream(path: &Path) -> Result<Self, VisionError> {
+        let socket = UnixStream::connect(path)
+            .map_err(|e| source_error(&path.to_string_lossy(), e.to_string()))?;
+        Ok(FrameSource::Stream {
+            // A frame is about a megabyte: read it in large chunks.
+            reader: BufReader::with_capacity(1 << 20, socket),
+            path: path.to_path_buf(),
+            pixels: Vec::new(),
+        })
+    }
+
+    /// True when capture times are on the host's CLOCK_MONOTONIC (a camera, a stream), so
+    /// that TIMESYNC answered on that clock tells a simulator what they mean.
+    pub fn on_monotonic_clock(&self) -> bool {
+        matches!(
+            self,
+            FrameSource::Camera { .. } | FrameSource::Stream { .. }
+        )
+    }
+
     /// The next frame, `None` at the end. A frame that cannot be decoded comes back with an
     /// empty image, so the tracker can report it and carry on.
     pub fn next_frame(&mut self) -> Result<Option<Frame>, VisionError> {
@@ -176,6 +214,32 @@ impl FrameSource {
                     index,
                     capture_time_s: mid_exposure_s(index, *period_s, *exposure_s),
                     image,
+                }))
+            }
+            FrameSource::Stream {
+                reader,
+                path,
+                pixels,
+            } => {
+                let header = match read_frame(reader, pixels) {
+                    Ok(Some(h)) => h,
+                    Ok(None) => return Ok(None),
+                    // A renderer that stops mid-frame or resets the socket has gone away:
+                    // that is the end of the stream, not a failure of the service.
+                    Err(StreamError::Truncated) => {
+                        tracing::warn!(stream = %path.display(), "stream ended inside a frame");
+                        return Ok(None);
+                    }
+                    Err(StreamError::Io(e)) if e.kind() == std::io::ErrorKind::ConnectionReset => {
+                        tracing::warn!(stream = %path.display(), "stream reset by the renderer");
+                        return Ok(None);
+                    }
+                    Err(e) => return Err(e.into()),
+                };
+                Ok(Some(Frame {
+                    index: header.index,
+                    capture_time_s: header.capture_ns as f64 * 1e-9,
+                    image: grey_mat(header.width, header.height, pixels)?,
                 }))
             }
         }
