@@ -12,7 +12,7 @@ use vision::calibration::{
     write_intrinsics,
 };
 use vision::frame::FrameSource;
-use vision::output::{OdometrySender, Unsigned};
+use vision::output::{COMPONENT_VISUAL_INERTIAL_ODOMETRY, OdometrySender, Unsigned};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -36,9 +36,13 @@ enum Command {
         /// Local UDP address to send from.
         #[arg(long, default_value = "0.0.0.0:0")]
         bind: SocketAddr,
-        /// MAVLink system id of the ground station.
+        /// MAVLink system id of the ground station (the simulators' `ground_system_id`).
         #[arg(long, default_value_t = 250)]
         system_id: u8,
+        /// MAVLink component id of the ground station (the simulators'
+        /// `ground_component_id`).
+        #[arg(long, default_value_t = COMPONENT_VISUAL_INERTIAL_ODOMETRY)]
+        component_id: u8,
     },
     /// Measure a folder of frames offline: one CSV row per frame and simulator.
     Measure {
@@ -93,16 +97,20 @@ struct SourceArgs {
     /// Folder of frames.
     #[arg(long)]
     frames: Option<PathBuf>,
+    /// Unix stream socket of a renderer's frame stream (docs/camera-stream.md).
+    #[arg(long)]
+    stream: Option<PathBuf>,
 }
 
 fn open_source(cfg: &VisionConfig, s: &SourceArgs) -> Result<FrameSource> {
     let exposure_s = cfg.camera.exposure_ms * 1e-3;
     let rate = cfg.camera.frame_rate_hz;
-    Ok(match (s.camera, &s.video, &s.frames) {
-        (Some(i), _, _) => FrameSource::camera(i, exposure_s)?,
-        (_, Some(v), _) => FrameSource::video(v, rate, exposure_s)?,
-        (_, _, Some(f)) => FrameSource::folder(f, rate, exposure_s)?,
-        _ => bail!("give --camera, --video or --frames"),
+    Ok(match (s.camera, &s.video, &s.frames, &s.stream) {
+        (Some(i), _, _, _) => FrameSource::camera(i, exposure_s)?,
+        (_, Some(v), _, _) => FrameSource::video(v, rate, exposure_s)?,
+        (_, _, Some(f), _) => FrameSource::folder(f, rate, exposure_s)?,
+        (_, _, _, Some(p)) => FrameSource::stream(p)?,
+        _ => bail!("give --camera, --video, --frames or --stream"),
     })
 }
 
@@ -122,6 +130,7 @@ fn main() -> Result<()> {
             source,
             bind,
             system_id,
+            component_id,
         } => {
             let mut source = open_source(&cfg, &source)?;
             let targets = cfg
@@ -129,7 +138,22 @@ fn main() -> Result<()> {
                 .iter()
                 .map(|s| Ok((s.id, s.udp_target.parse()?)))
                 .collect::<Result<Vec<(u8, SocketAddr)>>>()?;
-            let mut sender = OdometrySender::new(bind, targets, system_id, Box::new(Unsigned))?;
+            let mut sender = OdometrySender::new(bind, targets, system_id, Box::new(Unsigned))?
+                .with_component_id(component_id);
+            // TIMESYNC only means something on the clock the capture times are on: a camera's
+            // or a stream's; a replayed video or folder is stamped from frame 0.
+            let _timesync = if source.on_monotonic_clock() {
+                Some(sender.answer_timesync(camera_sim::stream::monotonic_now_ns)?)
+            } else {
+                tracing::info!("replayed frames: TIMESYNC is not answered");
+                None
+            };
+            tracing::info!(
+                bind = %sender.local_addr()?,
+                system_id,
+                component_id,
+                "sending ODOMETRY"
+            );
             let mut tracker = Tracker::new(&cfg, geometry)?;
             while let Some(frame) = source.next_frame()? {
                 let report = tracker.process(&frame.image, frame.index, frame.capture_time_s)?;

@@ -6,14 +6,24 @@
 //! marks "a local frame of this rig", not north-east-down); heading is the quaternion of a
 //! rotation about z. `time_usec` is the mid-exposure capture time.
 //!
+//! [`OdometrySender::answer_timesync`] answers the simulators' TIMESYNC requests on the
+//! same socket, on a thread of its own, with the clock the capture times are on, so that a
+//! simulator can map `time_usec` onto its own clock.
+//!
 //! Signing is a seam: [`MessageEncoder`] turns a message into bytes; [`Unsigned`] is the
 //! encoder until the ground link supplies a signing one.
 
 use crate::error::VisionError;
 use crate::tracker::{FrameReport, SimulatorFix};
 use mavlink::dialects::common::{MavFrame, MavMessage, ODOMETRY_DATA};
-use mavlink::{MavHeader, write_v2_msg};
+use mavlink::{MavHeader, MavlinkReader, write_v2_msg};
+use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
+use rig_api::Timestamp;
 use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::AsFd;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
 
 /// Turns a message into wire bytes (MAVLink 2, signed or not).
 pub trait MessageEncoder: Send {
@@ -97,8 +107,11 @@ impl std::fmt::Debug for OdometrySender {
     }
 }
 
-/// MAVLink component id of a visual odometry source.
-const COMPONENT_VISUAL_INERTIAL_ODOMETRY: u8 = 197;
+/// MAVLink component id of a visual odometry source, the default.
+pub const COMPONENT_VISUAL_INERTIAL_ODOMETRY: u8 = ground_link::VISUAL_INERTIAL_ODOMETRY_COMPONENT;
+
+/// How long the TIMESYNC thread waits for a datagram before it looks at its stop flag, ms.
+const TIMESYNC_POLL_MS: u8 = 50;
 
 impl OdometrySender {
     /// Bind `local` and send to `targets` (simulator id, address), as MAVLink system
@@ -119,6 +132,41 @@ impl OdometrySender {
             component_id: COMPONENT_VISUAL_INERTIAL_ODOMETRY,
             sequence: 0,
             buffer: Vec::with_capacity(512),
+        })
+    }
+
+    /// Send as MAVLink component `component_id` instead of
+    /// [`COMPONENT_VISUAL_INERTIAL_ODOMETRY`].
+    pub fn with_component_id(mut self, component_id: u8) -> Self {
+        self.component_id = component_id;
+        self
+    }
+
+    /// The bound address.
+    pub fn local_addr(&self) -> Result<SocketAddr, VisionError> {
+        Ok(self.socket.local_addr()?)
+    }
+
+    /// Answer TIMESYNC requests (`tc1 == 0`) arriving on this sender's socket with
+    /// `tc1 = clock_ns()` and `ts1` echoed, from this sender's system and component ids, on
+    /// a thread of its own until the returned [`TimesyncResponder`] is dropped. `clock_ns`
+    /// must be the clock the capture times are on.
+    pub fn answer_timesync(&self, clock_ns: fn() -> u64) -> Result<TimesyncResponder, VisionError> {
+        // A second handle on the same non-blocking socket: the thread polls it for reading.
+        let socket = self.socket.try_clone()?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let answered = Arc::new(AtomicU64::new(0));
+        let ids = (self.system_id, self.component_id);
+        let thread = {
+            let (stop, answered) = (stop.clone(), answered.clone());
+            std::thread::Builder::new()
+                .name("timesync".into())
+                .spawn(move || answer_loop(&socket, ids, clock_ns, &stop, &answered))?
+        };
+        Ok(TimesyncResponder {
+            stop,
+            answered,
+            thread: Some(thread),
         })
     }
 
@@ -151,5 +199,80 @@ impl OdometrySender {
             }
         }
         Ok(sent)
+    }
+}
+
+/// The thread answering TIMESYNC on an [`OdometrySender`]'s socket. Dropping it stops the
+/// thread.
+#[derive(Debug)]
+pub struct TimesyncResponder {
+    stop: Arc<AtomicBool>,
+    answered: Arc<AtomicU64>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl TimesyncResponder {
+    /// Requests answered so far.
+    pub fn answered(&self) -> u64 {
+        self.answered.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for TimesyncResponder {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(thread) = self.thread.take() {
+            if thread.join().is_err() {
+                tracing::error!("the TIMESYNC thread panicked");
+            }
+        }
+    }
+}
+
+fn answer_loop(
+    socket: &UdpSocket,
+    (system_id, component_id): (u8, u8),
+    clock_ns: fn() -> u64,
+    stop: &AtomicBool,
+    answered: &AtomicU64,
+) {
+    let mut buffer = [0u8; 1024];
+    let mut out = Vec::with_capacity(64);
+    let mut sequence = 0u8;
+    while !stop.load(Ordering::Relaxed) {
+        let mut fds = [PollFd::new(socket.as_fd(), PollFlags::POLLIN)];
+        match poll(&mut fds, PollTimeout::from(TIMESYNC_POLL_MS)) {
+            Ok(n) if n > 0 => {}
+            _ => continue,
+        }
+        // Drain every datagram waiting; WouldBlock ends the round.
+        while let Ok((n, from)) = socket.recv_from(&mut buffer) {
+            let mut reader = MavlinkReader::new(&buffer[..n]);
+            while let Ok((_, message)) = reader.read_any_message::<MavMessage>() {
+                let MavMessage::TIMESYNC(request) = message else {
+                    continue;
+                };
+                let Some(reply) = ground_link::answer(&request, Timestamp::from_nanos(clock_ns()))
+                else {
+                    continue;
+                };
+                let header = MavHeader {
+                    system_id: u32::from(system_id),
+                    component_id,
+                    sequence,
+                };
+                sequence = sequence.wrapping_add(1);
+                out.clear();
+                if write_v2_msg(&mut out, header, &MavMessage::TIMESYNC(reply)).is_err() {
+                    continue;
+                }
+                match socket.send_to(&out, from) {
+                    Ok(_) => {
+                        answered.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Err(e) => tracing::debug!(%from, error = %e, "cannot answer TIMESYNC"),
+                }
+            }
+        }
     }
 }
