@@ -18,6 +18,7 @@
 //! At the end the truth record is judged by the lockstep runner's judge and written as
 //! `summary.json` with a `realtime` object (docs/realtime-hil.md).
 
+pub mod camera;
 pub mod hil;
 
 use crate::gyro_wire::GyroWire;
