@@ -247,6 +247,18 @@ fn vision_tracks_the_streamed_frames_at_the_frame_rate_and_answers_timesync() {
         worst_offset as f64 * 1e-6,
         worst_rtt as f64 * 1e-6
     );
+    // The answer with the shortest round trip pins the clock tightest (loopback: well under
+    // a millisecond).
+    let (best_offset, best_rtt, _) = *seen.timesync.iter().min_by_key(|t| t.1).expect("answers");
+    eprintln!(
+        "timesync: shortest round trip {:.3} ms, its clock {:.3} ms off ours",
+        best_rtt as f64 * 1e-6,
+        best_offset as f64 * 1e-6
+    );
+    assert!(
+        best_offset.unsigned_abs() <= best_rtt / 2 + 200_000,
+        "TIMESYNC clock {best_offset} ns off ours on the shortest round trip ({best_rtt} ns)"
+    );
     for (offset, rtt, header) in &seen.timesync {
         assert_eq!(
             (header.system_id, header.component_id),
@@ -328,4 +340,60 @@ fn vision_tracks_the_streamed_frames_at_the_frame_rate_and_answers_timesync() {
         worst_time_ns as f64 * 1e-6
     );
     assert_eq!(figures.client_errors, 0, "{figures:?}");
+}
+
+/// A client that reads nothing, then goes away: the frames are dropped and counted, the
+/// client's loss is counted, and `capture` never waits on either (no vision needed).
+#[test]
+fn a_stalled_then_vanished_client_is_counted_and_never_holds_the_caller() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let (vision, _) =
+        testbed_config::load_vision(&repo().join("configs/vision.toml")).expect("vision.toml");
+    let socket = dir.path().join("camera.sock");
+    let mut camera = CameraServer::bind(&socket, &vision, &[SIMULATOR], &CameraSettings::default())
+        .expect("camera server");
+    let client = std::os::unix::net::UnixStream::connect(&socket).expect("connect");
+    let until = Instant::now() + Duration::from_secs(5);
+    while !camera.client_connected() {
+        assert!(Instant::now() < until, "the client was not accepted");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let truth = [(
+        SIMULATOR,
+        BodyKinematics {
+            position_m: [2.5, 1.5],
+            ..Default::default()
+        },
+    )];
+    let mut slowest = Duration::ZERO;
+    let mut capture = |camera: &mut CameraServer, index: u64| {
+        let started = Instant::now();
+        camera.capture(index, monotonic_ns(), &truth);
+        slowest = slowest.max(started.elapsed());
+        std::thread::sleep(Duration::from_millis(33));
+    };
+    // A frame is about 1.2 MB, far more than the socket buffers: the first never completes.
+    for index in 0..20 {
+        capture(&mut camera, index);
+    }
+    drop(client);
+    for index in 20..40 {
+        capture(&mut camera, index);
+    }
+    let figures = camera.finish();
+    eprintln!("camera: {figures:#?}\nslowest capture call: {slowest:?}");
+    assert_eq!(figures.frames_captured, 40);
+    assert_eq!(figures.frames_sent, 0, "{figures:?}");
+    assert!(
+        figures.dropped_client_behind + figures.dropped_render_behind >= 15,
+        "{figures:?}"
+    );
+    assert_eq!(figures.client_errors, 1, "{figures:?}");
+    assert!(figures.dropped_no_client >= 15, "{figures:?}");
+    assert!(!figures.client_connected);
+    assert!(
+        slowest < Duration::from_millis(5),
+        "capture held the caller for {slowest:?}"
+    );
+    assert!(!socket.exists(), "finish removes the socket");
 }
