@@ -24,6 +24,7 @@
 //! `realtime` object (docs/realtime-hil.md).
 
 mod board;
+pub mod camera;
 mod gyro;
 pub mod hil;
 pub mod judge;
