@@ -45,6 +45,7 @@ use ground_link::station::{GroundStation, GroundStationConfig, StationFix};
 use gyro::{GyroOut, open_gyro_pty};
 use judge::{FlownLog, ServeJudge, SlotTruth, Tick};
 use rig_api::Timestamp;
+use rig_api::planar::BodyKinematics;
 use serde::Serialize;
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::OwnedFd;
@@ -99,6 +100,9 @@ pub enum ServeError {
     /// The start instant is not usable.
     #[error("start instant: {0}")]
     StartAt(String),
+    /// The camera for the vision service could not be set up.
+    #[error("camera: {0}")]
+    Camera(#[from] camera::CameraError),
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> ServeError {
@@ -126,6 +130,52 @@ pub struct ServeOptions {
     /// The run's start instant (plant time zero), as given to every `fly --start-at`; None:
     /// the plant starts at once.
     pub start_at: Option<SystemTime>,
+    /// Put the real vision service in the loop: serve renders the camera's frames for a
+    /// `vision run --stream` process, which sends the simulators their ODOMETRY and answers
+    /// their TIMESYNC; None: serve's own ground station sends the camera-fix model's fixes.
+    pub vision: Option<VisionInLoop>,
+}
+
+/// The vision service in the loop.
+#[derive(Clone, Debug)]
+pub struct VisionInLoop {
+    /// The vision configuration (camera, markers), e.g. configs/vision.toml.
+    pub config: PathBuf,
+    /// How the rendered frames are degraded.
+    pub settings: camera::CameraSettings,
+}
+
+/// MAVLink ids `vision run` is started with in the loop (its defaults).
+pub const VISION_SYSTEM: u8 = 250;
+/// MAVLink component id of `vision run` in the loop.
+pub const VISION_COMPONENT: u8 = 197;
+
+/// How to start the vision service of a run with the vision in the loop.
+#[derive(Clone, Debug)]
+pub struct VisionLaunch {
+    /// The run's vision configuration (each simulator's `udp_target` its program's bind).
+    pub config: PathBuf,
+    /// The frame stream's socket.
+    pub stream: PathBuf,
+    /// The UDP address vision sends from and answers TIMESYNC on.
+    pub bind: SocketAddr,
+}
+
+impl VisionLaunch {
+    /// The arguments of `vision` for this run.
+    pub fn args(&self) -> Vec<std::ffi::OsString> {
+        let mut a: Vec<std::ffi::OsString> = vec!["--config".into(), self.config.clone().into()];
+        a.extend(["run".into(), "--stream".into(), self.stream.clone().into()]);
+        a.extend([
+            "--bind".into(),
+            self.bind.to_string().into(),
+            "--system-id".into(),
+            VISION_SYSTEM.to_string().into(),
+            "--component-id".into(),
+            VISION_COMPONENT.to_string().into(),
+        ]);
+        a
+    }
 }
 
 /// A valve power cut by the watchdog.
@@ -172,6 +222,9 @@ pub struct RealtimeFigures {
     pub watchdog_timeout_ms: f64,
     /// Per-link counts.
     pub links: LinkCounts,
+    /// The camera's frames, with the vision service in the loop.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub camera: Option<camera::CameraFigures>,
     /// From each flight log, where read (filled by `hil`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub onboard: Vec<hil::OnboardFigures>,
@@ -240,6 +293,7 @@ pub struct Serve {
     station: GroundStation,
     sims: Vec<SimulatorLinks>,
     receivers: Vec<ValveChannelReceiver>,
+    camera: Option<(camera::CameraServer, VisionLaunch)>,
 }
 
 impl std::fmt::Debug for Serve {
@@ -366,6 +420,18 @@ impl Serve {
             .find(|p| p.file_name().is_some_and(|n| n == "rig.toml"));
         let rig_file = absolute(&rig_file.unwrap_or_else(|| scenario_relative(loaded, "rig")));
         let gains_file = absolute(&scenario_relative(loaded, "gains"));
+        // With the vision service in the loop, it is the programs' ground station.
+        let vision = match &options.vision {
+            Some(v) => {
+                let (config, _) = testbed_config::load_vision(&v.config)?;
+                Some((v, config, free_udp_port()?))
+            }
+            None => None,
+        };
+        let (ground_station, ground_system_id, ground_component_id) = match &vision {
+            Some((_, _, bind)) => (*bind, VISION_SYSTEM, VISION_COMPONENT),
+            None => (station.local_addr(), GROUND_SYSTEM, 197),
+        };
         let mut sims = Vec::new();
         let mut receivers = Vec::new();
         for sim in &scenario.simulators {
@@ -425,11 +491,11 @@ impl Serve {
                 reel,
                 ground_link: GroundLinkSettings {
                     bind: fly_bind,
-                    ground_station: station.local_addr(),
+                    ground_station,
                     system_id: sim.id,
                     component_id: 1,
-                    ground_system_id: GROUND_SYSTEM,
-                    ground_component_id: 197,
+                    ground_system_id,
+                    ground_component_id,
                     timesync_interval_ms: 50,
                     fix_queue: 32,
                 },
@@ -457,6 +523,25 @@ impl Serve {
                 valve_socket,
             });
         }
+        let camera = match vision {
+            Some((v, config, bind)) => {
+                let targets: Vec<(u8, SocketAddr)> =
+                    sims.iter().map(|s| (s.id, s.fly_bind)).collect();
+                let ids: Vec<u8> = sims.iter().map(|s| s.id).collect();
+                let stream = dir.join("camera.sock");
+                let server = camera::CameraServer::bind(&stream, &config, &ids, &v.settings)?;
+                let config = camera::write_vision_config(&dir, &config, &targets)?;
+                Some((
+                    server,
+                    VisionLaunch {
+                        config,
+                        stream,
+                        bind,
+                    },
+                ))
+            }
+            None => None,
+        };
         Ok(Serve {
             loaded: loaded.clone(),
             options,
@@ -467,7 +552,13 @@ impl Serve {
             station,
             sims,
             receivers,
+            camera,
         })
+    }
+
+    /// How to start `vision run` for this run, when the vision service is in the loop.
+    pub fn vision_launch(&self) -> Option<&VisionLaunch> {
+        self.camera.as_ref().map(|(_, l)| l)
     }
 
     /// Each simulator's transports and on-board file.
@@ -535,7 +626,10 @@ impl Serve {
             station,
             sims,
             receivers,
+            camera,
         } = self;
+        let mut camera = camera.map(|(c, _)| c);
+        let monotonic_epoch_ns = camera::monotonic_ns_at(epoch);
         let rig = &loaded.rig;
         let watchdog_ns = (rig.valves.watchdog_timeout_ms * 1e6).round() as u64;
         let cycle_ns = u64::from(rig.timing.control_cycle_ms) * 1_000_000;
@@ -655,6 +749,20 @@ impl Serve {
                 next_tick_ns += cycle_ns;
             }
             advance(&mut world, &boards, target_ns, cycle_ns);
+            if let Some(cam) = camera.as_mut() {
+                if let Some((index, capture_ns)) = cam.frame_due(world.now().as_nanos()) {
+                    // The truths at the capture instant, carried back from now.
+                    let back_s = (capture_ns as f64 - world.now().as_nanos() as f64) * 1e-9;
+                    let truths: Vec<(u8, BodyKinematics)> = boards
+                        .iter()
+                        .filter_map(|b| {
+                            let t = world.plant().truth(b.id)?;
+                            Some((b.id, t.kinematics().coasted(back_s)))
+                        })
+                        .collect();
+                    cam.capture(index, monotonic_epoch_ns + origin_ns + capture_ns, &truths);
+                }
+            }
             let behind_ns = elapsed_ns(epoch)
                 .saturating_sub(origin_ns + lag_ns)
                 .saturating_sub(world.now().as_nanos())
@@ -685,7 +793,7 @@ impl Serve {
                 if let (Some(sample), Some(out)) = (sample, gyro_out.get_mut(slot)) {
                     out.send(&wire, &sample, &mut figures.links);
                 }
-                if let Some(links) = sims.get(slot) {
+                if let Some(links) = sims.get(slot).filter(|_| camera.is_none()) {
                     for f in fixes {
                         let fix = StationFix {
                             capture_time: Timestamp::from_nanos(
@@ -738,6 +846,8 @@ impl Serve {
         for b in &mut boards {
             b.finish(&world, &mut figures);
         }
+        // Closing the stream ends `vision run`.
+        figures.camera = camera.map(camera::CameraServer::finish);
         Ok(Served {
             loaded,
             world,
