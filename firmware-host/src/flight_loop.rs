@@ -101,6 +101,9 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed, R: Reel> FlightLoop<
         }
 
         self.fsw.run_cycle(cycle, deadline, wake.overrun);
+        // `at` is when the clock says the loop woke: real time on CLOCK_MONOTONIC, the
+        // deadline itself in lockstep unless the deadline had already passed.
+        self.fsw.note_wake_late(wake.at.saturating_since(deadline));
         if self.fsw.mode() == Mode::Safe && !self.valves_closed_for_safe {
             self.close_valves_for_safe();
         }

@@ -235,6 +235,12 @@ impl FlightSoftware {
         &self.telemetry
     }
 
+    /// Note in the last cycle's record how late the loop woke after that cycle's deadline
+    /// (the loop knows; the cycle's computation does not depend on it).
+    pub fn note_wake_late(&mut self, late: core::time::Duration) {
+        self.telemetry.wake_late_us = late.as_secs_f64() * 1e6;
+    }
+
     /// Hand over the newest gyro sample (used at the next cycle).
     pub fn on_gyro(&mut self, sample: GyroSample) {
         self.fresh_gyro = Some(sample);

@@ -37,6 +37,10 @@ pub struct CycleTelemetry {
     pub safe_reason: Option<SafeReason>,
     /// True if the loop woke after its deadline had passed.
     pub overrun: bool,
+    /// How late the control thread woke after the cycle's deadline, µs, as the cycle clock
+    /// measured it (on an overrun: how far past the deadline it was when it asked to sleep).
+    /// Zero on the lockstep simulator's clock, which wakes exactly at the deadline.
+    pub wake_late_us: f64,
     /// The state estimate at the cycle time.
     pub estimate: Estimate,
     /// The reference at the cycle time.
@@ -78,6 +82,7 @@ impl CycleTelemetry {
             mode: Mode::Init,
             safe_reason: None,
             overrun: false,
+            wake_late_us: 0.0,
             estimate: Estimate::default(),
             reference: RefState::default(),
             demand: Wrench::default(),

@@ -427,6 +427,10 @@ fn an_overrun_is_flagged_and_skips_to_the_next_grid_point_without_catch_up() {
     let late = l.step().clone();
     assert!(late.overrun);
     assert_eq!(late.cycle, before + 1);
+    assert_eq!(
+        late.wake_late_us, 70_000.0,
+        "the simulated lateness, exactly"
+    );
     assert_eq!(l.next_deadline(), Timestamp((before + 3) * 60_000_000));
     let next = l.step().clone();
     assert!(!next.overrun);
@@ -434,5 +438,49 @@ fn an_overrun_is_flagged_and_skips_to_the_next_grid_point_without_catch_up() {
         next.cycle,
         before + 3,
         "cycle before + 2 is skipped, not run late"
+    );
+    assert_eq!(next.wake_late_us, 0.0);
+}
+
+#[test]
+fn a_clock_that_wakes_at_the_deadline_records_no_wake_lateness() {
+    let w = world([2.5, 1.5, 0.0]);
+    let mut l = flight_loop(&w, ReferenceTrajectory::hold(2.5, 1.5, 0.0));
+    for _ in 0..20 {
+        assert_eq!(l.step().wake_late_us, 0.0);
+    }
+}
+
+#[test]
+fn on_the_monotonic_clock_each_cycle_records_how_late_it_woke() {
+    use firmware_host::hw::clock::MonotonicClock;
+    let w = world([2.5, 1.5, 0.0]);
+    let fsw = FlightSoftware::new(
+        &common::rig(),
+        &common::gains(),
+        1,
+        ReferenceTrajectory::hold(2.5, 1.5, 0.0),
+    )
+    .expect("flight software builds");
+    let mut l = FlightLoop::new(
+        MonotonicClock::new(),
+        FakeValves(w.clone()),
+        FakeGyro(w.clone(), 0),
+        FakeFeed(w.clone()),
+        fsw,
+    );
+    for _ in 0..5 {
+        let t = l.step().clone();
+        // Timing is noisy: no bound, only that it is a real, non-negative figure.
+        assert!(t.wake_late_us.is_finite() && t.wake_late_us >= 0.0);
+        let json = serde_json::to_value(&t).expect("serialises");
+        assert!(
+            json["wake_late_us"].as_f64().is_some_and(|v| v >= 0.0),
+            "wake_late_us in the record: {json}"
+        );
+    }
+    assert!(
+        l.clock().max_wake_lateness_ns() > 0,
+        "the clock slept and measured"
     );
 }
