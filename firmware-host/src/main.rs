@@ -44,6 +44,12 @@ enum Command {
         /// The on-board file of this PC (`configs/onboard/sim<N>.toml`).
         #[arg(long)]
         onboard: PathBuf,
+        /// Start the flight (on-board time zero, which the formation profile counts from) at
+        /// this Unix time on the wall clock, s, e.g. 1765782000.5, so that every simulator's
+        /// `fly`, on clocks kept together by NTP or PTP, starts the profile at the same
+        /// instant. Refused if already past or more than an hour ahead.
+        #[arg(long, value_name = "UNIX_S")]
+        start_at: Option<f64>,
     },
     /// Print the wiring an on-board file describes and open every device it names without
     /// opening a valve: valve lines driven low, heartbeat opened, gyro messages read, reel
@@ -109,7 +115,7 @@ fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let result = match cli.command {
-        Command::Fly { onboard } => return fly(&onboard),
+        Command::Fly { onboard, start_at } => return fly(&onboard, start_at),
         Command::CheckOnboard { onboard, wait_ms } => check_onboard(&onboard, wait_ms),
         Command::Check { scenario } => check(&scenario),
         Command::CheckProfile {
@@ -135,12 +141,13 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn fly(onboard: &std::path::Path) -> std::process::ExitCode {
+fn fly(onboard: &std::path::Path, start_at: Option<f64>) -> std::process::ExitCode {
     if let Err(e) = signals::install() {
         eprintln!("error: cannot install the signal handlers: {e}");
         return std::process::ExitCode::from(signals::EXIT_START_FAILED as u8);
     }
-    match firmware_host::onboard::fly::fly(onboard, signals::requested, &mut |_| {}) {
+    let options = firmware_host::onboard::fly::FlyOptions { start_at };
+    match firmware_host::onboard::fly::fly_with(onboard, options, signals::requested, &mut |_| {}) {
         Ok(outcome) => {
             let code = outcome.exit_code();
             eprintln!(

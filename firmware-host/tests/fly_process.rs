@@ -12,7 +12,23 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use onboard_rig::{Rig, wait_exit};
 use serde_json::Value;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// A Unix time `ahead_s` from now (negative: in the past), with this process's `Instant` of
+/// the same moment.
+fn unix_time_ahead(ahead_s: f64) -> (f64, Instant) {
+    let now = Instant::now();
+    let unix_now = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .expect("after 1970")
+        .as_secs_f64();
+    let at = if ahead_s >= 0.0 {
+        now + Duration::from_secs_f64(ahead_s)
+    } else {
+        now - Duration::from_secs_f64(-ahead_s)
+    };
+    (unix_now + ahead_s, at)
+}
 
 fn topic_messages(bytes: &[u8], topic: &str) -> Vec<(u64, Value)> {
     let (messages, _complete) = flight_log::read_messages_lenient(bytes);
@@ -268,5 +284,163 @@ fn sigint_ends_the_flight_as_sigterm_does() {
     assert!(
         mcap::Summary::read(&bytes).ok().flatten().is_some(),
         "no summary"
+    );
+}
+
+#[test]
+fn start_at_starts_the_flight_at_that_instant_with_the_first_cycle_one_cycle_after_it() {
+    let rig = Rig::start();
+    let (start_unix_s, start) = unix_time_ahead(1.5);
+    let mut child = rig.fly_with(&["--start-at", &format!("{start_unix_s:.6}")]);
+    // The valves are requested low at once, long before the start.
+    let (low_at, _) = rig
+        .valves
+        .wait_for(Duration::from_secs(1), |m| m.kind == MessageKind::AllClosed)
+        .unwrap_or_else(|| panic!("valves not requested low at once; log:\n{}", rig.stderr()));
+    assert!(
+        low_at < start,
+        "the valves were driven low only at the start"
+    );
+    rig.wait_active(&mut child);
+
+    // The first cycle's heartbeat comes after its deadline, one cycle after the start.
+    let (first_beat_at, first_beat) = rig
+        .valves
+        .snapshot()
+        .into_iter()
+        .filter(|(_, m)| m.kind == MessageKind::Heartbeat)
+        .min_by_key(|(_, m)| m.seq)
+        .expect("heartbeats");
+    let after_start_s = first_beat_at
+        .checked_duration_since(start)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or_else(|| -start.duration_since(first_beat_at).as_secs_f64());
+    eprintln!(
+        "first heartbeat {:.1} ms after the start instant, stamped {:.1} ms",
+        after_start_s * 1e3,
+        first_beat.onboard.as_secs_f64() * 1e3
+    );
+    // Both clocks are CLOCK_MONOTONIC; 1 ms covers the wall-clock read beside each.
+    assert!(
+        after_start_s >= 0.059,
+        "the first heartbeat came {:.1} ms after the start instant (a cycle is 60 ms)",
+        after_start_s * 1e3
+    );
+    assert!(first_beat.onboard.as_secs_f64() >= 0.06);
+
+    kill(
+        Pid::from_raw(i32::try_from(child.id()).expect("pid")),
+        Signal::SIGTERM,
+    )
+    .expect("SIGTERM");
+    let status = wait_exit(&mut child, Duration::from_secs(5));
+    assert_eq!(status.code(), Some(0), "log:\n{}", rig.stderr());
+    assert!(
+        rig.stderr()
+            .contains("the flight starts at the given instant"),
+        "the start is logged:\n{}",
+        rig.stderr()
+    );
+
+    let bytes = std::fs::read(rig.mcap()).expect("read the MCAP");
+    let cycles = topic_messages(&bytes, "/onboard/cycle");
+    let (stamp, first) = cycles.first().expect("cycles");
+    assert_eq!(first["cycle"], Value::from(1), "first record: {first}");
+    let time_s = first["time_s"].as_f64().expect("time_s");
+    assert!((time_s - 0.06).abs() < 1e-9, "first cycle at {time_s} s");
+    assert!(
+        stamp.abs_diff(60_000_000) <= 1,
+        "stamped {stamp} ns, not the cycle time"
+    );
+    for (_, c) in &cycles {
+        let late = c["wake_late_us"]
+            .as_f64()
+            .expect("wake_late_us in every record");
+        assert!(late.is_finite() && late >= 0.0, "wake_late_us {late}");
+    }
+}
+
+#[test]
+fn a_start_at_in_the_past_is_refused_naming_the_flag() {
+    let rig = Rig::start();
+    let (past, _) = unix_time_ahead(-10.0);
+    let mut child = rig.fly_with(&["--start-at", &format!("{past:.3}")]);
+    let status = wait_exit(&mut child, Duration::from_secs(10));
+    let log = rig.stderr();
+    assert_eq!(status.code(), Some(1), "exit status; log:\n{log}");
+    assert!(
+        log.lines()
+            .any(|l| l.starts_with("error:") && l.contains("--start-at")),
+        "the error names the flag:\n{log}"
+    );
+    let (ahead, _) = unix_time_ahead(7200.0);
+    let mut child = rig.fly_with(&["--start-at", &format!("{ahead:.3}")]);
+    let status = wait_exit(&mut child, Duration::from_secs(10));
+    assert_eq!(
+        status.code(),
+        Some(1),
+        "two hours ahead; log:\n{}",
+        rig.stderr()
+    );
+    assert!(
+        rig.valves.snapshot().iter().all(|(_, m)| m.mask == 0),
+        "a valve opened"
+    );
+}
+
+#[test]
+fn sigterm_while_waiting_for_the_start_ends_the_run_with_the_valves_closed_and_the_log_finished() {
+    let rig = Rig::start();
+    let (start_unix_s, _) = unix_time_ahead(30.0);
+    let mut child = rig.fly_with(&["--start-at", &format!("{start_unix_s:.6}")]);
+    rig.valves
+        .wait_for(Duration::from_secs(5), |m| m.kind == MessageKind::AllClosed)
+        .unwrap_or_else(|| panic!("valves not requested low; log:\n{}", rig.stderr()));
+    // Past start-up, into the wait.
+    let started = Instant::now();
+    while !rig.stderr().contains("flying") {
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "never reached the loop; log:\n{}",
+            rig.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let sent = Instant::now();
+    kill(
+        Pid::from_raw(i32::try_from(child.id()).expect("pid")),
+        Signal::SIGTERM,
+    )
+    .expect("SIGTERM");
+    let status = wait_exit(&mut child, Duration::from_secs(5));
+    let took_s = sent.elapsed().as_secs_f64();
+    assert_eq!(status.code(), Some(0), "log:\n{}", rig.stderr());
+    assert!(took_s < 3.0, "exit {took_s:.2} s after SIGTERM");
+    assert!(
+        rig.valves
+            .snapshot()
+            .iter()
+            .any(|(at, m)| *at >= sent && m.kind == MessageKind::AllClosed),
+        "no all-closed message after SIGTERM"
+    );
+    assert!(
+        rig.valves.snapshot().iter().all(|(_, m)| m.mask == 0),
+        "a valve opened"
+    );
+    let bytes = std::fs::read(rig.mcap()).expect("read the MCAP");
+    assert!(
+        mcap::Summary::read(&bytes).ok().flatten().is_some(),
+        "no summary"
+    );
+    assert!(
+        topic_messages(&bytes, "/onboard/cycle").is_empty(),
+        "a cycle ran before the start"
+    );
+    let stop = topic_messages(&bytes, "/onboard/stop");
+    assert!(
+        stop.first()
+            .is_some_and(|(_, r)| r.to_string().contains("SIGTERM")),
+        "{stop:?}"
     );
 }

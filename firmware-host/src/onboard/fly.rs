@@ -22,7 +22,7 @@ use super::config::OnboardConfig;
 use super::signals::{self, StopCause};
 use crate::flight_loop::{FlightLoop, NoReel};
 use crate::fsw::{FlightError, FlightSoftware};
-use crate::hw::clock::{MonotonicClock, MonotonicEpoch};
+use crate::hw::clock::{MonotonicClock, MonotonicEpoch, StartAtError};
 use crate::hw::gpio::{GpioHeartbeat, GpioLines};
 use crate::hw::heartbeat::HeartbeatOutput;
 use crate::hw::pwm::{OutputLines, PwmExecutor, PwmOptions, PwmTiming};
@@ -44,6 +44,17 @@ use testbed_config::{ConfigError, Gains, Rig};
 const LOG_QUEUE: usize = 4096;
 /// The log is chunked and flushed at least this often, so a `kill -9` loses at most this much.
 const LOG_FLUSH: Duration = Duration::from_millis(500);
+/// A start time further ahead than this is refused: more likely a typo than a plan.
+pub const START_AT_MAX_AHEAD: Duration = Duration::from_secs(3600);
+
+/// How a flight starts, beyond its on-board file.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FlyOptions {
+    /// The flight's epoch (on-board time zero) as a Unix time on CLOCK_REALTIME, s, so that
+    /// several simulators on synchronised clocks start their profiles together. `None`: the
+    /// epoch is the moment the program starts. The first cycle is then one cycle after it.
+    pub start_at: Option<f64>,
+}
 
 /// Why a flight could not start.
 #[derive(Debug, thiserror::Error)]
@@ -87,6 +98,9 @@ pub enum FlyError {
     /// A signal handler could not be installed.
     #[error("signal handlers: {0}")]
     Signals(#[from] nix::Error),
+    /// The start time (`--start-at`) cannot be kept.
+    #[error("--start-at: {0}")]
+    StartAt(#[from] StartAtError),
 }
 
 /// How a flight ended.
@@ -336,9 +350,26 @@ pub fn fly(
     stop: fn() -> Option<StopCause>,
     on_cycle: &mut dyn FnMut(&CycleTelemetry),
 ) -> Result<FlyOutcome, FlyError> {
+    fly_with(onboard_path, FlyOptions::default(), stop, on_cycle)
+}
+
+/// [`fly`] with the start options: with [`FlyOptions::start_at`] the epoch is that Unix
+/// time, refused if it passed more than one control cycle ago or is more than
+/// [`START_AT_MAX_AHEAD`] away (after the valves are low, before any thread starts).
+pub fn fly_with(
+    onboard_path: &Path,
+    options: FlyOptions,
+    stop: fn() -> Option<StopCause>,
+    on_cycle: &mut dyn FnMut(&CycleTelemetry),
+) -> Result<FlyOutcome, FlyError> {
     // 1. The valves low before anything else.
     let onboard = OnboardConfig::load(onboard_path)?;
-    let (epoch, instant) = MonotonicEpoch::now_with_instant();
+    // The epoch is fixed once, here: the valve channel, the PWM executor, the loop and the
+    // drivers all count from it.
+    let (epoch, instant) = match options.start_at {
+        Some(unix_s) => MonotonicEpoch::at_unix_time(unix_s)?,
+        None => MonotonicEpoch::now_with_instant(),
+    };
     let outputs = open_outputs(&onboard, epoch)?;
     tracing::info!(simulator = onboard.simulator, "valve outputs requested low");
 
@@ -351,6 +382,16 @@ pub fn fly(
         fsw,
         files,
     } = loaded;
+    if let Some(unix_s) = options.start_at {
+        // Past by up to one cycle still flies cycle 1 first; the cycle is the rig's.
+        let until = epoch.check_start(fsw.cycle_period(), START_AT_MAX_AHEAD)?;
+        tracing::info!(
+            simulator = onboard.simulator,
+            start_at_unix_s = unix_s,
+            in_s = until.as_secs_f64(),
+            "the flight starts at the given instant"
+        );
+    }
 
     // 3. Real time, before any thread.
     let grant = realtime::apply_process(&onboard.control_realtime());
@@ -436,7 +477,17 @@ pub fn fly(
         clock: MonotonicClock::with_epoch(epoch),
         stop,
     };
+    let cycle_period = fsw.cycle_period();
     let mut flight = FlightLoop::with_reel(clock, valves, gyro, feed, reel, fsw);
+    if options.start_at.is_some()
+        && flight.next_deadline().saturating_since(Timestamp::ZERO) > cycle_period
+    {
+        // Start-up took past the start instant: the first cycles of the profile are skipped.
+        tracing::warn!(
+            first_cycle_s = flight.next_deadline().as_secs_f64(),
+            "started after the start instant"
+        );
+    }
     let mut heartbeat = outputs.heartbeat;
     tracing::info!(
         simulator = onboard.simulator,
@@ -445,6 +496,10 @@ pub fn fly(
     );
     let flown = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         let mut cycles = 0u64;
+        if options.start_at.is_some() {
+            // Up to an hour: in cycle-long slices, so that a stop is seen as in flight.
+            epoch.sleep_to_origin_unless(cycle_period, || stop().is_some());
+        }
         while stop().is_none() {
             flight.step();
             cycles += 1;

@@ -320,9 +320,15 @@ lock_memory = false
     }
 
     pub fn fly(&self) -> Child {
+        self.fly_with(&[])
+    }
+
+    /// `fly` with more arguments after `--onboard <file>`.
+    pub fn fly_with(&self, args: &[&str]) -> Child {
         Command::new(env!("CARGO_BIN_EXE_firmware-host"))
             .args(["fly", "--onboard"])
             .arg(&self.onboard)
+            .args(args)
             .env("RUST_LOG", "info")
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(self.dir.path().join("fly.log")).expect("log file"))
