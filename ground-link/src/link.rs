@@ -121,6 +121,8 @@ pub struct GroundLinkStats {
     /// not converged since its last (re)start): its capture time cannot be put on the
     /// on-board clock.
     pub dropped_unsynced: u64,
+    /// Good ODOMETRY captured before the on-board epoch (a flight waiting for its start).
+    pub dropped_before_epoch: u64,
     /// Good ODOMETRY dropped because the queue was full (the control loop is not draining).
     pub dropped_queue_full: u64,
     /// Fixes pushed into the queue.
@@ -191,9 +193,12 @@ impl PositionFeed for FixFeed {
 }
 
 impl GroundLink {
-    /// Bind the socket and start the link thread. `epoch` is the on-board clock's zero: local
-    /// time is `Instant::now() - epoch`, as a `Timestamp` in ns, and the fixes' capture times
-    /// come out on that clock.
+    /// Bind the socket and start the link thread. `epoch` is the on-board clock's zero: the
+    /// fixes' capture times come out on that clock, as `Timestamp`s in ns since `epoch`.
+    ///
+    /// `epoch` may lie ahead (a flight given a start instant): TIMESYNC then runs on the
+    /// link's own clock from now, so it has converged when the flight starts, and fixes
+    /// captured before the epoch are dropped (`dropped_before_epoch`).
     pub fn start(
         config: GroundLinkConfig,
         epoch: Instant,
@@ -222,10 +227,13 @@ impl GroundLink {
             stats: GroundLinkStats::default(),
             health: estimator.health(),
         }));
+        let clock_origin = epoch.min(Instant::now());
         let mut worker = Worker {
             socket,
             config,
-            epoch,
+            clock_origin,
+            epoch_shift_ns: u64::try_from(epoch.saturating_duration_since(clock_origin).as_nanos())
+                .unwrap_or(u64::MAX),
             estimator,
             queue: queue.clone(),
             published: published.clone(),
@@ -295,7 +303,11 @@ impl Drop for GroundLink {
 struct Worker {
     socket: UdpSocket,
     config: GroundLinkConfig,
-    epoch: Instant,
+    /// Zero of the link's clock (TIMESYNC's local side): the on-board epoch, or the link's
+    /// start if the epoch is still ahead.
+    clock_origin: Instant,
+    /// The on-board epoch on the link's clock, ns (0 unless the epoch was ahead at start).
+    epoch_shift_ns: u64,
     estimator: TimesyncEstimator,
     queue: Arc<ArrayQueue<PoseFix>>,
     published: Arc<Mutex<Published>>,
@@ -307,7 +319,7 @@ struct Worker {
 
 impl Worker {
     fn local_now(&self) -> Timestamp {
-        let elapsed = Instant::now().saturating_duration_since(self.epoch);
+        let elapsed = Instant::now().saturating_duration_since(self.clock_origin);
         Timestamp::from_nanos(u64::try_from(elapsed.as_nanos()).unwrap_or(u64::MAX))
     }
 
@@ -436,7 +448,11 @@ impl Worker {
                     self.stats.dropped_unsynced += 1;
                     return;
                 };
-                fix.capture_time = local;
+                let Some(onboard) = local.as_nanos().checked_sub(self.epoch_shift_ns) else {
+                    self.stats.dropped_before_epoch += 1;
+                    return;
+                };
+                fix.capture_time = Timestamp::from_nanos(onboard);
                 match self.queue.push(fix) {
                     Ok(()) => self.stats.fixes_queued += 1,
                     Err(_) => self.stats.dropped_queue_full += 1,

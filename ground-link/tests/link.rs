@@ -564,3 +564,47 @@ fn send_errors_are_counted_and_bad_configurations_refused() {
         Err(GroundLinkError::Bind { .. })
     ));
 }
+
+/// Timing-sensitive. A flight given a start instant: the on-board epoch is 1.5 s ahead when
+/// the link starts. TIMESYNC converges before the epoch (on the link's own clock), a fix
+/// captured before the epoch is dropped and counted, and one captured after it comes out on
+/// the on-board clock (time since the epoch).
+#[test]
+fn with_the_epoch_ahead_timesync_converges_before_it_and_fixes_come_out_on_the_onboard_clock() {
+    let station_epoch = Instant::now();
+    let station = ground_station(station_epoch, None);
+    let onboard_epoch = Instant::now() + Duration::from_millis(1500);
+    let (link, mut feed) = start(link_config(station.local_addr(), quick()), onboard_epoch);
+    assert!(
+        wait_converged(&link, Duration::from_secs(1)),
+        "TIMESYNC did not converge before the epoch"
+    );
+    assert!(Instant::now() < onboard_epoch, "the test was too slow");
+    station
+        .send_fix(link.local_addr(), &fix(station.now(), 1.0))
+        .expect("send");
+    assert!(wait_until(Duration::from_millis(500), || {
+        link.stats().dropped_before_epoch == 1
+    }));
+    assert!(drain(&mut feed).is_empty(), "a fix from before the epoch");
+
+    std::thread::sleep(
+        onboard_epoch.saturating_duration_since(Instant::now()) + Duration::from_millis(300),
+    );
+    let captured = local_now(onboard_epoch);
+    station
+        .send_fix(link.local_addr(), &fix(station.now(), 2.0))
+        .expect("send");
+    let mut fixes = Vec::new();
+    assert!(wait_until(Duration::from_secs(1), || {
+        fixes.extend(drain(&mut feed));
+        !fixes.is_empty()
+    }));
+    let e_ms = fixes[0].capture_time.secs_since(captured) * 1e3;
+    eprintln!("capture time on the on-board clock off by {e_ms:.3} ms");
+    assert!(e_ms.abs() < 2.0, "capture time off by {e_ms} ms");
+    let stats = link.stats();
+    assert_eq!(stats.dropped_unsynced, 0, "{stats:?}");
+    link.stop();
+    station.stop();
+}
