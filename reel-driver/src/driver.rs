@@ -142,7 +142,9 @@ pub struct ReelDriver {
 
 impl ReelDriver {
     /// Start the loop on `port`. `epoch` is the on-board clock's zero, for state timestamps.
-    /// The reel starts in [`ReelMode::Stop`] until the first command.
+    /// The reel starts in [`ReelMode::Brake`] (motors off, brake on, as the controller powers
+    /// up) until the first command: a spool released before the flight software commands it
+    /// would pay out under the line's tension.
     pub fn spawn(
         port: impl Into<PathBuf>,
         rig: &ReelRig,
@@ -151,7 +153,7 @@ impl ReelDriver {
     ) -> Result<Self, DriverError> {
         let shared = Arc::new(Shared {
             setpoint: Mutex::new(ReelSetpoint {
-                mode: ReelMode::Stop,
+                mode: ReelMode::Brake,
                 tension_n: rig.limits.tension_min_n,
                 speed_m_s: 0.0,
             }),

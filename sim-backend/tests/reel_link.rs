@@ -202,6 +202,37 @@ fn stopping_the_driver_leaves_motors_off_and_brake_on() {
     assert!(twin.outputs().brake);
 }
 
+/// Until the flight software commands it, the loop holds the brake with the motors off, as
+/// the controller powers up: a spool released at start-up would pay out under the line's
+/// tension before the first command.
+#[test]
+fn before_its_first_command_the_loop_holds_the_brake() {
+    let (rig, gains, _bench, twin) = bench_twin(7);
+    let _serial = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+    let served =
+        ServedTwin::start(twin, rig.link.slave_id, rig.loop_rt_priority).expect("pty slave");
+    let driver =
+        ReelDriver::spawn(served.port_path(), &rig, &gains, Instant::now()).expect("driver");
+    std::thread::sleep(Duration::from_millis(300));
+    let stats = driver.stats();
+    assert!(
+        stats.good_periods >= 10,
+        "the loop is not running: {stats:?}"
+    );
+    let twin = served.twin();
+    assert!(
+        !twin.watchdog_tripped(),
+        "the loop's writes keep the watchdog fed"
+    );
+    assert!(
+        twin.outputs().brake,
+        "the brake is released before any command"
+    );
+    assert_eq!(twin.outputs().enable, 0, "motors on before any command");
+    drop(twin);
+    driver.shutdown();
+}
+
 /// Late replies: `in_a_row` requests answered `timeouts` response timeouts late.
 const LATE_CASES: [(usize, f64); 6] = [(1, 1.5), (3, 1.5), (5, 1.5), (1, 4.0), (3, 4.0), (5, 4.0)];
 
