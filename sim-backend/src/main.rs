@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sim_backend::reel::bench::BenchTransport;
 use sim_backend::runner::reel_bench::{BenchSummary, run_reel_bench};
 use sim_backend::runner::{run_scenario, summary::Summary};
-use sim_backend::serve::{Serve, ServeOptions, ServeSummary, hil};
+use sim_backend::serve::{Serve, ServeOptions, ServeSummary, VisionInLoop, hil};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
@@ -96,6 +96,8 @@ enum Command {
         /// for `fly --start-at`); without it the plant starts at once.
         #[arg(long)]
         start_in_s: Option<f64>,
+        #[command(flatten)]
+        vision: VisionArgs,
     },
     /// A whole real-time HIL run: serve, plus `firmware-host fly` as its own process per
     /// simulator, all given the same start instant, stopped with SIGTERM at the end.
@@ -134,12 +136,53 @@ enum Command {
         /// SCHED_FIFO priority of serve's plant loop (0: normal scheduler).
         #[arg(long, default_value_t = 0)]
         plant_priority: u8,
+        #[command(flatten)]
+        vision: VisionArgs,
+        /// The vision service with --vision (default: the `vision` next to this executable).
+        #[arg(long)]
+        vision_program: Option<PathBuf>,
     },
     /// Validate a scenario with its rig and gains files and say what it would run.
     Check {
         /// The scenario file.
         scenario: PathBuf,
     },
+}
+
+/// The real vision service in the loop.
+#[derive(Clone, Debug, clap::Args)]
+struct VisionArgs {
+    /// Render the camera's frames at its frame rate for a `vision run --stream` process,
+    /// which then sends the simulators their positions and answers their TIMESYNC, as on the
+    /// floor (instead of serve's camera-fix model).
+    #[arg(long)]
+    vision: bool,
+    /// The vision configuration (default: vision.toml beside the scenario's rig.toml).
+    #[arg(long, requires = "vision")]
+    vision_config: Option<PathBuf>,
+}
+
+impl VisionArgs {
+    fn in_loop(&self, loaded: &testbed_config::LoadedScenario) -> Option<VisionInLoop> {
+        if !self.vision {
+            return None;
+        }
+        let config = self.vision_config.clone().unwrap_or_else(|| {
+            loaded
+                .sources
+                .iter()
+                .find(|s| s.path.file_name().is_some_and(|n| n == "rig.toml"))
+                .and_then(|s| s.path.parent())
+                .map_or_else(
+                    || PathBuf::from("configs/vision.toml"),
+                    |d| d.join("vision.toml"),
+                )
+        });
+        Some(VisionInLoop {
+            config,
+            settings: Default::default(),
+        })
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -177,6 +220,7 @@ fn execute(command: Command) -> Result<()> {
             reel_priority,
             plant_priority,
             start_in_s,
+            vision,
         } => {
             let loaded = testbed_config::load_scenario(&scenario)?;
             let start_at = start_in_s
@@ -196,8 +240,17 @@ fn execute(command: Command) -> Result<()> {
                     reel_priority,
                     plant_priority,
                     start_at,
+                    vision: vision.in_loop(&loaded),
                 },
             )?;
+            if let Some(v) = serve.vision_launch() {
+                let args: Vec<String> = v
+                    .args()
+                    .iter()
+                    .map(|a| a.to_string_lossy().into_owned())
+                    .collect();
+                println!("vision: vision {}", args.join(" "));
+            }
             let start_flag = start_at
                 .map(|t| format!(" --start-at {:.6}", hil::unix_seconds(t)))
                 .unwrap_or_default();
@@ -237,8 +290,25 @@ fn execute(command: Command) -> Result<()> {
             pwm_priority,
             reel_priority,
             plant_priority,
+            vision,
+            vision_program,
         } => {
             let loaded = testbed_config::load_scenario(&scenario)?;
+            let vision_in_loop = vision.in_loop(&loaded);
+            let vision_program = match &vision_in_loop {
+                Some(_) => {
+                    let program = vision_program.or_else(hil::default_vision).context(
+                        "no --vision-program given and no executable path to look next to",
+                    )?;
+                    anyhow::ensure!(
+                        program.is_file(),
+                        "{} not found: build it (cargo build -p vision) or pass --vision-program",
+                        program.display()
+                    );
+                    Some(program)
+                }
+                None => None,
+            };
             let firmware = firmware
                 .or_else(hil::default_firmware)
                 .context("no --firmware given and no executable path to look next to")?;
@@ -257,8 +327,12 @@ fn execute(command: Command) -> Result<()> {
                     reel_priority,
                     plant_priority,
                     start_at: None,
+                    vision: vision_in_loop,
                 },
-                &firmware,
+                &hil::HilPrograms {
+                    firmware,
+                    vision: vision_program,
+                },
                 std::time::Duration::try_from_secs_f64(fly_after_s)
                     .context("--fly-after-s must be a non-negative number of seconds")?,
             )?;
@@ -374,6 +448,23 @@ fn print_realtime(s: &ServeSummary) {
         l.gyro_samples_sent,
         l.gyro_write_drops
     );
+    if let Some(c) = &r.camera {
+        println!(
+            "  camera: {} frames captured at {} Hz, {} sent to vision, {} dropped (render behind {}, client behind {}, no client {}); render {:.1} ms mean, {:.1} ms max; vision {}",
+            c.frames_captured,
+            c.frame_rate_hz,
+            c.frames_sent,
+            c.dropped_render_behind + c.dropped_client_behind + c.dropped_no_client,
+            c.dropped_render_behind,
+            c.dropped_client_behind,
+            c.dropped_no_client,
+            c.render_ms_mean,
+            c.render_ms_max,
+            r.vision_exit
+                .as_deref()
+                .unwrap_or("not started by this command")
+        );
+    }
     if l.reel_requests > 0 {
         println!(
             "  served reels: {} Modbus requests, {} with a bad CRC",
@@ -382,9 +473,10 @@ fn print_realtime(s: &ServeSummary) {
     }
     for o in &r.onboard {
         println!(
-            "  simulator {} on board: {} cycles, {} missed deadlines (largest gap {:.1} ms), wake-up lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, PWM edge lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms; exit {}",
+            "  simulator {} on board: {} cycles, {} fixes used, {} missed deadlines (largest gap {:.1} ms), wake-up lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms, PWM edge lateness p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms; exit {}",
             o.simulator,
             o.cycles,
+            o.fixes_used,
             o.missed_deadlines,
             o.max_cycle_gap_ms,
             o.wake_late_p50_ms,

@@ -55,6 +55,7 @@ fn serve_writes_an_onboard_file_fly_loads_with_the_scenario_hold() {
             pwm_priority: 0,
             reel_priority: None,
             plant_priority: 0,
+            vision: None,
             start_at: None,
         },
     )
@@ -89,6 +90,7 @@ fn options(dir: &Path) -> ServeOptions {
         pwm_priority: 0,
         reel_priority: None,
         plant_priority: 0,
+        vision: None,
         start_at: None,
     }
 }

@@ -86,6 +86,9 @@ pub enum HilError {
         /// The error.
         source: std::io::Error,
     },
+    /// Serve has the vision service in the loop, but no `vision` program was given.
+    #[error("the vision service is in the loop but no vision program was given")]
+    NoVision,
     /// The thread starting the flight software panicked.
     #[error("the thread starting the flight software failed")]
     Launcher,
@@ -101,8 +104,27 @@ pub enum HilError {
 
 /// The `firmware-host` next to the running executable.
 pub fn default_firmware() -> Option<PathBuf> {
+    next_to_exe("firmware-host")
+}
+
+/// The `vision` next to the running executable.
+pub fn default_vision() -> Option<PathBuf> {
+    next_to_exe("vision")
+}
+
+fn next_to_exe(name: &str) -> Option<PathBuf> {
     let exe = std::env::current_exe().ok()?;
-    Some(exe.parent()?.join("firmware-host"))
+    Some(exe.parent()?.join(name))
+}
+
+/// The programs a HIL run starts.
+#[derive(Clone, Debug)]
+pub struct HilPrograms {
+    /// The on-board program, `firmware-host`.
+    pub firmware: PathBuf,
+    /// The position-determination service, `vision` (used when serve has the vision in the
+    /// loop).
+    pub vision: Option<PathBuf>,
 }
 
 /// Run a whole HIL: serve `loaded` into `options.dir`, launch `fly` for each simulator once
@@ -112,14 +134,43 @@ pub fn default_firmware() -> Option<PathBuf> {
 pub fn run(
     loaded: &LoadedScenario,
     mut options: ServeOptions,
-    firmware: &Path,
+    programs: &HilPrograms,
     fly_after: Duration,
 ) -> Result<ServeSummary, HilError> {
+    let firmware = programs.firmware.as_path();
     let start_at = *options
         .start_at
         .get_or_insert_with(|| SystemTime::now() + fly_after + START_LEAD);
     let serve = Serve::prepare(loaded, options)?;
     let dir = serve.dir();
+    // The vision service first: it is the programs' ground station.
+    let mut vision = match (serve.vision_launch(), &programs.vision) {
+        (Some(launch), Some(program)) => {
+            let log = dir.join("vision.log");
+            let stderr = std::fs::File::create(&log).map_err(|source| HilError::Output {
+                path: log.clone(),
+                source,
+            })?;
+            let child = Command::new(program)
+                .args(launch.args())
+                .env(
+                    "RUST_LOG",
+                    std::env::var("RUST_LOG").unwrap_or("info".into()),
+                )
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(stderr)
+                .spawn()
+                .map_err(|source| HilError::Spawn {
+                    program: program.clone(),
+                    source,
+                })?;
+            tracing::info!(pid = child.id(), "vision started");
+            Some(child)
+        }
+        (Some(_), None) => return Err(HilError::NoVision),
+        (None, _) => None,
+    };
     let flights: Vec<(u8, PathBuf, PathBuf)> = serve
         .simulators()
         .iter()
@@ -142,10 +193,26 @@ pub fn run(
         Ok(started) => started?,
         Err(_) => return Err(HilError::Launcher),
     };
+    // Every program is told at once, so none flies on past the plant's end into a safe
+    // mode of its own while another is being waited for.
+    for (_, child, _) in &children {
+        signal_stop(child);
+    }
     let mut exits = Vec::new();
     for (id, child, _) in &mut children {
         exits.push((*id, stop_child(child)));
     }
+    // The end of the frame stream ends vision; SIGTERM if it has not gone by itself.
+    let vision_exit = vision.as_mut().map(|child| {
+        let until = Instant::now() + Duration::from_secs(2);
+        while Instant::now() < until {
+            if let Ok(Some(status)) = child.try_wait() {
+                return format!("{status}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        stop_child(child)
+    });
     let served = served?;
     let mut logs = Vec::new();
     let mut onboard = Vec::new();
@@ -156,6 +223,7 @@ pub fn run(
         onboard.push(figures);
     }
     let mut summary = served.judge(&logs);
+    summary.realtime.vision_exit = vision_exit;
     for figures in onboard {
         merge(&mut summary, &figures);
         summary.realtime.onboard.push(figures);
@@ -215,15 +283,20 @@ fn launch(
     Ok(children)
 }
 
+/// SIGTERM, and SIGCONT so that a stopped process can act on it.
+fn signal_stop(child: &Child) {
+    if let Ok(pid) = i32::try_from(child.id()) {
+        let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
+        let _ = kill(Pid::from_raw(pid), Signal::SIGCONT);
+    }
+}
+
+/// Stop `child` (SIGTERM, then SIGKILL after [`EXIT_WAIT`]) and say how it ended.
 fn stop_child(child: &mut Child) -> String {
     if let Ok(Some(status)) = child.try_wait() {
         return format!("{status}");
     }
-    if let Ok(pid) = i32::try_from(child.id()) {
-        // A stopped process gets SIGCONT too, so that it can act on the SIGTERM.
-        let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
-        let _ = kill(Pid::from_raw(pid), Signal::SIGCONT);
-    }
+    signal_stop(child);
     let until = Instant::now() + EXIT_WAIT;
     loop {
         match child.try_wait() {

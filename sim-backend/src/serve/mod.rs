@@ -225,6 +225,9 @@ pub struct RealtimeFigures {
     /// The camera's frames, with the vision service in the loop.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub camera: Option<camera::CameraFigures>,
+    /// How `vision run` ended, with the vision service in the loop (filled by `hil`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vision_exit: Option<String>,
     /// From each flight log, where read (filled by `hil`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub onboard: Vec<hil::OnboardFigures>,
