@@ -14,6 +14,10 @@ use std::time::Duration;
 
 /// Messages over which the epoch offset's minimum is taken (about two seconds).
 const OFFSET_WINDOW: usize = 64;
+/// A sequence number this far or less behind the newest is a message that left late (the
+/// PWM and control threads share the counter, so two sends can swap); further behind, or 0,
+/// is a new sender.
+const REORDER_WINDOW: u64 = 64;
 
 pub(super) struct ValveBoard {
     pub id: u8,
@@ -25,6 +29,10 @@ pub(super) struct ValveBoard {
     /// Whether the program has said anything yet (it is up).
     pub heard: bool,
     last_seq: Option<u64>,
+    /// Sequence numbers skipped and not (yet) seen late.
+    seq_gaps: u64,
+    /// Messages that arrived after a later one.
+    reordered: u64,
     last_heartbeat_ns: Option<u64>,
     cut: Option<WatchdogCut>,
     open_at_cut_valve_s: f64,
@@ -41,6 +49,8 @@ impl ValveBoard {
             offset_ns: None,
             heard: false,
             last_seq: None,
+            seq_gaps: 0,
+            reordered: 0,
             last_heartbeat_ns: None,
             cut: None,
             open_at_cut_valve_s: 0.0,
@@ -87,14 +97,19 @@ impl ValveBoard {
     ) {
         links.valve_messages += 1;
         self.heard = true;
-        if let Some(last) = self.last_seq {
-            if m.seq > last + 1 {
-                links.valve_seq_gaps += m.seq - last - 1;
+        match self.last_seq {
+            Some(last) if m.seq > last + 1 => self.seq_gaps += m.seq - last - 1,
+            Some(last) if m.seq < last && m.seq > 0 && last - m.seq <= REORDER_WINDOW => {
+                // Counted as a gap when its successor came; it was late, not lost.
+                self.seq_gaps = self.seq_gaps.saturating_sub(1);
+                self.reordered += 1;
             }
-            if m.seq < last {
+            Some(last) if m.seq < last => {
                 // A new sender (the program restarted): forget what was learnt of the old one.
                 self.offsets.clear();
+                self.last_seq = None;
             }
+            _ => {}
         }
         self.last_seq = Some(self.last_seq.map_or(m.seq, |l| l.max(m.seq)));
         // A program given a start instant stamps 0 until its flight begins (its epoch is
@@ -228,6 +243,8 @@ impl ValveBoard {
     }
 
     pub fn finish(&mut self, world: &SimWorld, figures: &mut RealtimeFigures) {
+        figures.links.valve_seq_gaps += self.seq_gaps;
+        figures.links.valve_reordered += self.reordered;
         if let Some(mut c) = self.cut.take() {
             if c.restored_s.is_none() {
                 let now = world.plant().stats(self.id).map_or(0.0, |s| s.valve_open_s);

@@ -243,6 +243,9 @@ pub struct LinkCounts {
     pub valve_malformed: u64,
     /// Valve-channel sequence numbers never received (dropped at the sender).
     pub valve_seq_gaps: u64,
+    /// Valve-channel messages that arrived after a later one (the program's PWM and control
+    /// threads share the sequence counter, so two sends can swap); not errors.
+    pub valve_reordered: u64,
     /// Edges whose mapped on-board time had already passed in the plant (applied late).
     pub valve_edges_late: u64,
     /// Largest such lateness, ms.
