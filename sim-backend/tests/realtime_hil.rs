@@ -363,10 +363,16 @@ fn station_keep_with_the_vision_service_in_the_loop_holds_within_3_mm_on_fixes_a
         dir.path(),
         62.0,
         2.0,
+        // The renderer and vision share the two cores with the program: it runs SCHED_FIFO,
+        // as on the rig, so their frames cannot delay its cycles.
         &[
             "--vision",
             "--vision-program",
             vision.to_str().expect("a UTF-8 path"),
+            "--pwm-priority",
+            "70",
+            "--control-priority",
+            "60",
         ],
     );
     let s = finish(hil, dir.path(), Duration::from_secs(120));
