@@ -25,11 +25,14 @@
 //!   kept for the lockstep tools and `vision`'s tests;
 //! - [`receiver::pose_fix`]: one ODOMETRY message to a `PoseFix`, refusing non-finite or
 //!   negative fields;
+//! - [`signing`]: optional MAVLink 2 message signing of both sides ([`signing::LinkKey`]
+//!   from a key file, [`signing::SigningSettings`], [`signing::Signer`]);
 //! - [`timesync::TimesyncEstimator`]: the ground station's clock offset from MAVLink TIMESYNC
 //!   round trips, pure and allocation-free.
 
 pub mod link;
 pub mod receiver;
+pub mod signing;
 pub mod station;
 pub mod timesync;
 
@@ -38,6 +41,9 @@ pub use link::{
     ONBOARD_COMPUTER_COMPONENT, VISUAL_INERTIAL_ODOMETRY_COMPONENT,
 };
 pub use receiver::{OdometryReceiver, pose_fix};
+pub use signing::{
+    KEY_BYTES, KeyError, LinkKey, Signer, SigningRefusals, SigningSettings, Verdict,
+};
 pub use station::{
     GroundStation, GroundStationConfig, GroundStationError, LegDelay, StationClock, StationFix,
 };
