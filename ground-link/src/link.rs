@@ -17,13 +17,14 @@
 //!   for a telemetry thread, not the control loop.
 
 use crate::receiver::pose_fix;
+use crate::signing::{Signer, SigningSettings, Verdict};
 use crate::timesync::{
     InvalidTimesyncConfig, ReplyOutcome, TimesyncConfig, TimesyncEstimator, TimesyncEvent,
     TimesyncHealth, TimesyncRejections, request_message,
 };
 use crossbeam_queue::ArrayQueue;
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MavHeader, MavlinkReader, write_v2_msg};
+use mavlink::{MavHeader, MavlinkReader, Message, write_v2_msg};
 use rig_api::{FeedError, PoseFix, PositionFeed, Timestamp};
 use serde::{Deserialize, Serialize};
 use std::net::{SocketAddr, UdpSocket};
@@ -111,6 +112,13 @@ pub struct GroundLinkStats {
     /// Datagrams from the ground station with no MAVLink message in them (framing or
     /// checksum).
     pub refused_parse: u64,
+    /// With signing on: messages not signed, dropped before any other check.
+    pub refused_unsigned: u64,
+    /// With signing on: messages signed with another key (or altered), dropped.
+    pub refused_bad_signature: u64,
+    /// With signing on: messages signed with our key but not newer than the last accepted
+    /// one of their (link id, system id, component id) stream, dropped.
+    pub refused_replay: u64,
     /// ODOMETRY from the ground station's address but another MAVLink system id.
     pub refused_system: u64,
     /// ODOMETRY from the right system id but another component id.
@@ -203,6 +211,20 @@ impl GroundLink {
         config: GroundLinkConfig,
         epoch: Instant,
     ) -> Result<(GroundLink, FixFeed), GroundLinkError> {
+        GroundLink::start_signed(config, None, epoch)
+    }
+
+    /// [`GroundLink::start`] with MAVLink 2 signing: with `Some(settings)` every message the
+    /// link sends is signed with `settings.key` and `settings.link_id`, and every message it
+    /// receives must carry a valid signature with that key and a timestamp newer than its
+    /// stream's last, or it is dropped and counted (`refused_unsigned`,
+    /// `refused_bad_signature`, `refused_replay`) before any other check. `None` is
+    /// [`GroundLink::start`].
+    pub fn start_signed(
+        config: GroundLinkConfig,
+        signing: Option<SigningSettings>,
+        epoch: Instant,
+    ) -> Result<(GroundLink, FixFeed), GroundLinkError> {
         if config.fix_queue == 0 {
             return Err(GroundLinkError::Config("fix_queue must be at least 1"));
         }
@@ -240,6 +262,7 @@ impl GroundLink {
             stats: GroundLinkStats::default(),
             out: Vec::with_capacity(DATAGRAM_BYTES),
             sequence: 0,
+            signer: signing.as_ref().map(Signer::new),
         };
         let stop_thread = stop.clone();
         let thread = std::thread::Builder::new()
@@ -315,6 +338,8 @@ struct Worker {
     /// Encoding buffer for outgoing messages, reused.
     out: Vec<u8>,
     sequence: u8,
+    /// Signs what the link sends and verifies what it receives; `None`: unsigned.
+    signer: Option<Signer>,
 }
 
 impl Worker {
@@ -387,8 +412,11 @@ impl Worker {
         };
         self.sequence = self.sequence.wrapping_add(1);
         self.out.clear();
-        write_v2_msg(&mut self.out, header, message)
-            .map_err(|e| std::io::Error::other(e.to_string()))?;
+        match &self.signer {
+            Some(signer) => signer.write(&mut self.out, header, message),
+            None => write_v2_msg(&mut self.out, header, message),
+        }
+        .map_err(|e| std::io::Error::other(e.to_string()))?;
         self.socket
             .send_to(&self.out, self.config.ground_station)
             .map(|_| ())
@@ -415,8 +443,36 @@ impl Worker {
         }
         let mut reader = MavlinkReader::new(datagram);
         let mut messages = 0u32;
-        while let Ok((header, message)) = reader.read_any_message::<MavMessage>() {
+        while let Ok(frame) = reader.read_any_raw_message::<MavMessage>() {
+            // Verified before it is even decoded, so a forged message reaches neither the
+            // estimator nor the queue.
+            if let Some(signer) = &self.signer {
+                let verdict = signer.verify(&frame);
+                let counter = match verdict {
+                    Verdict::Accepted => None,
+                    Verdict::Unsigned => Some(&mut self.stats.refused_unsigned),
+                    Verdict::BadSignature => Some(&mut self.stats.refused_bad_signature),
+                    Verdict::Replay => Some(&mut self.stats.refused_replay),
+                };
+                if let Some(counter) = counter {
+                    *counter += 1;
+                    messages += 1;
+                    tracing::debug!(?verdict, "dropping a message that failed verification");
+                    continue;
+                }
+            }
+            // Like `read_any_message`: the datagram's first undecodable message ends it.
+            let Ok(message) =
+                MavMessage::parse(frame.version(), frame.message_id(), frame.payload())
+            else {
+                break;
+            };
             messages += 1;
+            let header = MavHeader {
+                system_id: frame.system_id(),
+                component_id: frame.component_id(),
+                sequence: frame.sequence(),
+            };
             self.on_message(header, message, received);
         }
         if messages == 0 {

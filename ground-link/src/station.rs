@@ -15,14 +15,15 @@
 //! trip fail a gate.
 
 use crate::link::VISUAL_INERTIAL_ODOMETRY_COMPONENT;
+use crate::signing::{Signer, SigningRefusals, SigningSettings};
 use crate::timesync::answer;
 use mavlink::dialects::common::{MavFrame, MavMessage, ODOMETRY_DATA};
-use mavlink::{MavHeader, MavlinkReader, write_v2_msg};
+use mavlink::{MavHeader, MavlinkReader, Message, write_v2_msg};
 use rig_api::Timestamp;
 use rig_api::planar::SplitMix64;
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -42,7 +43,7 @@ pub struct LegDelay {
 }
 
 /// Where the station listens and how its clock and answers behave.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct GroundStationConfig {
     /// Local UDP address to bind.
     pub bind: SocketAddr,
@@ -55,6 +56,10 @@ pub struct GroundStationConfig {
     pub clock_offset_ns: i64,
     /// Delay on each leg of a TIMESYNC exchange, or none.
     pub answer_delay: Option<LegDelay>,
+    /// MAVLink 2 signing: everything the station sends is signed, and a received message
+    /// that does not verify is dropped and counted ([`GroundStation::signing_refusals`]).
+    /// `None`: unsigned.
+    pub signing: Option<SigningSettings>,
 }
 
 impl GroundStationConfig {
@@ -67,6 +72,7 @@ impl GroundStationConfig {
             component_id: VISUAL_INERTIAL_ODOMETRY_COMPONENT,
             clock_offset_ns,
             answer_delay: None,
+            signing: None,
         }
     }
 }
@@ -170,6 +176,10 @@ pub struct GroundStation {
     answered: Arc<AtomicU64>,
     extra_delay_ns: Arc<AtomicU64>,
     sequence: AtomicU8,
+    /// Shared with the answering thread, so the signatures' timestamps stay monotonic
+    /// across both.
+    signer: Option<Arc<Signer>>,
+    refusals: Arc<Mutex<SigningRefusals>>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -193,9 +203,13 @@ impl GroundStation {
         let stop = Arc::new(AtomicBool::new(false));
         let answered = Arc::new(AtomicU64::new(0));
         let extra_delay_ns = Arc::new(AtomicU64::new(0));
+        let signer = config.signing.as_ref().map(|s| Arc::new(Signer::new(s)));
+        let refusals = Arc::new(Mutex::new(SigningRefusals::default()));
         let responder = Responder {
             socket: socket.clone(),
-            config,
+            config: config.clone(),
+            signer: signer.clone(),
+            refusals: refusals.clone(),
             clock,
             rng: config.answer_delay.map(|d| (d, SplitMix64::new(d.seed))),
             stop: stop.clone(),
@@ -215,6 +229,8 @@ impl GroundStation {
             answered,
             extra_delay_ns,
             sequence: AtomicU8::new(0),
+            signer,
+            refusals,
             thread: Some(thread),
         })
     }
@@ -237,6 +253,11 @@ impl GroundStation {
     /// TIMESYNC requests answered so far.
     pub fn answered(&self) -> u64 {
         self.answered.load(Ordering::Relaxed)
+    }
+
+    /// Received messages dropped because they did not verify (all zero without signing).
+    pub fn signing_refusals(&self) -> SigningRefusals {
+        *self.refusals.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
     /// Hold the next answer back by `extra` more on its way down (once).
@@ -280,7 +301,7 @@ impl GroundStation {
             sequence: self.sequence.fetch_add(1, Ordering::Relaxed),
         };
         let mut out = Vec::with_capacity(300);
-        write_v2_msg(&mut out, header, message)
+        write_message(&mut out, self.signer.as_deref(), header, message)
             .map_err(|e| GroundStationError::Encode(e.to_string()))?;
         self.send_datagram(to, &out)
     }
@@ -323,9 +344,36 @@ struct Responder {
     stop: Arc<AtomicBool>,
     answered: Arc<AtomicU64>,
     extra_delay_ns: Arc<AtomicU64>,
+    signer: Option<Arc<Signer>>,
+    refusals: Arc<Mutex<SigningRefusals>>,
+}
+
+/// One frame, signed if the station signs.
+fn write_message(
+    out: &mut Vec<u8>,
+    signer: Option<&Signer>,
+    header: MavHeader,
+    message: &MavMessage,
+) -> Result<usize, mavlink::error::MessageWriteError> {
+    match signer {
+        Some(signer) => signer.write(out, header, message),
+        None => write_v2_msg(out, header, message),
+    }
 }
 
 impl Responder {
+    /// Whether a received frame may be looked at: always without signing; else it must
+    /// verify, and a refusal is counted.
+    fn verified(&self, frame: &mavlink::MAVLinkMessageRaw) -> bool {
+        let Some(signer) = &self.signer else {
+            return true;
+        };
+        self.refusals
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .count(signer.verify(frame))
+    }
+
     fn leg(&mut self) -> Duration {
         match &mut self.rng {
             Some((delay, rng)) => {
@@ -345,7 +393,15 @@ impl Responder {
                 continue;
             };
             let mut reader = MavlinkReader::new(&buffer[..n]);
-            while let Ok((_, message)) = reader.read_any_message::<MavMessage>() {
+            while let Ok(frame) = reader.read_any_raw_message::<MavMessage>() {
+                if !self.verified(&frame) {
+                    continue;
+                }
+                let Ok(message) =
+                    MavMessage::parse(frame.version(), frame.message_id(), frame.payload())
+                else {
+                    break;
+                };
                 let MavMessage::TIMESYNC(request) = message else {
                     continue;
                 };
@@ -367,7 +423,8 @@ impl Responder {
                 };
                 sequence = sequence.wrapping_add(1);
                 out.clear();
-                if write_v2_msg(&mut out, header, &MavMessage::TIMESYNC(reply)).is_err() {
+                let reply = MavMessage::TIMESYNC(reply);
+                if write_message(&mut out, self.signer.as_deref(), header, &reply).is_err() {
                     continue;
                 }
                 match self.socket.send_to(&out, from) {
