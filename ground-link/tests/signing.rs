@@ -190,7 +190,6 @@ fn a_station_with_another_key_gets_nothing_through() {
         let request = TIMESYNC_DATA {
             tc1: 0,
             ts1: 1_000 + i64::from(i),
-            ..TIMESYNC_DATA::default()
         };
         impostor
             .send_message_as(
