@@ -7,10 +7,11 @@
 use ground_link::timesync::TimesyncConfig;
 use ground_link::{
     FixFeed, GroundLink, GroundLinkConfig, GroundStation, GroundStationConfig, KeyError, LinkKey,
-    ONBOARD_COMPUTER_COMPONENT, SigningRefusals, SigningSettings, StationFix,
-    VISUAL_INERTIAL_ODOMETRY_COMPONENT,
+    ONBOARD_COMPUTER_COMPONENT, Signer, SigningRefusals, SigningSettings, StationFix,
+    VISUAL_INERTIAL_ODOMETRY_COMPONENT, Verdict,
 };
 use mavlink::dialects::common::{MavMessage, TIMESYNC_DATA};
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, write_v2_msg};
 use rig_api::{PoseFix, PositionFeed, Timestamp};
 use std::net::{SocketAddr, UdpSocket};
 use std::os::unix::fs::PermissionsExt;
@@ -315,6 +316,70 @@ fn a_replayed_signed_odometry_datagram_is_refused() {
     assert!((fixes[0].x_m - 4.0).abs() < 1e-6);
     link.stop();
     station.stop();
+}
+
+fn raw(bytes: &[u8]) -> MAVLinkMessageRaw {
+    MavlinkReader::new(bytes)
+        .read_any_raw_message::<MavMessage>()
+        .expect("one frame")
+}
+
+/// Signed frames carry our link id and strictly increasing timestamps in 10 µs since
+/// 2015-01-01 UTC (near the wall clock); a signer with the same key accepts each once, one
+/// with another key refuses them, and an unsigned frame is told apart.
+#[test]
+fn signer_timestamps_increase_and_verdicts_tell_the_reasons_apart() {
+    let signer = Signer::new(&SigningSettings {
+        key: key(7),
+        link_id: 42,
+    });
+    let header = MavHeader {
+        system_id: u32::from(GROUND),
+        component_id: VISUAL_INERTIAL_ODOMETRY_COMPONENT,
+        sequence: 0,
+    };
+    let message = MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 0, ts1: 5 });
+    let frames: Vec<Vec<u8>> = (0..50)
+        .map(|_| {
+            let mut out = Vec::new();
+            signer.write(&mut out, header, &message).expect("encodes");
+            out
+        })
+        .collect();
+    let since_2015 = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("after 1970")
+        .as_micros()
+        - 1_420_070_400_000_000;
+    let now_10us = (since_2015 / 10) as u64;
+    let mut last = 0;
+    for frame in &frames {
+        let MAVLinkMessageRaw::V2(raw) = raw(frame) else {
+            panic!("MAVLink 2")
+        };
+        assert_eq!(raw.signature_link_id(), 42);
+        let ts = raw.signature_timestamp();
+        assert!(ts > last, "timestamp {ts} after {last}");
+        assert!(ts.abs_diff(now_10us) < 100_000, "{ts} vs now {now_10us}");
+        last = ts;
+    }
+    let receiver = Signer::new(&SigningSettings {
+        key: key(7),
+        link_id: 3,
+    });
+    let stranger = Signer::new(&SigningSettings {
+        key: key(8),
+        link_id: 3,
+    });
+    for frame in &frames {
+        assert_eq!(receiver.verify(&raw(frame)), Verdict::Accepted);
+        assert_eq!(stranger.verify(&raw(frame)), Verdict::BadSignature);
+    }
+    assert_eq!(receiver.verify(&raw(&frames[49])), Verdict::Replay);
+    assert_eq!(receiver.verify(&raw(&frames[10])), Verdict::Replay);
+    let mut unsigned = Vec::new();
+    write_v2_msg(&mut unsigned, header, &message).expect("encodes");
+    assert_eq!(receiver.verify(&raw(&unsigned)), Verdict::Unsigned);
 }
 
 fn key_file(dir: &Path, name: &str, text: &str, mode: u32) -> std::path::PathBuf {
