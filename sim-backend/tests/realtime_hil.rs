@@ -313,6 +313,10 @@ fn floor_deploy_2_shortened_with_three_fly_processes_tracks_as_lockstep_does() {
         f(&rt["max_step_lateness_ms"]),
         rt["onboard"]
     );
+    // A run judged on no flown cycle would have nothing to be wrong about.
+    for key in ["theta_err_rms_rad", "pos_err_rms_m", "tension_err_rms_N"] {
+        assert!(f(&got[key]) > 0.0, "`{key}` judged on no cycle: {got}");
+    }
     // 1 mrad and 1 mm of slack so that a lockstep figure near zero does not demand zero.
     assert!(
         f(&got["theta_err_rms_rad"]) <= 1.5 * want.theta_err_rms_rad + 1e-3,
