@@ -444,3 +444,31 @@ fn sigterm_while_waiting_for_the_start_ends_the_run_with_the_valves_closed_and_t
         "{stop:?}"
     );
 }
+
+#[test]
+fn a_signing_key_readable_by_others_is_refused_at_start_with_the_valves_low() {
+    use std::os::unix::fs::PermissionsExt;
+    let rig = Rig::start();
+    let key = rig.onboard.with_file_name("link.key");
+    std::fs::write(&key, format!("{}\n", "ab".repeat(32))).expect("write the key");
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let mut text = std::fs::read_to_string(&rig.onboard).expect("read the on-board file");
+    text.push_str(&format!(
+        "[ground_link.signing]\nkey_file = \"{}\"\nlink_id = 1\n",
+        key.display()
+    ));
+    std::fs::write(&rig.onboard, text).expect("write the on-board file");
+    let mut child = rig.fly();
+    let status = wait_exit(&mut child, Duration::from_secs(10));
+    let log = rig.stderr();
+    assert_eq!(status.code(), Some(1), "exit status; log:\n{log}");
+    assert!(
+        log.lines()
+            .any(|l| l.starts_with("error:") && l.contains("0644") && l.contains("link.key")),
+        "the error names the key file and its mode:\n{log}"
+    );
+    assert!(
+        rig.valves.snapshot().iter().all(|(_, m)| m.mask == 0),
+        "a valve opened"
+    );
+}

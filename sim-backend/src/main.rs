@@ -152,6 +152,10 @@ enum Command {
 /// The real vision service in the loop.
 #[derive(Clone, Debug, clap::Args)]
 struct VisionArgs {
+    /// Run the MAVLink links unsigned (by default the run is signed: a fresh key in
+    /// <dir>/link.key, mode 0600, named by every on-board file).
+    #[arg(long)]
+    unsigned: bool,
     /// Render the camera's frames at its frame rate for a `vision run --stream` process,
     /// which then sends the simulators their positions and answers their TIMESYNC, as on the
     /// floor (instead of serve's camera-fix model).
@@ -240,6 +244,7 @@ fn execute(command: Command) -> Result<()> {
                     reel_priority,
                     plant_priority,
                     start_at,
+                    signed: !vision.unsigned,
                     vision: vision.in_loop(&loaded),
                 },
             )?;
@@ -327,6 +332,7 @@ fn execute(command: Command) -> Result<()> {
                     reel_priority,
                     plant_priority,
                     start_at: None,
+                    signed: !vision.unsigned,
                     vision: vision_in_loop,
                 },
                 &hil::HilPrograms {

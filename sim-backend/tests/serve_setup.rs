@@ -56,6 +56,7 @@ fn serve_writes_an_onboard_file_fly_loads_with_the_scenario_hold() {
             reel_priority: None,
             plant_priority: 0,
             vision: None,
+            signed: false,
             start_at: None,
         },
     )
@@ -91,6 +92,7 @@ fn options(dir: &Path) -> ServeOptions {
         reel_priority: None,
         plant_priority: 0,
         vision: None,
+        signed: false,
         start_at: None,
     }
 }
@@ -138,4 +140,33 @@ fn serve_refuses_a_reel_bench_and_a_start_instant_gone_by() {
         .run(&stop)
         .expect_err("a start instant gone by is refused");
     assert!(err.to_string().contains("passed"), "{err}");
+}
+
+#[test]
+fn a_signed_run_writes_a_private_key_every_onboard_file_names() {
+    use std::os::unix::fs::PermissionsExt;
+    let loaded = testbed_config::load_scenario(&configs().join("scenarios/floor-deploy-2.toml"))
+        .expect("floor-deploy-2 loads");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut signed = options(dir.path());
+    signed.signed = true;
+    let serve = Serve::prepare(&loaded, signed).expect("serve sets up");
+    let key = dir.path().join("link.key");
+    let mode = std::fs::metadata(&key)
+        .expect("link.key")
+        .permissions()
+        .mode()
+        & 0o777;
+    assert_eq!(mode, 0o600, "the key is readable by others");
+    ground_link::signing::LinkKey::load(&key).expect("the key loads");
+    let mut link_ids = Vec::new();
+    for sim in serve.simulators() {
+        let onboard = OnboardConfig::load(&sim.onboard_file).expect("the on-board file loads");
+        let signing = onboard.ground_link.signing.expect("signed");
+        assert_eq!(signing.key_file, key);
+        link_ids.push(signing.link_id);
+    }
+    link_ids.sort_unstable();
+    link_ids.dedup();
+    assert_eq!(link_ids.len(), 3, "each program its own signing link id");
 }

@@ -109,6 +109,19 @@ fn wiring(c: &OnboardConfig) -> String {
         g.ground_component_id,
         g.timesync_interval_ms
     );
+    match &g.signing {
+        Some(sg) => {
+            let _ = writeln!(
+                w,
+                "  signing  MAVLink 2, key {}, link id {}",
+                sg.key_file.display(),
+                sg.link_id
+            );
+        }
+        None => {
+            let _ = writeln!(w, "  signing  none: the ground link is unsigned");
+        }
+    }
     let r = &c.realtime;
     let _ = writeln!(
         w,
@@ -252,7 +265,16 @@ pub fn check_onboard(path: &Path, wait: Duration) -> Result<CheckReport, FlyErro
         }
     }
 
-    match ground_link::GroundLink::start(fly::ground_link_config(&onboard), instant) {
+    let signing = match fly::link_signing(&onboard) {
+        Ok(s) => s,
+        Err(e) => {
+            record(&mut devices, "signing key", Err(e.to_string()));
+            None
+        }
+    };
+    let signed = signing.is_some();
+    match ground_link::GroundLink::start_signed(fly::ground_link_config(&onboard), signing, instant)
+    {
         Ok((link, mut feed)) => {
             let until = Instant::now() + wait;
             while Instant::now() < until && !link.timesync().converged {
@@ -270,8 +292,19 @@ pub fn check_onboard(path: &Path, wait: Duration) -> Result<CheckReport, FlyErro
                     health.rtt_ns.unwrap_or(0) as f64 * 1e-6
                 ))
             } else {
+                let refused = link.stats();
                 Err(format!(
-                    "bound, but the ground station did not answer TIMESYNC within {wait:?}"
+                    "bound, but the ground station did not answer TIMESYNC within {wait:?}{}",
+                    if signed {
+                        format!(
+                            " (refused: {} unsigned, {} signed with another key, {} replayed)",
+                            refused.refused_unsigned,
+                            refused.refused_bad_signature,
+                            refused.refused_replay
+                        )
+                    } else {
+                        String::new()
+                    }
                 ))
             };
             link.stop();

@@ -129,6 +129,22 @@ pub struct GroundLinkSettings {
     pub timesync_interval_ms: u32,
     /// Fixes buffered between two control cycles.
     pub fix_queue: usize,
+    /// MAVLink 2 message signing: with it, everything sent is signed and anything received
+    /// that is unsigned, signed with another key or replayed is dropped and counted.
+    /// Without it the link is unsigned.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signing: Option<LinkSigning>,
+}
+
+/// The ground link's signing key and link id.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkSigning {
+    /// The key file: 64 hex digits, the 32-byte secret shared with the ground station; it
+    /// must be readable by its owner only (mode 0600 or 0400), or `fly` refuses to start.
+    pub key_file: PathBuf,
+    /// This simulator's signing link id (the `link_id` byte of its signatures).
+    pub link_id: u8,
 }
 
 /// Real-time settings; each is applied where the system permits it and reported otherwise.
@@ -307,6 +323,11 @@ impl OnboardConfig {
                 "ground_link.fix_queue",
                 format!("must be in 1..=1024, got {}", g.fix_queue),
             );
+        }
+        if let Some(sg) = &g.signing {
+            if sg.key_file.as_os_str().is_empty() {
+                problem("ground_link.signing.key_file", "must not be empty".into());
+            }
         }
         if g.system_id == g.ground_system_id {
             problem(

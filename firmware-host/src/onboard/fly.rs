@@ -92,6 +92,9 @@ pub enum FlyError {
     /// The flight log could not be created.
     #[error("flight log: {0}")]
     Log(#[from] LoggerError),
+    /// The ground link's signing key could not be used.
+    #[error("ground_link.signing: {0}")]
+    Key(#[from] ground_link::signing::KeyError),
     /// The on-board file names neither a profile nor a reference.
     #[error("the on-board file names neither a profile nor a [reference]")]
     NoFlight,
@@ -201,11 +204,14 @@ pub struct Loaded {
     pub fsw: FlightSoftware,
     /// The files flown with, verbatim, to attach to the flight log.
     pub files: Vec<(String, Vec<u8>)>,
+    /// The ground link's signing, its key read and checked (None: unsigned).
+    pub signing: Option<ground_link::signing::SigningSettings>,
 }
 
 /// Read the rig, gains and profile the on-board file names, check them and arm the flight
 /// software. Touches no device.
 pub fn load(onboard_path: &Path, onboard: OnboardConfig) -> Result<Loaded, FlyError> {
+    let signing = link_signing(&onboard)?;
     let (rig, _) = testbed_config::load_rig(&onboard.rig)?;
     let (gains, _) = testbed_config::load_gains(&onboard.gains)?;
     if onboard.reel.is_some() {
@@ -251,7 +257,21 @@ pub fn load(onboard_path: &Path, onboard: OnboardConfig) -> Result<Loaded, FlyEr
         gains,
         fsw,
         files,
+        signing,
     })
+}
+
+/// The ground link's signing, its key file read and its permissions checked.
+pub(crate) fn link_signing(
+    onboard: &OnboardConfig,
+) -> Result<Option<ground_link::signing::SigningSettings>, FlyError> {
+    let Some(s) = &onboard.ground_link.signing else {
+        return Ok(None);
+    };
+    Ok(Some(ground_link::signing::SigningSettings {
+        key: ground_link::signing::LinkKey::load(&s.key_file)?,
+        link_id: s.link_id,
+    }))
 }
 
 /// The valve lines and heartbeat of the on-board file, opened and driven low.
@@ -381,6 +401,7 @@ pub fn fly_with(
         gains,
         fsw,
         files,
+        signing,
     } = loaded;
     if let Some(unix_s) = options.start_at {
         // Past by up to one cycle still flies cycle 1 first; the cycle is the rig's.
@@ -408,7 +429,8 @@ pub fn fly_with(
     );
     let gyro_config = gyro_config(&onboard, &rig.gyro);
     let gyro = gyro_driver::GyroDriver::start(gyro_config, instant)?;
-    let (ground, feed) = ground_link::GroundLink::start(ground_link_config(&onboard), instant)?;
+    let (ground, feed) =
+        ground_link::GroundLink::start_signed(ground_link_config(&onboard), signing, instant)?;
     let ground = std::sync::Arc::new(ground);
     let mut status_sources: Vec<(String, Box<dyn FnMut() -> serde_json::Value + Send>)> =
         Vec::new();

@@ -38,7 +38,7 @@ use crate::world::{ReelHosting, SimWorld};
 use board::ValveBoard;
 use firmware_host::hw::valve_channel::{ValveChannelReceiver, ValveMessage};
 use firmware_host::onboard::config::{
-    GroundLinkSettings, GyroPort, HeartbeatBackend, OnboardConfig, OnboardReference,
+    GroundLinkSettings, GyroPort, HeartbeatBackend, LinkSigning, OnboardConfig, OnboardReference,
     RealtimeConfig, ReelPort, ValveBackend, ValveChannelSocket,
 };
 use ground_link::station::{GroundStation, GroundStationConfig, StationFix};
@@ -64,6 +64,31 @@ pub const PLANT_LAG: Duration = Duration::from_millis(5);
 /// on-board program learns it by TIMESYNC).
 pub const STATION_AHEAD_NS: i64 = 5_000_000_000;
 const GROUND_SYSTEM: u8 = 255;
+/// The signing link id of the run's ground side (serve's station or vision); each program
+/// signs with its simulator id.
+pub const STATION_LINK_ID: u8 = 0;
+
+/// A fresh 32-byte signing key from the kernel's random source, written as 64 hex digits
+/// into `path`, readable by its owner only.
+fn write_run_key(path: &Path) -> Result<ground_link::signing::LinkKey, ServeError> {
+    use std::io::{Read, Write};
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut secret = [0u8; 32];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut secret))
+        .map_err(io("reading /dev/urandom for the run's signing key"))?;
+    let hex: String = secret.iter().map(|b| format!("{b:02x}")).collect();
+    let _ = std::fs::remove_file(path);
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(path)
+        .and_then(|mut f| f.write_all(format!("{hex}\n").as_bytes()))
+        .map_err(io(format!("writing {}", path.display())))?;
+    ground_link::signing::LinkKey::load(path)
+        .map_err(|e| io("the run's signing key")(std::io::Error::other(e)))
+}
 /// A plant this far behind real time cannot be caught up (an integration slower than real
 /// time, as of slack lines in a lumped-mass model): the run stops and says so.
 pub const MAX_PLANT_BEHIND: Duration = Duration::from_secs(1);
@@ -130,6 +155,9 @@ pub struct ServeOptions {
     /// The run's start instant (plant time zero), as given to every `fly --start-at`; None:
     /// the plant starts at once.
     pub start_at: Option<SystemTime>,
+    /// Sign every MAVLink message of the run (MAVLink 2 signing, a fresh key in
+    /// `<dir>/link.key`, mode 0600): serve's station or vision, and each program.
+    pub signed: bool,
     /// Put the real vision service in the loop: serve renders the camera's frames for a
     /// `vision run --stream` process, which sends the simulators their ODOMETRY and answers
     /// their TIMESYNC; None: serve's own ground station sends the camera-fix model's fixes.
@@ -159,6 +187,8 @@ pub struct VisionLaunch {
     pub stream: PathBuf,
     /// The UDP address vision sends from and answers TIMESYNC on.
     pub bind: SocketAddr,
+    /// The run's signing key file, when the run is signed.
+    pub key_file: Option<PathBuf>,
 }
 
 impl VisionLaunch {
@@ -174,6 +204,14 @@ impl VisionLaunch {
             "--component-id".into(),
             VISION_COMPONENT.to_string().into(),
         ]);
+        if let Some(key) = &self.key_file {
+            a.extend([
+                "--key-file".into(),
+                key.clone().into(),
+                "--link-id".into(),
+                STATION_LINK_ID.to_string().into(),
+            ]);
+        }
         a
     }
 }
@@ -256,6 +294,12 @@ pub struct LinkCounts {
     pub heartbeats: u64,
     /// TIMESYNC requests answered.
     pub timesync_answered: u64,
+    /// Frames serve's station refused, signed runs: unsigned ...
+    pub station_refused_unsigned: u64,
+    /// ... signed with another key ...
+    pub station_refused_bad_signature: u64,
+    /// ... and replayed.
+    pub station_refused_replay: u64,
     /// ODOMETRY fixes sent.
     pub fixes_sent: u64,
     /// Fixes that could not be sent.
@@ -403,6 +447,12 @@ impl Serve {
         let dir = absolute(&options.dir);
         std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
         let epoch = Instant::now();
+        let key_file = dir.join("link.key");
+        let key = if options.signed {
+            Some(write_run_key(&key_file)?)
+        } else {
+            None
+        };
         let Built {
             world,
             judge,
@@ -410,13 +460,21 @@ impl Serve {
             formation,
         } = build(loaded, &options)?;
         let station = GroundStation::start(
-            GroundStationConfig::new(
-                "127.0.0.1:0"
-                    .parse()
-                    .map_err(|e| io("address")(std::io::Error::other(e)))?,
-                GROUND_SYSTEM,
-                STATION_AHEAD_NS,
-            ),
+            GroundStationConfig {
+                signing: key
+                    .clone()
+                    .map(|key| ground_link::signing::SigningSettings {
+                        key,
+                        link_id: STATION_LINK_ID,
+                    }),
+                ..GroundStationConfig::new(
+                    "127.0.0.1:0"
+                        .parse()
+                        .map_err(|e| io("address")(std::io::Error::other(e)))?,
+                    GROUND_SYSTEM,
+                    STATION_AHEAD_NS,
+                )
+            },
             epoch,
         )?;
         let rig_file = loaded
@@ -504,6 +562,10 @@ impl Serve {
                     ground_component_id,
                     timesync_interval_ms: 50,
                     fix_queue: 32,
+                    signing: key.as_ref().map(|_| LinkSigning {
+                        key_file: key_file.clone(),
+                        link_id: sim.id,
+                    }),
                 },
                 realtime: RealtimeConfig {
                     control_priority: options.control_priority,
@@ -543,6 +605,7 @@ impl Serve {
                         config,
                         stream,
                         bind,
+                        key_file: key.as_ref().map(|_| key_file.clone()),
                     },
                 ))
             }
@@ -841,6 +904,10 @@ impl Serve {
             figures.links.valve_malformed += bad.load(Ordering::Relaxed);
         }
         figures.links.timesync_answered = station.answered();
+        let refused = station.signing_refusals();
+        figures.links.station_refused_unsigned = refused.unsigned;
+        figures.links.station_refused_bad_signature = refused.bad_signature;
+        figures.links.station_refused_replay = refused.replay;
         if let Some(f) = world.formation() {
             for j in 0..3 {
                 if let Some(s) = f.reel_link_stats(j) {
