@@ -2,6 +2,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use ground_link::signing::{LinkKey, SigningSettings};
 use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -12,7 +13,9 @@ use vision::calibration::{
     write_intrinsics,
 };
 use vision::frame::FrameSource;
-use vision::output::{COMPONENT_VISUAL_INERTIAL_ODOMETRY, OdometrySender, Unsigned};
+use vision::output::{
+    COMPONENT_VISUAL_INERTIAL_ODOMETRY, MessageEncoder, OdometrySender, Signed, Unsigned,
+};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -43,6 +46,13 @@ enum Command {
         /// `ground_component_id`).
         #[arg(long, default_value_t = COMPONENT_VISUAL_INERTIAL_ODOMETRY)]
         component_id: u8,
+        /// Sign everything sent and answer only signed TIMESYNC requests, with the shared
+        /// MAVLink 2 signing key in this file (64 hex digits, mode 0600).
+        #[arg(long)]
+        key_file: Option<PathBuf>,
+        /// MAVLink signing link id of this side (with --key-file).
+        #[arg(long, requires = "key_file", default_value_t = DEFAULT_LINK_ID)]
+        link_id: u8,
     },
     /// Measure a folder of frames offline: one CSV row per frame and simulator.
     Measure {
@@ -84,6 +94,9 @@ enum Command {
         out: PathBuf,
     },
 }
+
+/// The ground station's signing link id, as in ground-link's README (simulators use 10 + id).
+const DEFAULT_LINK_ID: u8 = 1;
 
 #[derive(clap::Args, Debug)]
 #[group(required = true, multiple = false)]
@@ -131,18 +144,29 @@ fn main() -> Result<()> {
             bind,
             system_id,
             component_id,
+            key_file,
+            link_id,
         } => {
+            // The key first: a bad key file stops the run before any camera is opened.
+            let encoder: Box<dyn MessageEncoder> = match &key_file {
+                Some(path) => {
+                    let key = LinkKey::load(path)?;
+                    tracing::info!(key_file = %path.display(), link_id, "signing on");
+                    Box::new(Signed::new(&SigningSettings { key, link_id }))
+                }
+                None => Box::new(Unsigned),
+            };
             let mut source = open_source(&cfg, &source)?;
             let targets = cfg
                 .simulators
                 .iter()
                 .map(|s| Ok((s.id, s.udp_target.parse()?)))
                 .collect::<Result<Vec<(u8, SocketAddr)>>>()?;
-            let mut sender = OdometrySender::new(bind, targets, system_id, Box::new(Unsigned))?
+            let mut sender = OdometrySender::new(bind, targets, system_id, encoder)?
                 .with_component_id(component_id);
             // TIMESYNC only means something on the clock the capture times are on: a camera's
             // or a stream's; a replayed video or folder is stamped from frame 0.
-            let _timesync = if source.on_monotonic_clock() {
+            let timesync = if source.on_monotonic_clock() {
                 Some(sender.answer_timesync(camera_sim::stream::monotonic_now_ns)?)
             } else {
                 tracing::info!("replayed frames: TIMESYNC is not answered");
@@ -160,6 +184,15 @@ fn main() -> Result<()> {
                 sender.send(report)?;
             }
             tracing::info!("frame source ended");
+            if let (Some(_), Some(timesync)) = (&key_file, &timesync) {
+                let refused = timesync.signing_refusals();
+                tracing::info!(
+                    unsigned = refused.unsigned,
+                    bad_signature = refused.bad_signature,
+                    replay = refused.replay,
+                    "TIMESYNC frames refused by signature check"
+                );
+            }
         }
         Command::Measure { frames, out } => {
             let exposure_s = cfg.camera.exposure_ms * 1e-3;

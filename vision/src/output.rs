@@ -10,20 +10,26 @@
 //! same socket, on a thread of its own, with the clock the capture times are on, so that a
 //! simulator can map `time_usec` onto its own clock.
 //!
-//! Signing is a seam: [`MessageEncoder`] turns a message into bytes; [`Unsigned`] is the
-//! encoder until the ground link supplies a signing one.
+//! Signing is a seam: [`MessageEncoder`] turns a message into bytes, [`Unsigned`] plainly,
+//! [`Signed`] with MAVLink 2 signing (`ground_link::signing`). With [`Signed`] the TIMESYNC
+//! thread signs its answers with the same [`Signer`] (so signature timestamps stay strictly
+//! increasing across both threads) and verifies every received frame before looking at it:
+//! unsigned, bad-signature and replayed frames are dropped, counted
+//! ([`TimesyncResponder::signing_refusals`]) and never answered.
 
 use crate::error::VisionError;
 use crate::tracker::{FrameReport, SimulatorFix};
+use ground_link::signing::{Signer, SigningRefusals, SigningSettings};
 use mavlink::dialects::common::{MavFrame, MavMessage, ODOMETRY_DATA};
-use mavlink::{MavHeader, MavlinkReader, write_v2_msg};
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message, write_v2_msg};
 use nix::poll::{PollFd, PollFlags, PollTimeout, poll};
 use rig_api::Timestamp;
 use std::net::{SocketAddr, UdpSocket};
 use std::os::fd::AsFd;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 /// Turns a message into wire bytes (MAVLink 2, signed or not).
 pub trait MessageEncoder: Send {
@@ -34,6 +40,16 @@ pub trait MessageEncoder: Send {
         message: &MavMessage,
         out: &mut Vec<u8>,
     ) -> Result<(), VisionError>;
+
+    /// The signer this encoder signs with, if it signs: the TIMESYNC thread then signs its
+    /// answers with it too and answers only frames it verifies.
+    fn signer(&self) -> Option<Arc<Signer>> {
+        None
+    }
+}
+
+fn write_error(e: mavlink::error::MessageWriteError) -> VisionError {
+    VisionError::Io(std::io::Error::other(e.to_string()))
 }
 
 /// Plain MAVLink 2 framing, no signature.
@@ -47,9 +63,44 @@ impl MessageEncoder for Unsigned {
         message: &MavMessage,
         out: &mut Vec<u8>,
     ) -> Result<(), VisionError> {
-        write_v2_msg(out, header, message)
-            .map_err(|e| VisionError::Io(std::io::Error::other(e.to_string())))?;
+        write_v2_msg(out, header, message).map_err(write_error)?;
         Ok(())
+    }
+}
+
+/// MAVLink 2 framing signed with a shared key (`ground_link::signing`).
+#[derive(Debug, Clone)]
+pub struct Signed {
+    signer: Arc<Signer>,
+}
+
+impl Signed {
+    /// Sign with `settings` (the key shared with the simulators and this side's link id).
+    pub fn new(settings: &SigningSettings) -> Self {
+        Signed::with_signer(Arc::new(Signer::new(settings)))
+    }
+
+    /// Sign with an existing signer, shared with whoever else signs for this side.
+    pub fn with_signer(signer: Arc<Signer>) -> Self {
+        Signed { signer }
+    }
+}
+
+impl MessageEncoder for Signed {
+    fn encode(
+        &mut self,
+        header: MavHeader,
+        message: &MavMessage,
+        out: &mut Vec<u8>,
+    ) -> Result<(), VisionError> {
+        self.signer
+            .write(out, header, message)
+            .map_err(write_error)?;
+        Ok(())
+    }
+
+    fn signer(&self) -> Option<Arc<Signer>> {
+        Some(self.signer.clone())
     }
 }
 
@@ -113,6 +164,9 @@ pub const COMPONENT_VISUAL_INERTIAL_ODOMETRY: u8 = ground_link::VISUAL_INERTIAL_
 /// How long the TIMESYNC thread waits for a datagram before it looks at its stop flag, ms.
 const TIMESYNC_POLL_MS: u8 = 50;
 
+/// How often the TIMESYNC thread logs new signing refusals (at debug).
+const REFUSAL_LOG_INTERVAL: Duration = Duration::from_secs(10);
+
 impl OdometrySender {
     /// Bind `local` and send to `targets` (simulator id, address), as MAVLink system
     /// `system_id`.
@@ -151,21 +205,34 @@ impl OdometrySender {
     /// `tc1 = clock_ns()` and `ts1` echoed, from this sender's system and component ids, on
     /// a thread of its own until the returned [`TimesyncResponder`] is dropped. `clock_ns`
     /// must be the clock the capture times are on.
+    ///
+    /// With a signing encoder ([`Signed`]) the answers are signed with the encoder's signer
+    /// and only frames that verify are answered; the others are counted
+    /// ([`TimesyncResponder::signing_refusals`]).
     pub fn answer_timesync(&self, clock_ns: fn() -> u64) -> Result<TimesyncResponder, VisionError> {
         // A second handle on the same non-blocking socket: the thread polls it for reading.
         let socket = self.socket.try_clone()?;
         let stop = Arc::new(AtomicBool::new(false));
         let answered = Arc::new(AtomicU64::new(0));
-        let ids = (self.system_id, self.component_id);
+        let refusals = Arc::new(Mutex::new(SigningRefusals::default()));
+        let answerer = Answerer {
+            socket,
+            ids: (self.system_id, self.component_id),
+            clock_ns,
+            signer: self.encoder.signer(),
+            answered: answered.clone(),
+            refusals: refusals.clone(),
+        };
         let thread = {
-            let (stop, answered) = (stop.clone(), answered.clone());
+            let stop = stop.clone();
             std::thread::Builder::new()
                 .name("timesync".into())
-                .spawn(move || answer_loop(&socket, ids, clock_ns, &stop, &answered))?
+                .spawn(move || answerer.run(&stop))?
         };
         Ok(TimesyncResponder {
             stop,
             answered,
+            refusals,
             thread: Some(thread),
         })
     }
@@ -208,6 +275,7 @@ impl OdometrySender {
 pub struct TimesyncResponder {
     stop: Arc<AtomicBool>,
     answered: Arc<AtomicU64>,
+    refusals: Arc<Mutex<SigningRefusals>>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -215,6 +283,12 @@ impl TimesyncResponder {
     /// Requests answered so far.
     pub fn answered(&self) -> u64 {
         self.answered.load(Ordering::Relaxed)
+    }
+
+    /// Received frames dropped unanswered because they did not verify (all zero without
+    /// signing).
+    pub fn signing_refusals(&self) -> SigningRefusals {
+        *self.refusals.lock().unwrap_or_else(PoisonError::into_inner)
     }
 }
 
@@ -229,48 +303,101 @@ impl Drop for TimesyncResponder {
     }
 }
 
-fn answer_loop(
-    socket: &UdpSocket,
-    (system_id, component_id): (u8, u8),
+/// The TIMESYNC thread's state.
+struct Answerer {
+    socket: UdpSocket,
+    ids: (u8, u8),
     clock_ns: fn() -> u64,
-    stop: &AtomicBool,
-    answered: &AtomicU64,
-) {
-    let mut buffer = [0u8; 1024];
-    let mut out = Vec::with_capacity(64);
-    let mut sequence = 0u8;
-    while !stop.load(Ordering::Relaxed) {
-        let mut fds = [PollFd::new(socket.as_fd(), PollFlags::POLLIN)];
-        match poll(&mut fds, PollTimeout::from(TIMESYNC_POLL_MS)) {
-            Ok(n) if n > 0 => {}
-            _ => continue,
+    /// The sender's signer, shared so the signature timestamps stay monotonic.
+    signer: Option<Arc<Signer>>,
+    answered: Arc<AtomicU64>,
+    refusals: Arc<Mutex<SigningRefusals>>,
+}
+
+impl Answerer {
+    /// Whether a received frame may be looked at: always without signing; else it must
+    /// verify, and a refusal is counted.
+    fn verified(&self, frame: &MAVLinkMessageRaw) -> bool {
+        let Some(signer) = &self.signer else {
+            return true;
+        };
+        self.refusals
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .count(signer.verify(frame))
+    }
+
+    fn encode(&self, header: MavHeader, message: &MavMessage, out: &mut Vec<u8>) -> bool {
+        match &self.signer {
+            Some(signer) => signer.write(out, header, message).is_ok(),
+            None => write_v2_msg(out, header, message).is_ok(),
         }
-        // Drain every datagram waiting; WouldBlock ends the round.
-        while let Ok((n, from)) = socket.recv_from(&mut buffer) {
-            let mut reader = MavlinkReader::new(&buffer[..n]);
-            while let Ok((_, message)) = reader.read_any_message::<MavMessage>() {
-                let MavMessage::TIMESYNC(request) = message else {
-                    continue;
-                };
-                let Some(reply) = ground_link::answer(&request, Timestamp::from_nanos(clock_ns()))
-                else {
-                    continue;
-                };
-                let header = MavHeader {
-                    system_id: u32::from(system_id),
-                    component_id,
-                    sequence,
-                };
-                sequence = sequence.wrapping_add(1);
-                out.clear();
-                if write_v2_msg(&mut out, header, &MavMessage::TIMESYNC(reply)).is_err() {
-                    continue;
-                }
-                match socket.send_to(&out, from) {
-                    Ok(_) => {
-                        answered.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn log_refusals(&self, logged: &mut SigningRefusals) {
+        let now = *self.refusals.lock().unwrap_or_else(PoisonError::into_inner);
+        if now != *logged {
+            tracing::debug!(
+                unsigned = now.unsigned,
+                bad_signature = now.bad_signature,
+                replay = now.replay,
+                "TIMESYNC frames refused by signature check"
+            );
+            *logged = now;
+        }
+    }
+
+    fn run(self, stop: &AtomicBool) {
+        let (system_id, component_id) = self.ids;
+        let mut buffer = [0u8; 1024];
+        let mut out = Vec::with_capacity(64);
+        let mut sequence = 0u8;
+        let mut logged = SigningRefusals::default();
+        let mut next_log = Instant::now() + REFUSAL_LOG_INTERVAL;
+        while !stop.load(Ordering::Relaxed) {
+            if self.signer.is_some() && Instant::now() >= next_log {
+                self.log_refusals(&mut logged);
+                next_log += REFUSAL_LOG_INTERVAL;
+            }
+            let mut fds = [PollFd::new(self.socket.as_fd(), PollFlags::POLLIN)];
+            match poll(&mut fds, PollTimeout::from(TIMESYNC_POLL_MS)) {
+                Ok(n) if n > 0 => {}
+                _ => continue,
+            }
+            // Drain every datagram waiting; WouldBlock ends the round.
+            while let Ok((n, from)) = self.socket.recv_from(&mut buffer) {
+                let mut reader = MavlinkReader::new(&buffer[..n]);
+                while let Ok(frame) = reader.read_any_raw_message::<MavMessage>() {
+                    // Verified before it is even decoded: a forged request is never answered.
+                    if !self.verified(&frame) {
+                        continue;
                     }
-                    Err(e) => tracing::debug!(%from, error = %e, "cannot answer TIMESYNC"),
+                    let Ok(MavMessage::TIMESYNC(request)) =
+                        MavMessage::parse(frame.version(), frame.message_id(), frame.payload())
+                    else {
+                        continue;
+                    };
+                    let Some(reply) =
+                        ground_link::answer(&request, Timestamp::from_nanos((self.clock_ns)()))
+                    else {
+                        continue;
+                    };
+                    let header = MavHeader {
+                        system_id: u32::from(system_id),
+                        component_id,
+                        sequence,
+                    };
+                    sequence = sequence.wrapping_add(1);
+                    out.clear();
+                    if !self.encode(header, &MavMessage::TIMESYNC(reply), &mut out) {
+                        continue;
+                    }
+                    match self.socket.send_to(&out, from) {
+                        Ok(_) => {
+                            self.answered.fetch_add(1, Ordering::Relaxed);
+                        }
+                        Err(e) => tracing::debug!(%from, error = %e, "cannot answer TIMESYNC"),
+                    }
                 }
             }
         }
