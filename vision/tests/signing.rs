@@ -252,7 +252,8 @@ fn an_unsigned_timesync_request_is_answered_only_by_an_unsigned_vision() {
                 panic!("expected TIMESYNC, got {message:?}");
             };
             assert_eq!(answer.ts1, 1234);
-            assert_eq!(responder.answered(), 1);
+            // Counted just after the answer is sent.
+            assert!(wait_until(Duration::from_secs(1), || responder.answered() == 1));
         } else {
             assert!(
                 reply.is_err(),
@@ -268,4 +269,50 @@ fn an_unsigned_timesync_request_is_answered_only_by_an_unsigned_vision() {
             );
         }
     }
+}
+
+fn vision_run(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/vision.toml");
+    std::process::Command::new(env!("CARGO_BIN_EXE_vision"))
+        .arg("--config")
+        .arg(&config)
+        .arg("run")
+        .args(args)
+        .output()
+        .expect("runs")
+}
+
+/// A key file group or others may read stops `vision run` before anything is opened, with
+/// the key file's own error; `--link-id` needs `--key-file`.
+#[test]
+fn vision_run_refuses_a_readable_key_file_and_a_link_id_without_one() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let key_file = dir.path().join("sim.key");
+    std::fs::write(&key_file, format!("{}\n", "ab".repeat(32))).expect("write");
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o644)).expect("chmod");
+    let frames = dir.path().join("frames");
+    std::fs::create_dir(&frames).expect("mkdir");
+    let out = vision_run(&[
+        "--frames".as_ref(),
+        frames.as_os_str(),
+        "--key-file".as_ref(),
+        key_file.as_os_str(),
+    ]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("sim.key") && stderr.contains("0644") && stderr.contains("chmod 600"),
+        "{stderr}"
+    );
+
+    let out = vision_run(&[
+        "--frames".as_ref(),
+        frames.as_os_str(),
+        "--link-id".as_ref(),
+        "3".as_ref(),
+    ]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("--key-file"), "{stderr}");
 }
