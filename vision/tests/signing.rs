@@ -316,3 +316,59 @@ fn vision_run_refuses_a_readable_key_file_and_a_link_id_without_one() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("--key-file"), "{stderr}");
 }
+
+/// Timing-sensitive. A signed request is answered once: the same frame sent again is a
+/// replay, counted and not answered.
+#[test]
+fn a_replayed_signed_request_is_not_answered_twice() {
+    let shared = key(7);
+    let sender = OdometrySender::new(
+        loopback(),
+        vec![],
+        GROUND,
+        Box::new(Signed::new(&settings(&shared, VISION_LINK))),
+    )
+    .expect("sender");
+    let responder = sender
+        .answer_timesync(monotonic_now_ns)
+        .expect("TIMESYNC thread");
+    let to = sender.local_addr().expect("addr");
+    let client = UdpSocket::bind(loopback()).expect("bind");
+    client
+        .set_read_timeout(Some(Duration::from_millis(300)))
+        .expect("timeout");
+    let mut frame = Vec::new();
+    ground_link::Signer::new(&settings(&shared, BOARD_LINK))
+        .write(
+            &mut frame,
+            MavHeader {
+                system_id: u32::from(SIM_SYSTEM),
+                component_id: ONBOARD_COMPUTER_COMPONENT,
+                sequence: 0,
+            },
+            &MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 0, ts1: 77 }),
+        )
+        .expect("signs");
+    let mut buf = [0u8; 512];
+    client.send_to(&frame, to).expect("send");
+    let (n, _) = client.recv_from(&mut buf).expect("an answer");
+    let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+    let (_, message) = reader
+        .read_any_message::<MavMessage>()
+        .expect("a MAVLink 2 message");
+    assert!(matches!(
+        message,
+        MavMessage::TIMESYNC(TIMESYNC_DATA { ts1: 77, .. })
+    ));
+
+    client.send_to(&frame, to).expect("send");
+    assert!(client.recv_from(&mut buf).is_err(), "a replay was answered");
+    assert_eq!(responder.answered(), 1);
+    assert_eq!(
+        responder.signing_refusals(),
+        SigningRefusals {
+            replay: 1,
+            ..SigningRefusals::default()
+        }
+    );
+}
