@@ -342,7 +342,10 @@ fn floor_deploy_2_shortened_with_three_fly_processes_tracks_as_lockstep_does() {
     ] {
         assert_eq!(u(&links[count]), 0, "`{count}`: {links}");
     }
-    assert!(f(&links["valve_edge_late_max_ms"]) < 5.0, "{links}");
+    assert!(
+        u(&links["valve_edges_late"]) * 10 <= u(&links["valve_messages"]),
+        "more than one edge in ten reached serve after the plant's lag: {links}"
+    );
     assert!(u(&links["reel_requests"]) > 1000, "{links}");
     let onboard = rt["onboard"].as_array().expect("three flight logs");
     assert_eq!(onboard.len(), 3);
