@@ -179,6 +179,7 @@ fn station_keep_in_real_time_against_the_fly_process_holds_within_2_mm_and_2_mra
         );
     }
     assert_eq!(u(&rt["watchdog_cuts"]), 0, "{rt}");
+    // The run is signed (hil's default): the station refused nothing of the program's.
     for count in [
         "valve_malformed",
         "valve_seq_gaps",
@@ -186,6 +187,9 @@ fn station_keep_in_real_time_against_the_fly_process_holds_within_2_mm_and_2_mra
         "fix_send_errors",
         "gyro_write_drops",
         "gyro_write_errors",
+        "station_refused_unsigned",
+        "station_refused_bad_signature",
+        "station_refused_replay",
     ] {
         assert_eq!(u(&links[count]), 0, "`{count}`: {links}");
     }
