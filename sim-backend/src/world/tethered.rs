@@ -102,6 +102,46 @@ pub struct TetheredFormation {
     substep_s: f64,
 }
 
+/// The three lines laid out straight, and the joint sub-step of the reels and lines, s.
+fn lines(
+    model: &TetherModel,
+    bodies: &[BodyKinematics; 3],
+    lengths_m: [f64; 3],
+) -> Result<(TetherSet, f64), TetherError> {
+    let substep_ms = model.integration_step_ms;
+    if !(substep_ms.is_finite() && substep_ms > 0.0) {
+        return Err(TetherError::Invalid {
+            key: "tether.integration_step_ms",
+            reason: format!("must be a positive step, got {substep_ms}"),
+        });
+    }
+    Ok((TetherSet::new(model, bodies, lengths_m)?, substep_ms * 1e-3))
+}
+
+/// A reel twin at each line's reel end, at rest with the line's length laid out.
+fn reel_twins(
+    tethers: &TetherSet,
+    reel_rig: &ReelRig,
+    reel_gains: &ReelGains,
+    lengths_m: [f64; 3],
+    seed: u64,
+) -> [ReelTwin<TetherEnd>; 3] {
+    std::array::from_fn(|j| {
+        let load = TetherEnd {
+            latest: tethers.reel_end(j).unwrap_or_default(),
+            at_s: 0.0,
+        };
+        // Each reel's gauge noise has its own stream, apart from every plant stream.
+        ReelTwin::new(
+            reel_rig,
+            lengths_m[j],
+            reel_gains.inner.setpoint_n,
+            load,
+            seed ^ (0x7e7e_0000 + j as u64),
+        )
+    })
+}
+
 /// Why served reels could not be tied on.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -132,28 +172,8 @@ impl TetheredFormation {
         lengths_m: [f64; 3],
         seed: u64,
     ) -> Result<Self, TetherError> {
-        let substep_ms = model.integration_step_ms;
-        if !(substep_ms.is_finite() && substep_ms > 0.0) {
-            return Err(TetherError::Invalid {
-                key: "tether.integration_step_ms",
-                reason: format!("must be a positive step, got {substep_ms}"),
-            });
-        }
-        let tethers = TetherSet::new(model, bodies, lengths_m)?;
-        let twins: [ReelTwin<TetherEnd>; 3] = std::array::from_fn(|j| {
-            let load = TetherEnd {
-                latest: tethers.reel_end(j).unwrap_or_default(),
-                at_s: 0.0,
-            };
-            // Each reel's gauge noise has its own stream, apart from every plant stream.
-            ReelTwin::new(
-                reel_rig,
-                lengths_m[j],
-                reel_gains.inner.setpoint_n,
-                load,
-                seed ^ (0x7e7e_0000 + j as u64),
-            )
-        });
+        let (tethers, substep_s) = lines(model, bodies, lengths_m)?;
+        let twins = reel_twins(&tethers, reel_rig, reel_gains, lengths_m, seed);
         let reels = twins.map(|twin| {
             let mut reel = LockstepReel::new(twin, reel_rig, reel_gains);
             // Braked until the flight software commands it: the laid-out line keeps its
@@ -168,15 +188,7 @@ impl TetheredFormation {
             }
             FormationReel::InProcess(Box::new(reel))
         });
-        Ok(TetheredFormation {
-            slots,
-            tethers,
-            reels,
-            failure: None,
-            slack: [false; 3],
-            slack_events: [0; 3],
-            substep_s: substep_ms * 1e-3,
-        })
+        Ok(Self::tied(slots, tethers, reels, substep_s))
     }
 
     /// As [`TetheredFormation::new`], with each reel twin served as Modbus RTU slave
@@ -194,33 +206,32 @@ impl TetheredFormation {
         seed: u64,
         rt_priority: u8,
     ) -> Result<Self, ServedFormationError> {
-        let mut formation = Self::new(model, reel_rig, reel_gains, slots, bodies, lengths_m, seed)?;
-        let mut served = Vec::with_capacity(3);
-        for (j, length_m) in lengths_m.iter().enumerate() {
-            let load = TetherEnd {
-                latest: formation.tethers.reel_end(j).unwrap_or_default(),
-                at_s: 0.0,
-            };
-            let twin = ReelTwin::new(
-                reel_rig,
-                *length_m,
-                reel_gains.inner.setpoint_n,
-                load,
-                seed ^ (0x7e7e_0000 + j as u64),
-            );
-            let slave = ServedTwin::start_with_clock(
+        let (tethers, substep_s) = lines(model, bodies, lengths_m)?;
+        let [a, b, c] = reel_twins(&tethers, reel_rig, reel_gains, lengths_m, seed).map(|twin| {
+            ServedTwin::start_with_clock(
                 twin,
                 reel_rig.link.slave_id,
                 rt_priority,
                 TwinClock::Owner,
-            )?;
-            let twin = slave.shared();
-            served.push(FormationReel::Served { slave, twin });
+            )
+            .map(|slave| {
+                let twin = slave.shared();
+                FormationReel::Served { slave, twin }
+            })
+        });
+        Ok(Self::tied(slots, tethers, [a?, b?, c?], substep_s))
+    }
+
+    fn tied(slots: [u8; 3], tethers: TetherSet, reels: [FormationReel; 3], substep_s: f64) -> Self {
+        TetheredFormation {
+            slots,
+            tethers,
+            reels,
+            failure: None,
+            slack: [false; 3],
+            slack_events: [0; 3],
+            substep_s,
         }
-        for (reel, s) in formation.reels.iter_mut().zip(served) {
-            *reel = s;
-        }
-        Ok(formation)
     }
 
     /// The pseudo-terminal tether j's served reel answers on (None for a reel in process).
