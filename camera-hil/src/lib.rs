@@ -306,16 +306,8 @@ impl HilCamera {
         self.views.clear();
         for q in &self.queues {
             if let Some((_, now_truth)) = self.truths.iter().find(|(id, _)| *id == q.id) {
-                let b = now_truth.coasted(-back_s);
-                self.views.push(SimulatorView {
-                    id: q.id,
-                    x_m: b.position_m[0],
-                    y_m: b.position_m[1],
-                    heading_rad: b.heading_rad,
-                    vx_m_s: b.velocity_m_s[0],
-                    vy_m_s: b.velocity_m_s[1],
-                    yaw_rate_rad_s: b.rate_rad_s,
-                });
+                self.views
+                    .push(SimulatorView::moving(q.id, &now_truth.coasted(-back_s)));
             }
         }
         let started = Instant::now();

@@ -3,7 +3,7 @@
 
 use super::lens::CameraModel;
 use super::tag36h11;
-use rig_api::planar::SplitMix64;
+use rig_api::planar::{BodyKinematics, SplitMix64};
 use testbed_config::vision::{Marker, TAG36H11_CELLS, VisionConfig};
 
 /// Grey levels of the scene's surfaces.
@@ -52,6 +52,19 @@ pub struct SimulatorView {
 }
 
 impl SimulatorView {
+    /// A simulator in the motion `body` gives it.
+    pub fn moving(id: u8, body: &BodyKinematics) -> Self {
+        SimulatorView {
+            id,
+            x_m: body.position_m[0],
+            y_m: body.position_m[1],
+            heading_rad: body.heading_rad,
+            vx_m_s: body.velocity_m_s[0],
+            vy_m_s: body.velocity_m_s[1],
+            yaw_rate_rad_s: body.rate_rad_s,
+        }
+    }
+
     /// A simulator at rest.
     pub fn at_rest(id: u8, x_m: f64, y_m: f64, heading_rad: f64) -> Self {
         SimulatorView {

@@ -470,16 +470,11 @@ impl RenderThread {
             return;
         }
         self.views.clear();
-        self.views
-            .extend(job.truths.iter().map(|(id, b)| SimulatorView {
-                id: *id,
-                x_m: b.position_m[0],
-                y_m: b.position_m[1],
-                heading_rad: b.heading_rad,
-                vx_m_s: b.velocity_m_s[0],
-                vy_m_s: b.velocity_m_s[1],
-                yaw_rate_rad_s: b.rate_rad_s,
-            }));
+        self.views.extend(
+            job.truths
+                .iter()
+                .map(|(id, b)| SimulatorView::moving(*id, b)),
+        );
         let started = Instant::now();
         let frame = self.renderer.render(&self.views, &[]);
         let render_s = started.elapsed().as_secs_f64();
