@@ -146,25 +146,7 @@ pub fn run(
     // The vision service first: it is the programs' ground station.
     let mut vision = match (serve.vision_launch(), &programs.vision) {
         (Some(launch), Some(program)) => {
-            let log = dir.join("vision.log");
-            let stderr = std::fs::File::create(&log).map_err(|source| HilError::Output {
-                path: log.clone(),
-                source,
-            })?;
-            let child = Command::new(program)
-                .args(launch.args())
-                .env(
-                    "RUST_LOG",
-                    std::env::var("RUST_LOG").unwrap_or("info".into()),
-                )
-                .stdin(Stdio::null())
-                .stdout(Stdio::null())
-                .stderr(stderr)
-                .spawn()
-                .map_err(|source| HilError::Spawn {
-                    program: program.clone(),
-                    source,
-                })?;
+            let child = spawn_logged(program, launch.args(), &dir.join("vision.log"))?;
             tracing::info!(pid = child.id(), "vision started");
             Some(child)
         }
@@ -250,27 +232,14 @@ fn launch(
     let start_at = format!("{:.6}", unix_seconds(start_at));
     let mut children = Vec::new();
     for (id, onboard_file, log_dir) in flights {
-        let log = dir.join(format!("fly-sim{id}.log"));
-        let stderr = std::fs::File::create(&log).map_err(|source| HilError::Output {
-            path: log.clone(),
-            source,
-        })?;
-        let child = Command::new(firmware)
-            .args(["fly", "--onboard"])
-            .arg(onboard_file)
-            .args(["--start-at", &start_at])
-            .env(
-                "RUST_LOG",
-                std::env::var("RUST_LOG").unwrap_or("info".into()),
-            )
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(stderr)
-            .spawn()
-            .map_err(|source| HilError::Spawn {
-                program: firmware.to_path_buf(),
-                source,
-            })?;
+        let args: [&std::ffi::OsStr; 5] = [
+            "fly".as_ref(),
+            "--onboard".as_ref(),
+            onboard_file.as_os_str(),
+            "--start-at".as_ref(),
+            start_at.as_ref(),
+        ];
+        let child = spawn_logged(firmware, args, &dir.join(format!("fly-sim{id}.log")))?;
         let pid_file = dir.join(format!("fly-sim{id}.pid"));
         let written = std::fs::write(&pid_file, format!("{}\n", child.id()));
         tracing::info!(simulator = id, pid = child.id(), "fly started");
@@ -281,6 +250,32 @@ fn launch(
         })?;
     }
     Ok(children)
+}
+
+/// Start `program` with `args`, its stderr into `log`, RUST_LOG passed on (info if unset).
+fn spawn_logged<I, S>(program: &Path, args: I, log: &Path) -> Result<Child, HilError>
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    let stderr = std::fs::File::create(log).map_err(|source| HilError::Output {
+        path: log.to_path_buf(),
+        source,
+    })?;
+    Command::new(program)
+        .args(args)
+        .env(
+            "RUST_LOG",
+            std::env::var("RUST_LOG").unwrap_or("info".into()),
+        )
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .map_err(|source| HilError::Spawn {
+            program: program.to_path_buf(),
+            source,
+        })
 }
 
 /// SIGTERM, and SIGCONT so that a stopped process can act on it.
