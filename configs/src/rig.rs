@@ -139,6 +139,9 @@ pub struct AirSupply {
     pub gas_constant_j_per_kg_k: f64,
     /// Thruster specific impulse, s (mass flow = thrust / (Isp g0)).
     pub specific_impulse_s: f64,
+    /// Air the bearings take while the body floats, g/s (the on-board air estimate counts
+    /// it; the simulated plant does not model the bearings' flow).
+    pub bearing_flow_g_per_s: f64,
 }
 
 impl AirSupply {
@@ -229,6 +232,40 @@ pub struct Safety {
     /// a debugger held it, the machine starved it) trips the safe mode, so a loop that comes
     /// back never flies on what it planned before the gap.
     pub loop_stall_ms: f64,
+    /// Braking plans with this fraction of the position controller's force limit (averaged
+    /// over the alternate cycles), for valve spread and floor tilt; 0..1.
+    pub braking_authority_fraction: f64,
+    /// Distance kept between the predicted stopping point and a keep-out line, m.
+    pub braking_margin_m: f64,
+    /// Braking ends (SafeHold) once the estimated speed is below this, m/s.
+    pub braking_rest_speed_m_s: f64,
+    /// Braking that finds no rest within this time ends in SafeHold anyway, ms.
+    pub braking_timeout_ms: f64,
+    /// Braking needs a fix at most this old; with an older one the valves close instead, ms.
+    pub brake_fix_age_ms: f64,
+    /// This many overrun cycles in a row trip SafeHold.
+    pub overrun_streak: u32,
+    /// Running: no ground-station HEARTBEAT for this long trips SafeHold, ms.
+    pub ground_heartbeat_timeout_ms: f64,
+    /// Estimated air left below this fraction of a full tank trips SafeHold (the rest keeps
+    /// the air bearings floating while the body stops); 0..1.
+    pub air_reserve_fraction: f64,
+    /// Formation: outer tension below this for longer than the grace trips SafeHold, N.
+    pub tension_low_n: f64,
+    /// Formation: outer tension above this for longer than the grace trips SafeHold, N.
+    pub tension_high_n: f64,
+    /// How long tension may stay outside its limits, ms (the reel's own slack and
+    /// over-tension reactions get this long first).
+    pub tension_grace_ms: f64,
+    /// Formation: a peer's HEARTBEAT older than this counts as the peer silent, ms.
+    pub peer_timeout_ms: f64,
+    /// Re-arm of a single simulator: the slew back to its reference moves at most this fast
+    /// on average, m/s ...
+    pub rearm_speed_m_s: f64,
+    /// ... and turns at most this fast on average, deg/s ...
+    pub rearm_turn_rate_deg_s: f64,
+    /// ... and takes at least this long, s.
+    pub rearm_min_slew_s: f64,
 }
 
 /// One simulator on the rig.
@@ -330,6 +367,7 @@ impl Rig {
         c.positive("air.gas_temperature_k", a.gas_temperature_k);
         c.positive("air.gas_constant_j_per_kg_k", a.gas_constant_j_per_kg_k);
         c.positive("air.specific_impulse_s", a.specific_impulse_s);
+        c.non_negative("air.bearing_flow_g_per_s", a.bearing_flow_g_per_s);
 
         let g = &self.gyro;
         c.positive("gyro.sample_rate_hz", g.sample_rate_hz);
@@ -387,6 +425,45 @@ impl Rig {
         c.non_negative("safety.edge_margin_m", s.edge_margin_m);
         c.positive("safety.reel_timeout_ms", s.reel_timeout_ms);
         c.positive("safety.loop_stall_ms", s.loop_stall_ms);
+        c.in_range(
+            "safety.braking_authority_fraction",
+            s.braking_authority_fraction,
+            0.05,
+            1.0,
+        );
+        c.non_negative("safety.braking_margin_m", s.braking_margin_m);
+        c.positive("safety.braking_rest_speed_m_s", s.braking_rest_speed_m_s);
+        c.positive("safety.braking_timeout_ms", s.braking_timeout_ms);
+        c.positive("safety.brake_fix_age_ms", s.brake_fix_age_ms);
+        if s.overrun_streak == 0 {
+            c.fail("safety.overrun_streak", "must be at least 1".to_string());
+        }
+        c.positive(
+            "safety.ground_heartbeat_timeout_ms",
+            s.ground_heartbeat_timeout_ms,
+        );
+        c.in_range(
+            "safety.air_reserve_fraction",
+            s.air_reserve_fraction,
+            0.0,
+            1.0,
+        );
+        c.non_negative("safety.tension_low_n", s.tension_low_n);
+        c.positive("safety.tension_high_n", s.tension_high_n);
+        if s.tension_low_n >= s.tension_high_n {
+            c.fail(
+                "safety.tension_low_n",
+                format!(
+                    "must be below safety.tension_high_n ({}), got {}",
+                    s.tension_high_n, s.tension_low_n
+                ),
+            );
+        }
+        c.positive("safety.tension_grace_ms", s.tension_grace_ms);
+        c.positive("safety.peer_timeout_ms", s.peer_timeout_ms);
+        c.positive("safety.rearm_speed_m_s", s.rearm_speed_m_s);
+        c.positive("safety.rearm_turn_rate_deg_s", s.rearm_turn_rate_deg_s);
+        c.non_negative("safety.rearm_min_slew_s", s.rearm_min_slew_s);
         if s.loop_stall_ms.is_finite() && s.loop_stall_ms <= f64::from(self.timing.control_cycle_ms)
         {
             c.fail(

@@ -67,6 +67,11 @@ impl PositionController {
         force
     }
 
+    /// Forget the integral (a re-arm starts the controller afresh).
+    pub fn reset_integral(&mut self) {
+        self.integral_n = [0.0; 2];
+    }
+
     /// The integral term, N per floor axis.
     pub fn integral_n(&self) -> [f64; 2] {
         self.integral_n
@@ -103,6 +108,11 @@ impl AttitudeController {
         let feed_forward = CYCLES_PER_KIND * self.inertia_kg_m2 * reference.alpha_rad_s2;
         (feed_forward + g.kp_nm_per_rad * error + g.kd_nm_s_per_rad * rate_error + self.integral_nm)
             .clamp(-g.max_torque_nm, g.max_torque_nm)
+    }
+
+    /// Forget the integral (a re-arm starts the controller afresh).
+    pub fn reset_integral(&mut self) {
+        self.integral_nm = 0.0;
     }
 
     /// The integral term, N m.

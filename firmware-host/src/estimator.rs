@@ -170,6 +170,25 @@ impl Estimator {
         }
     }
 
+    /// Restart the integrated parts for a re-arm: the velocity's uncertainty goes back to
+    /// its initial value (so the next fixes, not the coast through a hold, set it) and the
+    /// history of commanded accelerations from before the hold is forgotten. Position and
+    /// heading are kept, so there is an estimate on every cycle; so is the gyro bias, a
+    /// property of the sensor rather than of the flight.
+    pub fn restart_integrators(&mut self) {
+        let var = self.initial_velocity_var;
+        if let Some(p) = self.position.as_mut() {
+            for axis in &mut p.axes {
+                axis.covariance[(0, 1)] = 0.0;
+                axis.covariance[(1, 0)] = 0.0;
+                axis.covariance[(1, 1)] = axis.covariance[(1, 1)].max(var);
+            }
+        }
+        for segment in self.accel.iter_mut() {
+            segment.accel_m_s2 = [0.0; 2];
+        }
+    }
+
     /// Whether a fix has started both filters.
     pub fn is_initialised(&self) -> bool {
         self.position.is_some() && self.heading.is_some()

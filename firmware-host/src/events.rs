@@ -29,13 +29,13 @@ pub enum EventLevel {
 /// What happened.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub enum EventKind {
-    /// The safety mode changed (Init to Active, or to Safe with the reason).
+    /// The safety state changed (docs/safety.md), with the reason for a stop.
     ModeChanged {
         /// The mode before.
         from: Mode,
         /// The mode after.
         to: Mode,
-        /// Why, for a change to Safe.
+        /// Why, for a change to Braking, SafeHold or Abort.
         reason: Option<SafeReason>,
     },
     /// A gyro read failed (the detail is the error).
@@ -144,32 +144,50 @@ impl EventRing {
     }
 }
 
-/// Log `event` as the line it stands for: error for a trip to Safe, info for Init to Active
-/// and for a requested shutdown, warn for seam errors and reel faults that appear, debug for
-/// rejected fixes.
+/// Log `event` as the line it stands for: error for a fault's stop, info for the other state
+/// changes and for a requested stop, warn for seam errors and reel faults that appear, debug
+/// for rejected fixes.
 pub fn log_event(event: &FswEvent) {
     let cycle = event.cycle;
     let detail = event.detail.as_str();
     match event.kind {
         EventKind::ModeChanged {
-            to: Mode::Safe,
+            from,
+            to: to @ (Mode::SafeHold | Mode::Abort | Mode::Braking),
             reason,
-            ..
         } => {
             let why = reason.map_or("unknown reason", SafeReason::describe);
-            // A requested stop is the normal end of a run, not a fault.
-            if reason == Some(SafeReason::Shutdown) {
-                tracing::info!(cycle, ?reason, detail, "safe mode: {why}; valves closed");
+            let valves = if to == Mode::Braking {
+                "braking to rest"
             } else {
-                tracing::error!(cycle, ?reason, detail, "safe mode: {why}; valves closed");
+                "valves closed"
+            };
+            // A requested stop is the normal end of a run, not a fault.
+            if matches!(
+                reason,
+                Some(SafeReason::Shutdown | SafeReason::OperatorHold | SafeReason::OperatorAbort)
+            ) {
+                tracing::info!(
+                    cycle,
+                    ?from,
+                    ?to,
+                    ?reason,
+                    detail,
+                    "{to:?}: {why}; {valves}"
+                );
+            } else {
+                tracing::error!(
+                    cycle,
+                    ?from,
+                    ?to,
+                    ?reason,
+                    detail,
+                    "{to:?}: {why}; {valves}"
+                );
             }
         }
         EventKind::ModeChanged { from, to, .. } => {
-            if from == Mode::Init && to == Mode::Active {
-                tracing::info!(cycle, "first gyro sample and fix received: active");
-            } else {
-                tracing::info!(cycle, ?from, ?to, detail, "mode changed");
-            }
+            tracing::info!(cycle, ?from, ?to, detail, "{from:?} -> {to:?}: {detail}");
         }
         EventKind::GyroError => tracing::warn!(cycle, error = detail, "gyro read failed"),
         EventKind::FeedError => {

@@ -1,7 +1,7 @@
 //! The 60 ms loop: absolute deadlines, sensor reads, one flight-software cycle, the valves.
 
 use crate::fsw::FlightSoftware;
-use crate::safety::{Mode, SafeReason};
+use crate::safety::SafeReason;
 use crate::telemetry::CycleTelemetry;
 use rig_api::{
     CycleClock, Gyro, PositionFeed, Reel, ReelError, ReelSetpoint, ReelState, Timestamp, ValveBank,
@@ -104,7 +104,7 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed, R: Reel> FlightLoop<
         // `at` is when the clock says the loop woke: real time on CLOCK_MONOTONIC, the
         // deadline itself in lockstep unless the deadline had already passed.
         self.fsw.note_wake_late(wake.at.saturating_since(deadline));
-        if self.fsw.mode() == Mode::Safe && !self.valves_closed_for_safe {
+        if self.fsw.mode().is_stopped() && !self.valves_closed_for_safe {
             self.close_valves_for_safe();
         }
         let command = self.fsw.telemetry().valves;

@@ -421,15 +421,16 @@ impl FormationMode {
         }
     }
 
-    /// This cycle's reel set-point in `mode`: hold the laid-out length until the software
-    /// is active, track Eq. 39 while active, brake once safe.
+    /// This cycle's reel set-point in `mode`: hold the laid-out length until the run starts,
+    /// track Eq. 39 while running, brake once braking, held or aborted (a braked reel keeps
+    /// the triangle's sides, so the spinning formation stays taut as one body).
     pub fn reel_setpoint(&mut self, mode: Mode, sample: &ProfileSample, dt_s: f64) -> ReelSetpoint {
         match mode {
-            Mode::Init => {
+            Mode::Boot | Mode::Standby | Mode::Armed => {
                 self.last_tension_n = None;
                 reel_hold(ReelMode::LengthHold)
             }
-            Mode::Active => {
+            Mode::Running => {
                 let measured = self.usable_reel.map(|r| (r.length_m, r.rate_m_s));
                 // The first active cycle starts from the measured tension (bumpless).
                 let previous = self
@@ -443,11 +444,11 @@ impl FormationMode {
                     speed_m_s: 0.0,
                 }
             }
-            Mode::Safe => self.on_safe(),
+            Mode::Braking | Mode::SafeHold | Mode::Abort => self.on_safe(),
         }
     }
 
-    /// Safe was latched: forget the rate limit's memory and brake the reel.
+    /// The run stopped: forget the rate limit's memory and brake the reel.
     pub fn on_safe(&mut self) -> ReelSetpoint {
         self.last_tension_n = None;
         reel_hold(ReelMode::Brake)

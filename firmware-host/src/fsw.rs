@@ -10,16 +10,77 @@ use crate::formation::{
     FormationCycle, FormationLaws, FormationMode, MissingFormationConfig, TetherLaw,
 };
 use crate::reference::{RefState, ReferenceTrajectory};
-use crate::safety::{Mode, ReelInputs, SafeReason, SafetyInputs, SafetyLimits, SafetyMonitor};
+use crate::safety::{
+    Command, Mode, PeerView, ReelInputs, Refusal, SafeReason, SafetyInputs, SafetyLimits,
+    SafetyMonitor, StartPolicy,
+};
 use crate::telemetry::CycleTelemetry;
 use core::time::Duration;
 use guidance::profile::{Profile, ProfileError, load_profile};
-use rig_api::{GyroSample, PoseFix, ReelSetpoint, ReelState, Timestamp, ValveCommand};
+use rig_api::{
+    GyroSample, PoseFix, ReelSetpoint, ReelState, THRUSTER_COUNT, Timestamp, ValveCommand,
+};
 use std::path::Path;
 use testbed_config::{Gains, Rig};
 
 /// Fixes buffered between two cycles (the camera gives about two per cycle).
 const FIX_QUEUE: usize = 16;
+/// Other simulators a formation watches.
+const MAX_PEERS: usize = 2;
+/// Standard gravity, for mass flow from specific impulse, m/s^2.
+const G0_M_S2: f64 = 9.80665;
+
+/// The on-board estimate of the air left: a full tank at start, less what the valves were
+/// scheduled to blow and what the bearings take.
+#[derive(Clone, Copy, Debug)]
+struct AirEstimate {
+    tank_kg: f64,
+    used_kg: f64,
+    /// Mass flow of each valve while open, kg/s.
+    valve_kg_s: [f64; THRUSTER_COUNT],
+    bearing_kg_s: f64,
+}
+
+impl AirEstimate {
+    fn new(rig: &Rig) -> Self {
+        let mut valve_kg_s = [0.0; THRUSTER_COUNT];
+        for (k, t) in rig.thrusters.iter().take(THRUSTER_COUNT).enumerate() {
+            valve_kg_s[k] = t.thrust_n / (rig.air.specific_impulse_s * G0_M_S2);
+        }
+        AirEstimate {
+            tank_kg: rig.air.tank_gas_kg(),
+            used_kg: 0.0,
+            valve_kg_s,
+            bearing_kg_s: rig.air.bearing_flow_g_per_s * 1e-3,
+        }
+    }
+
+    fn spend(&mut self, valves: &ValveCommand, cycle_s: f64) {
+        let valves_kg: f64 = valves
+            .on_time
+            .iter()
+            .zip(self.valve_kg_s)
+            .map(|(on, flow)| on.as_secs_f64() * flow)
+            .sum();
+        self.used_kg += valves_kg + self.bearing_kg_s * cycle_s;
+    }
+
+    fn left_fraction(&self) -> f64 {
+        if self.tank_kg > 0.0 {
+            (1.0 - self.used_kg / self.tank_kg).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    }
+}
+
+/// How a re-armed single simulator slews back to its reference.
+#[derive(Clone, Copy, Debug)]
+struct RearmSlew {
+    speed_m_s: f64,
+    turn_rate_rad_s: f64,
+    min_s: f64,
+}
 
 /// Why the flight software could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -59,12 +120,36 @@ struct Target {
     formation: Option<FormationCycle>,
 }
 
+/// The peers' views, copied for one check.
+#[derive(Clone, Copy, Debug, Default)]
+struct PeerList {
+    views: [PeerView; MAX_PEERS],
+    len: usize,
+}
+
+impl PeerList {
+    fn as_slice(&self) -> &[PeerView] {
+        &self.views[..self.len]
+    }
+}
+
+impl Default for PeerView {
+    fn default() -> Self {
+        PeerView {
+            id: 0,
+            mode: None,
+            last: None,
+        }
+    }
+}
+
 /// What a cycle asked the thrusters for.
 #[derive(Clone, Copy, Debug)]
 struct Thrust {
     demand: Wrench,
     valves: ValveCommand,
     delivered: Wrench,
+    saturated: bool,
 }
 
 /// The estimator, controllers, allocation and safety monitor of one simulator.
@@ -86,6 +171,26 @@ pub struct FlightSoftware {
     bad_input: bool,
     telemetry: CycleTelemetry,
     formation: Option<FormationMode>,
+    /// The reference as configured; a re-arm slews back onto its final pose.
+    configured_reference: ReferenceTrajectory,
+    rearm: RearmSlew,
+    /// A re-arm happened: the next start takes the current pose as the reference's start.
+    rebase_on_start: bool,
+    /// Profile (or reference) time when the run last stopped; a new start resumes there.
+    held_profile_s: f64,
+    /// Profile time at the current run's start instant.
+    resumed_at_s: f64,
+    air: AirEstimate,
+    peers: [Option<PeerView>; MAX_PEERS],
+    /// `None`: no ground-station heartbeat is watched; else the newest one's receive time.
+    ground_heartbeat: Option<Option<Timestamp>>,
+    /// The cycle that just ran overran (judged by the monitor at the next command too).
+    last_overrun: bool,
+    /// The newest estimate, for commands between cycles.
+    last_estimate: Option<Estimate>,
+    position_max_force_n: f64,
+    attitude_max_torque_nm: f64,
+    inertia_kg_m2: f64,
     /// The previous cycle's number, for the stall check.
     last_cycle: Option<u64>,
     /// `safety.loop_stall_ms`, ns.
@@ -118,12 +223,12 @@ impl FlightSoftware {
             simulator_id,
             cycle_ns: u64::from(rig.timing.control_cycle_ms) * 1_000_000,
             mass_kg: rig.body.mass_kg,
-            reference,
+            reference: reference.clone(),
             estimator: Estimator::new(&gains.estimator),
             position: PositionController::new(&gains.position, rig.body.mass_kg),
             attitude: AttitudeController::new(&gains.attitude, rig.body.inertia_kg_m2),
             allocator,
-            safety: SafetyMonitor::new(SafetyLimits::from_rig(rig)),
+            safety: SafetyMonitor::new(SafetyLimits::from_rig(rig, gains), StartPolicy::AtEpoch),
             last_gyro: None,
             fresh_gyro: None,
             fix_queue: [None; FIX_QUEUE],
@@ -131,6 +236,23 @@ impl FlightSoftware {
             bad_input: false,
             telemetry: CycleTelemetry::initial(),
             formation: None,
+            configured_reference: reference,
+            rearm: RearmSlew {
+                speed_m_s: rig.safety.rearm_speed_m_s,
+                turn_rate_rad_s: rig.safety.rearm_turn_rate_deg_s.to_radians(),
+                min_s: rig.safety.rearm_min_slew_s,
+            },
+            rebase_on_start: false,
+            held_profile_s: 0.0,
+            resumed_at_s: 0.0,
+            air: AirEstimate::new(rig),
+            peers: [None; MAX_PEERS],
+            ground_heartbeat: None,
+            last_overrun: false,
+            last_estimate: None,
+            position_max_force_n: gains.position.max_force_n,
+            attitude_max_torque_nm: gains.attitude.max_torque_nm,
+            inertia_kg_m2: rig.body.inertia_kg_m2,
             last_cycle: None,
             loop_stall_ns: (rig.safety.loop_stall_ms * 1e6).round().max(0.0) as u64,
             events: EventRing::new(),
@@ -156,7 +278,7 @@ impl FlightSoftware {
         let start = profile.sample_at(0.0);
         let reference =
             ReferenceTrajectory::hold(start.position_m[0], start.position_m[1], start.heading_rad);
-        let reel_timeout_ns = SafetyLimits::from_rig(rig).reel_timeout_ns();
+        let reel_timeout_ns = SafetyLimits::from_rig(rig, gains).reel_timeout_ns();
         let mut fsw = Self::new(rig, gains, simulator_id, reference)?;
         fsw.formation = Some(FormationMode::new(profile, laws, tether, reel_timeout_ns));
         Ok(fsw)
@@ -173,6 +295,170 @@ impl FlightSoftware {
     ) -> Result<Self, FlightError> {
         let profile = load_profile(profile_path, simulator_id, rig)?;
         Self::formation(rig, gains, simulator_id, profile)
+    }
+
+    /// Set how the software starts flying: [`StartPolicy::AtEpoch`] (the default: arm and
+    /// start at the on-board epoch once the sensors are live) or [`StartPolicy::Operator`]
+    /// (only an operator's arm and start). Set it before the first cycle.
+    pub fn with_start_policy(mut self, policy: StartPolicy) -> Self {
+        let limits = self.safety.limits().clone();
+        self.safety = SafetyMonitor::new(limits, policy);
+        self
+    }
+
+    /// Watch these other simulators' heartbeats (a formation run): one that stops, brakes
+    /// or falls silent holds this one too. Ids beyond the first two and this simulator's own
+    /// are ignored.
+    pub fn watch_peers(&mut self, ids: &[u8]) {
+        let mut k = 0;
+        for &id in ids {
+            if id != self.simulator_id && k < MAX_PEERS {
+                self.peers[k] = Some(PeerView {
+                    id,
+                    mode: None,
+                    last: None,
+                });
+                k += 1;
+            }
+        }
+    }
+
+    /// A peer's heartbeat, received at `received` (on-board clock). Unknown ids and unknown
+    /// state codes are ignored.
+    pub fn on_peer(&mut self, id: u8, state_code: u8, received: Timestamp) {
+        let Some(mode) = Mode::from_code(state_code) else {
+            return;
+        };
+        for peer in self.peers.iter_mut().flatten() {
+            if peer.id == id {
+                peer.mode = Some(mode);
+                peer.last = Some(received);
+            }
+        }
+    }
+
+    /// Watch the ground station's heartbeat: while running, none for
+    /// `safety.ground_heartbeat_timeout_ms` holds the simulator.
+    pub fn watch_ground_heartbeat(&mut self) {
+        self.ground_heartbeat.get_or_insert(None);
+    }
+
+    /// A ground-station heartbeat was received at `received` (on-board clock).
+    pub fn on_ground_heartbeat(&mut self, received: Timestamp) {
+        if let Some(last) = self.ground_heartbeat.as_mut() {
+            *last = Some(last.map_or(received, |t| t.max(received)));
+        }
+    }
+
+    /// An operator command, applied between cycles on what the last cycle saw. Every
+    /// command is idempotent. A re-arm from SafeHold restarts the estimator's integrators
+    /// and the controllers' integrals, and the next start takes the current pose as its
+    /// start (docs/safety.md).
+    pub fn command(&mut self, command: Command) -> Result<(), Refusal> {
+        let before = self.safety.mode();
+        let estimate = self.last_estimate;
+        let peers = self.peer_views();
+        let inputs = SafetyInputs {
+            now: self.event_time,
+            last_fix: self.estimator.last_fix_time(),
+            last_gyro: self.last_gyro.map(|g| g.time),
+            estimate: estimate.as_ref(),
+            reel: self.reel_inputs(),
+            overrun: false,
+            ground_heartbeat: None,
+            air_left_fraction: self.air.left_fraction(),
+            peers: peers.as_slice(),
+        };
+        let result = self.safety.command(command, &inputs);
+        self.take_transitions();
+        let after = self.safety.mode();
+        if before == Mode::SafeHold && after == Mode::Armed {
+            self.estimator.restart_integrators();
+            self.position.reset_integral();
+            self.attitude.reset_integral();
+            self.allocator.reset_carry();
+            self.rebase_on_start = true;
+        }
+        if !after.flies() && before.flies() {
+            self.stop_flying();
+        }
+        result
+    }
+
+    /// The id of the run flying or last flown (0: started at the epoch, or not yet).
+    pub fn run_id(&self) -> u32 {
+        self.safety.run_id()
+    }
+
+    /// The estimated fraction of a full tank's air left.
+    pub fn air_left_fraction(&self) -> f64 {
+        self.air.left_fraction()
+    }
+
+    /// The safety limits in force.
+    pub fn safety_limits(&self) -> &SafetyLimits {
+        self.safety.limits()
+    }
+
+    fn peer_views(&self) -> PeerList {
+        let mut list = PeerList::default();
+        for p in self.peers.iter().flatten() {
+            list.views[list.len] = *p;
+            list.len += 1;
+        }
+        list
+    }
+
+    fn reel_inputs(&self) -> Option<ReelInputs> {
+        self.formation.as_ref().map(|f| {
+            let newest = f.reel_state();
+            ReelInputs {
+                last: newest.map(|r| r.time),
+                faults: newest.map_or(0, |r| r.faults),
+                outer_tension_n: newest.map_or(0.0, |r| r.outer_tension_n),
+            }
+        })
+    }
+
+    /// Profile (or reference) time at `now`: time since the start instant plus where the
+    /// run resumed; frozen where it stopped while not flying.
+    fn profile_time_s(&self, now: Timestamp) -> f64 {
+        match (self.safety.mode().flies(), self.safety.running_since()) {
+            (true, Some(t0)) => self.resumed_at_s + now.secs_since(t0),
+            _ => self.held_profile_s,
+        }
+    }
+
+    /// The run left Running or Braking: remember where, for a resume.
+    fn stop_flying(&mut self) {
+        self.held_profile_s = self.telemetry.profile_time_s;
+    }
+
+    /// The run entered Running at this cycle.
+    fn on_start(&mut self, estimate: Option<&Estimate>) {
+        self.resumed_at_s = self.held_profile_s;
+        if !self.rebase_on_start {
+            return;
+        }
+        self.rebase_on_start = false;
+        if self.formation.is_some() {
+            // A formation resumes its profile where it held (docs/safety.md).
+            return;
+        }
+        if let Some(e) = estimate {
+            let to = self.configured_reference.sample(f64::INFINITY);
+            let dist = (to.x_m - e.x_m).hypot(to.y_m - e.y_m);
+            let turn = rig_api::planar::wrap_angle(to.heading_rad - e.heading_rad).abs();
+            let duration_s = (dist / self.rearm.speed_m_s)
+                .max(turn / self.rearm.turn_rate_rad_s)
+                .max(self.rearm.min_s);
+            self.reference = ReferenceTrajectory::slew_between(
+                [e.x_m, e.y_m, e.heading_rad],
+                [to.x_m, to.y_m, to.heading_rad],
+                self.resumed_at_s,
+                duration_s,
+            );
+        }
     }
 
     /// Whether this software flies a formation profile.
@@ -281,8 +567,12 @@ impl FlightSoftware {
     /// Latch Safe now: the valves of the current telemetry record are closed and the carried
     /// impulse is forgotten.
     pub fn trip(&mut self, reason: SafeReason, detail: &str) {
+        let was_flying = self.safety.mode().flies();
         self.safety.trip(reason, detail);
         self.take_transitions();
+        if was_flying {
+            self.stop_flying();
+        }
         self.allocator.reset_carry();
         let t = &mut self.telemetry;
         t.mode = self.safety.mode();
@@ -343,7 +633,7 @@ impl FlightSoftware {
     fn check_cycle_gap(&mut self, cycle: u64) {
         if let Some(previous) = self.last_cycle {
             let gap_ns = cycle.saturating_sub(previous).saturating_mul(self.cycle_ns);
-            if gap_ns > self.loop_stall_ns && self.safety.mode() != Mode::Safe {
+            if gap_ns > self.loop_stall_ns && !self.safety.mode().is_stopped() {
                 self.trip(
                     SafeReason::LoopStalled,
                     "no control cycle for longer than safety.loop_stall_ms",
@@ -367,7 +657,14 @@ impl FlightSoftware {
         self.take_handed_over_samples(now);
         let fixes = self.fuse_fixes(now);
         let estimate = self.estimate_at(now);
-        self.check_safety(now, estimate.as_ref());
+        let was_flying = self.safety.mode().flies();
+        self.check_safety(now, estimate.as_ref(), overrun);
+        match (was_flying, self.safety.mode().flies()) {
+            (false, true) => self.on_start(estimate.as_ref()),
+            (true, false) => self.stop_flying(),
+            _ => {}
+        }
+        self.last_estimate = estimate;
         let target = self.target(tick, estimate.as_ref());
         let thrust = self.thrust(tick, estimate.as_ref(), &target);
         let reel_setpoint = self.reel_setpoint(&target);
@@ -426,27 +723,24 @@ impl FlightSoftware {
     }
 
     /// Latch Safe on bad sensor data, then let the monitor judge the cycle.
-    fn check_safety(&mut self, now: Timestamp, estimate: Option<&Estimate>) {
+    fn check_safety(&mut self, now: Timestamp, estimate: Option<&Estimate>, overrun: bool) {
         if self.bad_input {
             self.bad_input = false;
-            if self.safety.mode() != Mode::Safe {
-                self.safety
-                    .trip(SafeReason::NonFinite, "non-finite sensor data");
-            }
+            self.safety
+                .trip(SafeReason::NonFinite, "non-finite sensor data");
         }
-        let reel = self.formation.as_ref().map(|f| {
-            let newest = f.reel_state();
-            ReelInputs {
-                last: newest.map(|r| r.time),
-                faults: newest.map_or(0, |r| r.faults),
-            }
-        });
+        self.last_overrun = overrun;
+        let peers = self.peer_views();
         self.safety.check(&SafetyInputs {
             now,
             last_fix: self.estimator.last_fix_time(),
             last_gyro: self.last_gyro.map(|g| g.time),
             estimate,
-            reel,
+            reel: self.reel_inputs(),
+            overrun,
+            ground_heartbeat: self.ground_heartbeat,
+            air_left_fraction: self.air.left_fraction(),
+            peers: peers.as_slice(),
         });
         self.take_transitions();
     }
@@ -454,7 +748,7 @@ impl FlightSoftware {
     /// The reference at the cycle time: the profile's sample in formation mode (with the
     /// law's demand), else the held pose or slew.
     fn target(&self, tick: Tick, estimate: Option<&Estimate>) -> Target {
-        let t_s = tick.now.as_secs_f64();
+        let t_s = self.profile_time_s(tick.now);
         match &self.formation {
             Some(f) => {
                 let formation = f.cycle(tick.kind, t_s, estimate);
@@ -477,25 +771,59 @@ impl FlightSoftware {
             demand: Wrench::default(),
             valves: ValveCommand::all_closed(tick.cycle, tick.now),
             delivered: Wrench::default(),
+            saturated: false,
         };
-        if let (Mode::Active, Some(est)) = (self.safety.mode(), estimate) {
-            thrust.demand = self.demand(tick.kind, est, target);
+        let mode = self.safety.mode();
+        if let (true, Some(est)) = (mode.flies(), estimate) {
+            thrust.demand = if mode == Mode::Braking {
+                self.braking_demand(tick.kind, est)
+            } else {
+                self.demand(tick.kind, est, target)
+            };
             if thrust.demand.is_finite() {
                 let allocation = self.allocator.allocate(tick.kind, &thrust.demand);
                 thrust.valves.on_time = allocation.on_time;
                 thrust.delivered = allocation.delivered;
+                thrust.saturated = allocation.saturated;
             } else {
                 self.safety
                     .trip(SafeReason::NonFinite, "non-finite wrench demand");
                 self.take_transitions();
             }
         }
-        if self.safety.mode() != Mode::Active {
+        if !self.safety.mode().flies() {
             thrust.valves = ValveCommand::all_closed(tick.cycle, tick.now);
             thrust.delivered = Wrench::default();
             self.allocator.reset_carry();
         }
         thrust
+    }
+
+    /// Braking: the force that would null the velocity over two cycles (position cycles) or
+    /// the torque that would null the turn rate (attitude cycles), within the controllers'
+    /// limits, so the body comes to rest instead of drifting on into the wall.
+    fn braking_demand(&self, kind: CycleKind, est: &Estimate) -> Wrench {
+        let horizon_s = CYCLES_PER_KIND * self.cycle_ns as f64 * 1e-9;
+        match kind {
+            CycleKind::Position => {
+                let mut f = [
+                    -self.mass_kg * est.vx_m_s / horizon_s,
+                    -self.mass_kg * est.vy_m_s / horizon_s,
+                ];
+                let norm = f[0].hypot(f[1]);
+                if norm > self.position_max_force_n {
+                    let k = self.position_max_force_n / norm;
+                    f = [f[0] * k, f[1] * k];
+                }
+                let [fx_n, fy_n] = floor_to_body(f, est.heading_rad);
+                Wrench::force(fx_n, fy_n)
+            }
+            CycleKind::Attitude => {
+                let t = (-self.inertia_kg_m2 * est.rate_rad_s / horizon_s)
+                    .clamp(-self.attitude_max_torque_nm, self.attitude_max_torque_nm);
+                Wrench::torque(t)
+            }
+        }
     }
 
     /// The body-frame wrench the cycle's controller asks for.
@@ -566,9 +894,16 @@ impl FlightSoftware {
     ) {
         let now = tick.now;
         let reel_state = self.formation.as_ref().and_then(FormationMode::reel_state);
+        let cycle_s = self.cycle_ns as f64 * 1e-9;
+        self.air.spend(&thrust.valves, cycle_s);
+        let profile_time_s = self.profile_time_s(now);
         let t = &mut self.telemetry;
         t.cycle = tick.cycle;
         t.time_s = now.as_secs_f64();
+        t.profile_time_s = profile_time_s;
+        t.run_id = self.safety.run_id();
+        t.air_left_fraction = self.air.left_fraction();
+        t.saturated = thrust.saturated;
         t.kind = tick.kind;
         t.mode = self.safety.mode();
         t.safe_reason = self.safety.reason();

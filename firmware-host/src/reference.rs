@@ -73,6 +73,19 @@ impl ReferenceTrajectory {
         }
     }
 
+    /// A minimum-jerk slew from `from` to `to` (x m, y m, heading rad; turning the short
+    /// way) starting at `start_s` and lasting `duration_s`, then a hold.
+    pub fn slew_between(from: [f64; 3], to: [f64; 3], start_s: f64, duration_s: f64) -> Self {
+        let mut to = to;
+        to[2] = from[2] + wrap_angle(to[2] - from[2]);
+        ReferenceTrajectory {
+            from,
+            to,
+            start_s,
+            duration_s: duration_s.max(0.0),
+        }
+    }
+
     /// The reference at `t_s` seconds since the run's epoch.
     pub fn sample(&self, t_s: f64) -> RefState {
         // Minimum-jerk blend s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: zero velocity and

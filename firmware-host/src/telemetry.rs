@@ -31,10 +31,19 @@ pub struct CycleTelemetry {
     pub time_s: f64,
     /// Which controller owned the cycle.
     pub kind: CycleKind,
-    /// The safety mode after this cycle's checks.
+    /// Profile (or reference) time the cycle flew, s: time since the run's start instant,
+    /// plus where a resumed run picked up; frozen while not flying.
+    pub profile_time_s: f64,
+    /// The id of the run flying or last flown (0: started at the epoch, or not yet).
+    pub run_id: u32,
+    /// The safety state after this cycle's checks (docs/safety.md).
     pub mode: Mode,
-    /// Why the software is in Safe, once it is.
+    /// Why the software left Running (Braking, SafeHold, Abort), once it has.
     pub safe_reason: Option<SafeReason>,
+    /// The estimated fraction of a full tank's air left.
+    pub air_left_fraction: f64,
+    /// The allocation scaled the demand down to what the valves can give.
+    pub saturated: bool,
     /// True if the loop woke after its deadline had passed.
     pub overrun: bool,
     /// How late the control thread woke after the cycle's deadline, µs, as the cycle clock
@@ -79,8 +88,12 @@ impl CycleTelemetry {
             cycle: 0,
             time_s: 0.0,
             kind: CycleKind::Position,
-            mode: Mode::Init,
+            profile_time_s: 0.0,
+            run_id: 0,
+            mode: Mode::Boot,
             safe_reason: None,
+            air_left_fraction: 1.0,
+            saturated: false,
             overrun: false,
             wake_late_us: 0.0,
             estimate: Estimate::default(),

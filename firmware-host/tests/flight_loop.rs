@@ -166,7 +166,7 @@ fn flight_loop(w: &Shared, reference: ReferenceTrajectory) -> Loop {
 fn run_until_active(l: &mut Loop) -> CycleTelemetry {
     for _ in 0..10 {
         let t = l.step().clone();
-        if t.mode == Mode::Active {
+        if t.mode == Mode::Running {
             return t;
         }
     }
@@ -183,7 +183,7 @@ fn cycles_sit_on_the_grid_alternate_and_start_their_schedules_at_the_deadline() 
         first.cycle, 1,
         "first deadline is the next grid point after 5 ms"
     );
-    assert_eq!(first.mode, Mode::Init, "no fix has arrived yet");
+    assert_eq!(first.mode, Mode::Boot, "no fix has arrived yet");
     assert_eq!(first.valves.on_time, [Duration::ZERO; 8]);
     run_until_active(&mut l);
     for _ in 0..6 {
@@ -197,7 +197,7 @@ fn cycles_sit_on_the_grid_alternate_and_start_their_schedules_at_the_deadline() 
             CycleKind::Attitude
         };
         assert_eq!(t.kind, expected);
-        assert_eq!(t.mode, Mode::Active);
+        assert_eq!(t.mode, Mode::Running);
         assert!(t.fix_age_s.expect("fixes") < 0.1);
     }
 }
@@ -230,8 +230,9 @@ fn an_offset_is_pushed_back_with_the_right_sign_on_the_right_cycles() {
 fn assert_trips(l: &mut Loop, w: &Shared, reason: SafeReason, within_cycles: usize) -> f64 {
     for _ in 0..within_cycles {
         let t = l.step().clone();
-        if t.mode == Mode::Safe {
+        if t.mode.is_stopped() {
             assert_eq!(t.safe_reason, Some(reason));
+            let stopped = t.mode;
             assert_eq!(
                 t.valves.on_time,
                 [Duration::ZERO; 8],
@@ -243,7 +244,7 @@ fn assert_trips(l: &mut Loop, w: &Shared, reason: SafeReason, within_cycles: usi
             w.borrow_mut().gyro_alive = true;
             for _ in 0..5 {
                 let t = l.step().clone();
-                assert_eq!(t.mode, Mode::Safe);
+                assert_eq!(t.mode, stopped);
                 assert_eq!(t.valves.on_time, [Duration::ZERO; 8]);
             }
             return t.time_s;
@@ -311,7 +312,7 @@ fn a_valve_error_closes_everything_and_latches_safe() {
     run_until_active(&mut l);
     w.borrow_mut().valve_fails = true;
     let t = l.step().clone();
-    assert_eq!(t.mode, Mode::Safe);
+    assert_eq!(t.mode, Mode::Abort, "a valve fault latches until restart");
     assert_eq!(t.safe_reason, Some(SafeReason::ValveFault));
     assert_eq!(t.seam_errors.valve, 1);
     assert_eq!(t.valves.on_time, [Duration::ZERO; 8]);
@@ -335,7 +336,7 @@ fn shutdown_closes_the_valves_and_latches_safe() {
     let t = l.step().clone();
     assert_eq!(
         (t.mode, t.safe_reason),
-        (Mode::Safe, Some(SafeReason::Shutdown))
+        (Mode::Abort, Some(SafeReason::Shutdown))
     );
 }
 
@@ -390,7 +391,7 @@ fn station_keep(seed_offset: [f64; 3]) -> Vec<CycleTelemetry> {
 fn holds_the_floor_centre_from_an_offset_in_closed_loop() {
     let log = station_keep([0.05, -0.03, 3f64.to_radians()]);
     let last = log.last().expect("ran");
-    assert_eq!(last.mode, Mode::Active);
+    assert_eq!(last.mode, Mode::Running);
     let settled = &log[log.len() - 200..];
     let worst_pos = settled
         .iter()

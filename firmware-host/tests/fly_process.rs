@@ -157,8 +157,8 @@ fn fly_flies_toggles_the_heartbeat_and_stops_on_sigterm_with_valves_closed_and_a
         .iter()
         .filter_map(|(_, c)| c["mode"].as_str())
         .collect();
-    assert_eq!(modes.first(), Some(&"Init"));
-    assert!(modes.contains(&"Active"), "never Active");
+    assert_eq!(modes.first(), Some(&"Boot"));
+    assert!(modes.contains(&"Running"), "never Running");
     let stop = topic_messages(&bytes, "/onboard/stop");
     assert_eq!(stop.len(), 1, "one stop record");
     assert!(

@@ -76,7 +76,7 @@ fn a_simulator_lagging_its_slot_is_pushed_ccw_along_the_tangent_only() {
     let angle = slot_angle - 0.05;
     sense(&mut fsw, now, angle, RADIUS_M, slot_angle);
     let t = fsw.run_cycle(cycle, now, false).clone();
-    assert_eq!((t.kind, t.mode), (CycleKind::Position, Mode::Active));
+    assert_eq!((t.kind, t.mode), (CycleKind::Position, Mode::Running));
     let f = t.formation.expect("formation telemetry");
     assert!(f.angle_defined);
     assert!((f.theta_rad - 0.05).abs() < 1e-6, "{f:?}");
@@ -139,7 +139,7 @@ fn attitude_cycles_turn_towards_the_profile_heading() {
     // 0.05 rad clockwise of the profile's heading.
     sense(&mut fsw, now, angle, RADIUS_M, angle - 0.05);
     let t = fsw.run_cycle(cycle, now, false).clone();
-    assert_eq!((t.kind, t.mode), (CycleKind::Attitude, Mode::Active));
+    assert_eq!((t.kind, t.mode), (CycleKind::Attitude, Mode::Running));
     let f = t.formation.expect("formation telemetry");
     assert!((f.heading_error_rad + 0.05).abs() < 1e-3, "{f:?}");
     assert!(t.demand.torque_nm > 0.0, "CCW torque: {:?}", t.demand);
@@ -154,7 +154,7 @@ fn the_reel_set_point_follows_equation_39_clamped_and_rate_limited() {
     let l_d = 3f64.sqrt() * RADIUS_M;
     // Before the first fix: Init holds the tether's length.
     let t = fsw.run_cycle(0, Timestamp(0), false);
-    assert_eq!(t.mode, Mode::Init);
+    assert_eq!(t.mode, Mode::Boot);
     assert_eq!(t.reel_setpoint.map(|s| s.mode), Some(ReelMode::LengthHold));
 
     // Active, tether 5 mm long: f_d + K_L 0.005 (K_L from gains.toml), starting from the
@@ -167,7 +167,7 @@ fn the_reel_set_point_follows_equation_39_clamped_and_rate_limited() {
     sense(&mut fsw, now, angle, RADIUS_M, angle);
     fsw.on_reel_state(reel_state(now, l_d + 0.005, f_d));
     let t = fsw.run_cycle(1, now, false).clone();
-    assert_eq!(t.mode, Mode::Active);
+    assert_eq!(t.mode, Mode::Running);
     let sp = t.reel_setpoint.expect("set-point");
     assert_eq!(sp.mode, ReelMode::Tension);
     assert!((sp.tension_n - (f_d + k_l * 0.005)).abs() < 1e-9, "{sp:?}");
@@ -193,12 +193,16 @@ fn the_reel_set_point_follows_equation_39_clamped_and_rate_limited() {
     }
     assert!(reached_max, "the clamp at T_max was reached");
 
-    // A non-finite reel reading trips Safe, and Safe brakes the reel.
+    // A non-finite reel reading aborts, and Abort brakes the reel.
     let now = Timestamp(30 * CYCLE_NS);
     sense(&mut fsw, now, angle, RADIUS_M, angle);
     fsw.on_reel_state(reel_state(now, f64::NAN, f_d));
     let t = fsw.run_cycle(30, now, false);
-    assert_eq!(t.mode, Mode::Safe);
+    assert_eq!(
+        t.mode,
+        Mode::Abort,
+        "a non-finite number latches until restart"
+    );
     assert_eq!(t.safe_reason, Some(SafeReason::NonFinite));
     assert_eq!(t.reel_setpoint.map(|s| s.mode), Some(ReelMode::Brake));
     assert!(t.valves.on_time.iter().all(|d| d.is_zero()));
@@ -426,7 +430,7 @@ fn the_loop_sends_a_set_point_every_cycle_and_brakes_the_reel_at_shutdown() {
         let t = l.step();
         assert_eq!(t.cycle, k + 1);
     }
-    assert_eq!(l.flight_software().mode(), Mode::Active);
+    assert_eq!(l.flight_software().mode(), Mode::Running);
     let sent = &l.reel().sent;
     assert_eq!(sent.len(), 20, "one set-point per cycle");
     assert!(sent.iter().all(|s| s.mode == ReelMode::Tension));
@@ -466,7 +470,7 @@ fn the_loop_sends_a_set_point_every_cycle_and_brakes_the_reel_at_shutdown() {
     }
     let t = l.flight_software().telemetry();
     assert_eq!(t.seam_errors.reel, 5);
-    assert_eq!(t.mode, Mode::Active);
+    assert_eq!(t.mode, Mode::Running);
 }
 
 /// Records the level of every event.

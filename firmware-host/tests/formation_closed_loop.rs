@@ -85,7 +85,7 @@ fn a_simulator_behind_its_slot_catches_up_and_holds_it() {
             faults: 0,
         });
         let t = fsw.run_cycle(cycle, now, false);
-        assert_eq!(t.mode, Mode::Active, "cycle {cycle}: {:?}", t.safe_reason);
+        assert_eq!(t.mode, Mode::Running, "cycle {cycle}: {:?}", t.safe_reason);
         let force = body_to_floor([t.delivered.fx_n, t.delivered.fy_n], body.heading);
         let torque = t.delivered.torque_nm;
 

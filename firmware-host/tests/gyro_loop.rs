@@ -230,7 +230,7 @@ fn assert_period_kept(run: &Run, fault: Wire) {
     }
     assert_eq!(run.overruns, 0, "{fault:?}: overruns");
     assert!(
-        run.cycles.iter().any(|(_, m, _)| *m == Mode::Active),
+        run.cycles.iter().any(|(_, m, _)| *m == Mode::Running),
         "{fault:?}: never Active: {:?} {:?}",
         run.safe_reason,
         run.stats
@@ -244,7 +244,7 @@ fn assert_trips_on_time(run: &Run, fault: Wire) {
     let tripped = run
         .cycles
         .iter()
-        .find(|(_, m, _)| *m == Mode::Safe)
+        .find(|(_, m, _)| *m == Mode::SafeHold)
         .unwrap_or_else(|| panic!("{fault:?}: never tripped; {:?}", run.stats));
     let after = tripped.0.as_nanos().saturating_sub(run.fault_at.as_nanos());
     eprintln!("{fault:?}: Safe {} ms after the fault", after / 1_000_000);
@@ -263,7 +263,7 @@ fn garbage_corrupt_and_truncated_messages_are_counted_and_the_loop_stays_active(
         let run = fly_with(fault);
         assert_period_kept(&run, fault);
         assert!(
-            run.cycles.iter().all(|(_, m, _)| *m != Mode::Safe),
+            run.cycles.iter().all(|(_, m, _)| *m != Mode::SafeHold),
             "{fault:?}: tripped: {:?}",
             run.safe_reason
         );

@@ -40,7 +40,7 @@ fn active_software() -> FlightSoftware {
         feed(&mut fsw, cycle);
         fsw.run_cycle(cycle, Timestamp(cycle * T_NS), false);
     }
-    assert_eq!(fsw.mode(), Mode::Active);
+    assert_eq!(fsw.mode(), Mode::Running);
     fsw
 }
 
@@ -60,7 +60,7 @@ fn a_gap_longer_than_the_stall_limit_latches_safe_and_a_shorter_one_does_not() {
     fsw.run_cycle(resumed, Timestamp(resumed * T_NS), true);
     assert_eq!(
         fsw.mode(),
-        Mode::Active,
+        Mode::Running,
         "{:?}",
         fsw.telemetry().safe_reason
     );
@@ -70,7 +70,7 @@ fn a_gap_longer_than_the_stall_limit_latches_safe_and_a_shorter_one_does_not() {
     let resumed = 20 + 17;
     feed(&mut fsw, resumed);
     let t = fsw.run_cycle(resumed, Timestamp(resumed * T_NS), true);
-    assert_eq!(t.mode, Mode::Safe);
+    assert_eq!(t.mode, Mode::SafeHold);
     assert_eq!(t.safe_reason, Some(SafeReason::LoopStalled));
     assert!(t.valves.on_time.iter().all(|d| d.is_zero()));
     // Latched: fresh samples afterwards do not bring it back.
@@ -78,5 +78,5 @@ fn a_gap_longer_than_the_stall_limit_latches_safe_and_a_shorter_one_does_not() {
         feed(&mut fsw, cycle);
         fsw.run_cycle(cycle, Timestamp(cycle * T_NS), false);
     }
-    assert_eq!(fsw.mode(), Mode::Safe);
+    assert_eq!(fsw.mode(), Mode::SafeHold);
 }

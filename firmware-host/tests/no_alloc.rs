@@ -145,7 +145,7 @@ fn a_thousand_cycles_allocate_nothing() {
     for _ in 0..10 {
         l.step();
     }
-    assert_eq!(l.flight_software().mode(), Mode::Active);
+    assert_eq!(l.flight_software().mode(), Mode::Running);
     counting(true);
     let mut pulses = 0;
     for _ in 0..1000 {
@@ -153,7 +153,7 @@ fn a_thousand_cycles_allocate_nothing() {
         pulses += t.valves.on_time.iter().filter(|d| !d.is_zero()).count();
     }
     counting(false);
-    assert_eq!(l.flight_software().mode(), Mode::Active);
+    assert_eq!(l.flight_software().mode(), Mode::Running);
     assert!(pulses > 0, "the loop flew");
     assert_eq!(allocations(), 0, "the control path allocated");
 
@@ -177,7 +177,7 @@ fn a_thousand_cycles_allocate_nothing() {
     for _ in 0..10 {
         l.step();
     }
-    assert_eq!(l.flight_software().mode(), Mode::Active);
+    assert_eq!(l.flight_software().mode(), Mode::Running);
     counting(true);
     let (mut pulses, mut setpoints, mut min_n, mut max_n) = (0, 0, f64::MAX, f64::MIN);
     for _ in 0..1000 {
@@ -190,7 +190,7 @@ fn a_thousand_cycles_allocate_nothing() {
         }
     }
     counting(false);
-    assert_eq!(l.flight_software().mode(), Mode::Active);
+    assert_eq!(l.flight_software().mode(), Mode::Running);
     assert!(pulses > 0, "the formation flew");
     assert_eq!(setpoints, 1000, "a tension set-point every cycle");
     assert!(

@@ -59,7 +59,7 @@ fn the_control_thread_allocates_nothing_per_cycle_with_the_real_drivers_running(
 
     let steady = &per_cycle[WARM_UP..];
     assert!(
-        steady.iter().all(|(_, m)| *m == Mode::Active),
+        steady.iter().all(|(_, m)| *m == Mode::Running),
         "not Active through the counted cycles: {:?}",
         steady.iter().map(|(_, m)| m).collect::<Vec<_>>()
     );

@@ -89,10 +89,10 @@ fn valves_close_by_themselves_when_the_real_time_loop_stops() {
     let mut last_cycle = 0;
     for _ in 0..12 {
         let t = l.step();
-        assert_ne!(t.mode, Mode::Safe, "{:?}", t.safe_reason);
+        assert_ne!(t.mode, Mode::SafeHold, "{:?}", t.safe_reason);
         last_cycle = t.cycle;
     }
-    assert_eq!(l.flight_software().mode(), Mode::Active);
+    assert_eq!(l.flight_software().mode(), Mode::Running);
     println!(
         "loop wake lateness: mean {:.0} us, max {:.0} us over {} cycles",
         l.clock().mean_wake_lateness_ns() / 1e3,

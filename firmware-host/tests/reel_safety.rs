@@ -82,14 +82,14 @@ fn a_reel_that_falls_silent_trips_reel_lost_after_the_timeout() {
         sense(&mut fsw, now);
         fsw.on_reel_state(reel(now, 0));
         last_reel = now;
-        assert_eq!(fsw.run_cycle(cycle, now, false).mode, Mode::Active);
+        assert_eq!(fsw.run_cycle(cycle, now, false).mode, Mode::Running);
     }
     let first = events(&mut fsw);
     assert!(
         first.iter().any(|e| e.kind
             == EventKind::ModeChanged {
-                from: Mode::Init,
-                to: Mode::Active,
+                from: Mode::Armed,
+                to: Mode::Running,
                 reason: None
             }
             && e.cycle == 0),
@@ -102,7 +102,7 @@ fn a_reel_that_falls_silent_trips_reel_lost_after_the_timeout() {
         let now = Timestamp(cycle * CYCLE_NS);
         sense(&mut fsw, now);
         let t = fsw.run_cycle(cycle, now, false);
-        if t.mode == Mode::Safe {
+        if t.mode == Mode::SafeHold {
             assert_eq!(t.safe_reason, Some(SafeReason::ReelLost));
             tripped_at = Some(now);
             break;
@@ -117,14 +117,22 @@ fn a_reel_that_falls_silent_trips_reel_lost_after_the_timeout() {
     assert!(at.as_nanos() - last_reel.as_nanos() <= timeout_ns() + CYCLE_NS);
     let trip: Vec<_> = events(&mut fsw)
         .into_iter()
-        .filter(|e| matches!(e.kind, EventKind::ModeChanged { to: Mode::Safe, .. }))
+        .filter(|e| {
+            matches!(
+                e.kind,
+                EventKind::ModeChanged {
+                    to: Mode::SafeHold,
+                    ..
+                }
+            )
+        })
         .collect();
     assert_eq!(trip.len(), 1, "{trip:?}");
     assert_eq!(
         trip[0].kind,
         EventKind::ModeChanged {
-            from: Mode::Active,
-            to: Mode::Safe,
+            from: Mode::Running,
+            to: Mode::SafeHold,
             reason: Some(SafeReason::ReelLost)
         }
     );
@@ -141,16 +149,16 @@ fn a_reel_never_heard_from_trips_once_active_for_the_timeout() {
         sense(&mut fsw, now);
         let t = fsw.run_cycle(cycle, now, false);
         match t.mode {
-            Mode::Active => {
+            Mode::Running => {
                 active_at.get_or_insert(now);
             }
-            Mode::Safe => {
+            Mode::SafeHold => {
                 assert_eq!(t.safe_reason, Some(SafeReason::ReelLost));
                 let since = now.as_nanos() - active_at.expect("was active").as_nanos();
                 assert!(since > timeout_ns() && since <= timeout_ns() + CYCLE_NS);
                 return;
             }
-            Mode::Init => {}
+            _ => {}
         }
     }
     panic!("never tripped");
@@ -174,7 +182,7 @@ fn slack_and_over_tension_are_events_and_link_down_trips_reel_lost() {
     events(&mut fsw);
 
     let t = run(&mut fsw, reel_faults::SLACK);
-    assert_eq!(t.mode, Mode::Active, "slack is the reel's to handle");
+    assert_eq!(t.mode, Mode::Running, "slack is the reel's to handle");
     assert_eq!(t.reel_faults, reel_faults::SLACK);
     let e = events(&mut fsw);
     assert_eq!(e.len(), 1, "{e:?}");
@@ -192,7 +200,7 @@ fn slack_and_over_tension_are_events_and_link_down_trips_reel_lost() {
     assert!(events(&mut fsw).is_empty());
 
     let t = run(&mut fsw, reel_faults::OVER_TENSION);
-    assert_eq!(t.mode, Mode::Active);
+    assert_eq!(t.mode, Mode::Running);
     let e = events(&mut fsw);
     assert_eq!(
         e[0].kind,
@@ -204,7 +212,7 @@ fn slack_and_over_tension_are_events_and_link_down_trips_reel_lost() {
     );
     assert_eq!(e[0].detail.as_str(), "set OVER_TENSION; cleared SLACK");
     let t = run(&mut fsw, 0);
-    assert_eq!((t.mode, t.reel_faults), (Mode::Active, 0));
+    assert_eq!((t.mode, t.reel_faults), (Mode::Running, 0));
     let e = events(&mut fsw);
     assert!(
         matches!(e[0].kind, EventKind::ReelFaults { set: 0, cleared, .. } if cleared == reel_faults::OVER_TENSION),
@@ -212,7 +220,7 @@ fn slack_and_over_tension_are_events_and_link_down_trips_reel_lost() {
     );
 
     let t = run(&mut fsw, reel_faults::LINK_DOWN);
-    assert_eq!(t.mode, Mode::Safe);
+    assert_eq!(t.mode, Mode::SafeHold);
     assert_eq!(t.safe_reason, Some(SafeReason::ReelLost));
     assert_eq!(t.reel_faults, reel_faults::LINK_DOWN);
     let kinds: Vec<_> = events(&mut fsw).iter().map(|e| e.kind).collect();
@@ -225,8 +233,8 @@ fn slack_and_over_tension_are_events_and_link_down_trips_reel_lost() {
                 cleared: 0
             },
             EventKind::ModeChanged {
-                from: Mode::Active,
-                to: Mode::Safe,
+                from: Mode::Running,
+                to: Mode::SafeHold,
                 reason: Some(SafeReason::ReelLost)
             }
         ]

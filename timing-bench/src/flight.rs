@@ -261,7 +261,7 @@ pub fn run_loop(plan: &LoopPlan, live: Arc<Live>) -> Result<LoopResult> {
     let mut threads = Vec::new();
     for k in 0..plan.cycles {
         let t = l.step();
-        if t.mode == Mode::Active {
+        if t.mode.flies() {
             active_cycles += 1;
         }
         if t.valves.on_time.iter().any(|d| !d.is_zero()) {

@@ -196,7 +196,10 @@ pub(crate) struct Tracking {
 #[derive(Clone, Debug, Default)]
 pub(crate) struct OnboardCounts {
     pub safe_reason: Option<String>,
+    /// When the program entered SafeHold or Abort (valves closed), s.
     pub safe_at_s: Option<f64>,
+    /// When it began braking toward rest (a predicted floor-edge contact), s.
+    pub braking_at_s: Option<f64>,
     /// The plant's valve open time when the safe mode tripped, s.
     pub valve_open_at_safe_s: f64,
     pub fixes_used: u64,
@@ -234,6 +237,7 @@ pub(crate) fn simulator_summary(
         target_reached_s: tracking.target_reached_s,
         safe_mode: onboard.safe_reason.clone(),
         safe_mode_at_s: onboard.safe_at_s,
+        braking_at_s: onboard.braking_at_s,
         valve_open_in_safe_mode_s: onboard
             .safe_at_s
             .map(|_| stats.valve_open_s - onboard.valve_open_at_safe_s),
@@ -306,6 +310,7 @@ struct Flight {
     faults: FaultPlan,
     safe_reason: Option<String>,
     safe_at_s: Option<f64>,
+    braking_at_s: Option<f64>,
     valve_open_at_safe_s: f64,
     fixes_used: u64,
     fixes_rejected: u64,
@@ -357,10 +362,24 @@ pub(crate) fn fly<J: Judge>(
             faults,
             safe_reason: None,
             safe_at_s: None,
+            braking_at_s: None,
             valve_open_at_safe_s: 0.0,
             fixes_used: 0,
             fixes_rejected: 0,
         });
+    }
+
+    // A formation's simulators watch each other, as their heartbeats let them on the rig:
+    // here each hears the others' states of the cycle before.
+    let ids: Vec<u8> = flights.iter().map(|f| f.id).collect();
+    let formation_run = flights.len() > 1
+        && flights
+            .iter_mut()
+            .all(|f| f.flight.flight_software_mut().is_formation());
+    if formation_run {
+        for f in &mut flights {
+            f.flight.flight_software_mut().watch_peers(&ids);
+        }
     }
 
     let cycle_s = rig.cycle_s();
@@ -374,6 +393,9 @@ pub(crate) fn fly<J: Judge>(
     let started = Instant::now();
     for k in 0..cycles {
         let before = lockstep.world()?.now();
+        if formation_run && k > 0 {
+            relay_peer_states(&mut flights, before);
+        }
         for (slot, f) in flights.iter_mut().enumerate() {
             if f.faults.loop_stall.is_some_and(|t| before >= t) {
                 continue;
@@ -388,12 +410,18 @@ pub(crate) fn fly<J: Judge>(
             f.fixes_used += u64::from(tm.fixes_used);
             f.fixes_rejected += u64::from(tm.fixes_rejected);
             let world = lockstep.world()?;
-            if tm.mode == Mode::Safe && f.safe_reason.is_none() {
+            let stopping = matches!(tm.mode, Mode::Braking | Mode::SafeHold | Mode::Abort);
+            if stopping && f.safe_reason.is_none() {
                 f.safe_reason = Some(
                     tm.safe_reason
                         .map(|r| format!("{r:?}: {}", r.describe()))
                         .unwrap_or_else(|| "unknown".to_string()),
                 );
+            }
+            if tm.mode == Mode::Braking && f.braking_at_s.is_none() {
+                f.braking_at_s = Some(tm.time_s);
+            }
+            if tm.mode.is_stopped() && f.safe_at_s.is_none() {
                 f.safe_at_s = Some(tm.time_s);
                 f.valve_open_at_safe_s = world.plant().stats(f.id).map_or(0.0, |s| s.valve_open_s);
             }
@@ -464,6 +492,7 @@ impl<J: Judge> Flown<J> {
                     &OnboardCounts {
                         safe_reason: f.safe_reason.clone(),
                         safe_at_s: f.safe_at_s,
+                        braking_at_s: f.braking_at_s,
                         valve_open_at_safe_s: f.valve_open_at_safe_s,
                         fixes_used: f.fixes_used,
                         fixes_rejected: f.fixes_rejected,
@@ -492,6 +521,26 @@ impl<J: Judge> Flown<J> {
             simulators: self.simulators(loaded),
             formation,
             formation_comparison,
+        }
+    }
+}
+
+/// Hand each formation flight the others' states as of their last cycle (a stalled flight
+/// is silent: it sends nothing).
+fn relay_peer_states(flights: &mut [Flight], now: rig_api::Timestamp) {
+    let states: Vec<(u8, u8, bool)> = flights
+        .iter_mut()
+        .map(|f| {
+            let stalled = f.faults.loop_stall.is_some_and(|t| now >= t);
+            let code = f.flight.flight_software_mut().mode().code();
+            (f.id, code, stalled)
+        })
+        .collect();
+    for f in flights.iter_mut() {
+        for &(id, code, stalled) in &states {
+            if id != f.id && !stalled {
+                f.flight.flight_software_mut().on_peer(id, code, now);
+            }
         }
     }
 }

@@ -75,8 +75,10 @@ pub struct SimulatorSummary {
     pub target_reached_s: Option<f64>,
     /// Why the on-board program went to its safe mode, if it did.
     pub safe_mode: Option<String>,
-    /// When it went to its safe mode, s.
+    /// When it entered SafeHold or Abort (valves closed), s.
     pub safe_mode_at_s: Option<f64>,
+    /// When it began braking for a predicted floor-edge contact, s (null if it never did).
+    pub braking_at_s: Option<f64>,
     /// Valve open time after the safe mode tripped, summed over the valves, s (must be 0).
     pub valve_open_in_safe_mode_s: Option<f64>,
     /// Camera fixes the estimator used and rejected.

@@ -368,7 +368,8 @@ pub fn read_flight_log(simulator: u8, log_dir: &Path, cycle_s: f64) -> (OnboardF
                 f.fixes_used += v["fixes_used"].as_u64().unwrap_or(0);
                 f.fixes_rejected += v["fixes_rejected"].as_u64().unwrap_or(0);
                 let shutdown = v["safe_reason"].as_str() == Some("Shutdown");
-                if f.safe_mode.is_none() && v["mode"].as_str() == Some("Safe") && !shutdown {
+                let stopped = matches!(v["mode"].as_str(), Some("Braking" | "SafeHold" | "Abort"));
+                if f.safe_mode.is_none() && stopped && !shutdown {
                     f.safe_mode = Some(v["safe_reason"].to_string());
                     f.safe_mode_at_s = v["time_s"].as_f64();
                 }
