@@ -133,16 +133,6 @@ impl PeerList {
     }
 }
 
-impl Default for PeerView {
-    fn default() -> Self {
-        PeerView {
-            id: 0,
-            mode: None,
-            last: None,
-        }
-    }
-}
-
 /// What a cycle asked the thrusters for.
 #[derive(Clone, Copy, Debug)]
 struct Thrust {

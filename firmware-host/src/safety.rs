@@ -322,7 +322,7 @@ pub struct ReelInputs {
 }
 
 /// Another simulator of the formation, as its heartbeats tell.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct PeerView {
     /// Its simulator id.
     pub id: u8,

@@ -37,7 +37,7 @@ pub mod station;
 pub mod timesync;
 
 pub use link::{
-    FixFeed, GroundLink, GroundLinkConfig, GroundLinkError, GroundLinkStats,
+    ClockMap, FixFeed, GroundLink, GroundLinkConfig, GroundLinkError, GroundLinkStats,
     ONBOARD_COMPUTER_COMPONENT, VISUAL_INERTIAL_ODOMETRY_COMPONENT,
 };
 pub use receiver::{OdometryReceiver, pose_fix};

@@ -28,7 +28,7 @@ use mavlink::{MavHeader, MavlinkReader, Message, write_v2_msg};
 use rig_api::{FeedError, PoseFix, PositionFeed, Timestamp};
 use serde::{Deserialize, Serialize};
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -135,7 +135,9 @@ pub struct GroundLinkStats {
     pub dropped_queue_full: u64,
     /// Fixes pushed into the queue.
     pub fixes_queued: u64,
-    /// Other messages from the ground station (heartbeats and the like), ignored.
+    /// HEARTBEATs from the ground station's system id (its liveness, `ClockMap::last_heartbeat`).
+    pub heartbeats: u64,
+    /// Other messages from the ground station, ignored.
     pub ignored_messages: u64,
     /// TIMESYNC requests sent to the ground station.
     pub timesync_requests_sent: u64,
@@ -149,6 +151,58 @@ pub struct GroundLinkStats {
     pub timesync_requests_answered: u64,
     /// Socket errors from `recv_from` other than the timeout.
     pub recv_errors: u64,
+}
+
+/// The link's view of the ground station's clock and heartbeat, published lock-free for the
+/// control thread: it maps a ground-station time (a `start --at`) onto the on-board clock and
+/// tells when the ground station was last heard. Cheap to clone; reading never blocks.
+#[derive(Clone, Debug)]
+pub struct ClockMap {
+    shared: Arc<ClockShared>,
+}
+
+#[derive(Debug, Default)]
+struct ClockShared {
+    /// Ground-station time minus link time, ns; valid while `converged`.
+    offset_ns: AtomicI64,
+    converged: AtomicBool,
+    /// The on-board epoch on the link's clock, ns.
+    epoch_shift_ns: AtomicU64,
+    /// Receive time (on-board clock, ns + 1; 0: never) of the newest HEARTBEAT from the
+    /// ground station's system.
+    heartbeat_ns_plus_one: AtomicU64,
+}
+
+impl ClockMap {
+    /// A ground-station time on the on-board clock (ns since the epoch), once the offset has
+    /// converged; `None` before, or for a time before the epoch.
+    pub fn to_onboard(&self, ground: Timestamp) -> Option<Timestamp> {
+        if !self.shared.converged.load(Ordering::Acquire) {
+            return None;
+        }
+        let offset = self.shared.offset_ns.load(Ordering::Acquire);
+        let shift = self.shared.epoch_shift_ns.load(Ordering::Relaxed);
+        let local = i128::from(ground.as_nanos()) - i128::from(offset) - i128::from(shift);
+        u64::try_from(local).ok().map(Timestamp::from_nanos)
+    }
+
+    /// The ground-station clock minus the on-board clock, ns, once converged.
+    pub fn offset_ns(&self) -> Option<i64> {
+        if !self.shared.converged.load(Ordering::Acquire) {
+            return None;
+        }
+        let offset = self.shared.offset_ns.load(Ordering::Acquire);
+        let shift = self.shared.epoch_shift_ns.load(Ordering::Relaxed);
+        Some(offset.saturating_add(i64::try_from(shift).unwrap_or(i64::MAX)))
+    }
+
+    /// When the newest ground-station HEARTBEAT arrived, on-board clock.
+    pub fn last_heartbeat(&self) -> Option<Timestamp> {
+        match self.shared.heartbeat_ns_plus_one.load(Ordering::Acquire) {
+            0 => None,
+            n => Some(Timestamp::from_nanos(n - 1)),
+        }
+    }
 }
 
 /// What the link thread publishes for the readers of `stats()` and `timesync()`.
@@ -165,6 +219,7 @@ pub struct GroundLink {
     published: Arc<Mutex<Published>>,
     thread: Option<JoinHandle<()>>,
     local_addr: SocketAddr,
+    clock_map: ClockMap,
 }
 
 /// The control loop's end of the link: pops fixes the link thread has queued. `Send`, so it
@@ -250,7 +305,11 @@ impl GroundLink {
             health: estimator.health(),
         }));
         let clock_origin = epoch.min(Instant::now());
+        let clock_map = ClockMap {
+            shared: Arc::new(ClockShared::default()),
+        };
         let mut worker = Worker {
+            clock_map: clock_map.clone(),
             socket,
             config,
             clock_origin,
@@ -275,6 +334,7 @@ impl GroundLink {
                 published,
                 thread: Some(thread),
                 local_addr,
+                clock_map,
             },
             FixFeed { queue },
         ))
@@ -283,6 +343,12 @@ impl GroundLink {
     /// The bound address (with the port the system chose for port 0).
     pub fn local_addr(&self) -> SocketAddr {
         self.local_addr
+    }
+
+    /// The lock-free view of the ground station's clock and heartbeat, for the control
+    /// thread.
+    pub fn clock_map(&self) -> ClockMap {
+        self.clock_map.clone()
     }
 
     /// A copy of the counters.
@@ -340,6 +406,7 @@ struct Worker {
     sequence: u8,
     /// Signs what the link sends and verifies what it receives; `None`: unsigned.
     signer: Option<Signer>,
+    clock_map: ClockMap,
 }
 
 impl Worker {
@@ -396,6 +463,21 @@ impl Worker {
     }
 
     fn publish(&self) {
+        let shared = &self.clock_map.shared;
+        shared
+            .epoch_shift_ns
+            .store(self.epoch_shift_ns, Ordering::Relaxed);
+        match self
+            .estimator
+            .offset_ns()
+            .filter(|_| self.estimator.converged())
+        {
+            Some(offset) => {
+                shared.offset_ns.store(offset, Ordering::Release);
+                shared.converged.store(true, Ordering::Release);
+            }
+            None => shared.converged.store(false, Ordering::Release),
+        }
         let mut published = self
             .published
             .lock()
@@ -532,6 +614,17 @@ impl Worker {
                     self.stats.timesync_replies_rejected = self.estimator.rejections();
                 }
             },
+            MavMessage::HEARTBEAT(_)
+                if header.system_id == u32::from(self.config.ground_system_id) =>
+            {
+                self.stats.heartbeats += 1;
+                if let Some(onboard) = received.as_nanos().checked_sub(self.epoch_shift_ns) {
+                    self.clock_map
+                        .shared
+                        .heartbeat_ns_plus_one
+                        .store(onboard.saturating_add(1), Ordering::Release);
+                }
+            }
             _ => self.stats.ignored_messages += 1,
         }
     }

@@ -60,6 +60,28 @@ pub struct GroundStationConfig {
     /// that does not verify is dropped and counted ([`GroundStation::signing_refusals`]).
     /// `None`: unsigned.
     pub signing: Option<SigningSettings>,
+    /// Period of the station's HEARTBEAT to every simulator that has sent it a TIMESYNC
+    /// request (their ground-link watchdog listens for it); `None`: no heartbeat.
+    pub heartbeat_interval: Option<Duration>,
+}
+
+/// The station's heartbeat period, 1 Hz as MAVLink expects.
+pub const HEARTBEAT_INTERVAL: Duration = Duration::from_secs(1);
+
+/// Simulators the station sends its heartbeat to, at most.
+const MAX_HEARTBEAT_PEERS: usize = 8;
+
+/// The HEARTBEAT of a position service (MAV_TYPE_ONBOARD_CONTROLLER, no autopilot, active).
+pub fn station_heartbeat() -> MavMessage {
+    use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavModeFlag, MavState, MavType};
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
 }
 
 impl GroundStationConfig {
@@ -73,6 +95,7 @@ impl GroundStationConfig {
             clock_offset_ns,
             answer_delay: None,
             signing: None,
+            heartbeat_interval: Some(HEARTBEAT_INTERVAL),
         }
     }
 }
@@ -384,11 +407,37 @@ impl Responder {
         }
     }
 
+    fn send_heartbeats(&self, peers: &[SocketAddr], out: &mut Vec<u8>, sequence: &mut u8) {
+        let header = MavHeader {
+            system_id: u32::from(self.config.system_id),
+            component_id: self.config.component_id,
+            sequence: *sequence,
+        };
+        *sequence = sequence.wrapping_add(1);
+        out.clear();
+        if write_message(out, self.signer.as_deref(), header, &station_heartbeat()).is_err() {
+            return;
+        }
+        for peer in peers {
+            if let Err(e) = self.socket.send_to(out, peer) {
+                tracing::debug!(%peer, error = %e, "cannot send the station's HEARTBEAT");
+            }
+        }
+    }
+
     fn run(mut self) {
         let mut buffer = [0u8; 1024];
         let mut out = Vec::with_capacity(300);
         let mut sequence = 0u8;
+        let mut peers: Vec<SocketAddr> = Vec::with_capacity(MAX_HEARTBEAT_PEERS);
+        let mut next_heartbeat = Instant::now();
         while !self.stop.load(Ordering::Relaxed) {
+            if let Some(interval) = self.config.heartbeat_interval {
+                if Instant::now() >= next_heartbeat {
+                    self.send_heartbeats(&peers, &mut out, &mut sequence);
+                    next_heartbeat = Instant::now() + interval;
+                }
+            }
             let Ok((n, from)) = self.socket.recv_from(&mut buffer) else {
                 continue;
             };
@@ -407,6 +456,9 @@ impl Responder {
                 };
                 if request.tc1 != 0 {
                     continue;
+                }
+                if !peers.contains(&from) && peers.len() < MAX_HEARTBEAT_PEERS {
+                    peers.push(from);
                 }
                 let up = self.leg();
                 sleep_nonzero(up);

@@ -187,8 +187,8 @@ fn converges_on_a_clock_ten_seconds_ahead_and_maps_capture_times() {
 
 /// Timing-sensitive (waits for convergence on the real clock). ODOMETRY from another socket
 /// (right ids), from another system id, from another component id, with a NaN position, a
-/// datagram that is not MAVLink and a heartbeat are each refused and counted once; only the
-/// good fix reaches the feed.
+/// datagram that is not MAVLink are each refused and counted once, a heartbeat is counted as
+/// the station's liveness; only the good fix reaches the feed.
 #[test]
 fn fixes_from_another_address_system_or_component_are_refused_and_counted() {
     let epoch = Instant::now();
@@ -231,12 +231,15 @@ fn fixes_from_another_address_system_or_component_are_refused_and_counted() {
         ("refused_component", s.refused_component),
         ("refused_non_finite", s.refused_non_finite),
         ("refused_parse", s.refused_parse),
-        ("ignored_messages", s.ignored_messages),
         ("fixes_queued", s.fixes_queued),
     ];
     for (name, count) in one_each {
         assert_eq!(count, 1, "{name}");
     }
+    // The heartbeat is the ground station's liveness (the station sends its own at 1 Hz too).
+    assert!(s.heartbeats >= 1, "heartbeats");
+    assert_eq!(s.ignored_messages, 0);
+    assert!(link.clock_map().last_heartbeat().is_some());
     assert_eq!(s.dropped_unsynced, 0);
     let fixes = drain(&mut feed);
     assert_eq!(fixes.len(), 1);
@@ -605,6 +608,33 @@ fn with_the_epoch_ahead_timesync_converges_before_it_and_fixes_come_out_on_the_o
     assert!(e_ms.abs() < 2.0, "capture time off by {e_ms} ms");
     let stats = link.stats();
     assert_eq!(stats.dropped_unsynced, 0, "{stats:?}");
+    link.stop();
+    station.stop();
+}
+
+/// Timing-sensitive. Once TIMESYNC has converged, the clock map puts a ground-station time on
+/// the on-board clock (a `start --at`), lock-free, within the round trip's error.
+#[test]
+fn the_clock_map_puts_ground_station_time_on_the_onboard_clock() {
+    let epoch = Instant::now();
+    let station = ground_station(epoch, None);
+    let (link, _feed) = start(link_config(station.local_addr(), quick()), epoch);
+    let map = link.clock_map();
+    assert_eq!(
+        map.to_onboard(station.now()),
+        None,
+        "nothing before convergence"
+    );
+    assert!(wait_converged(&link, Duration::from_secs(5)));
+    let ground = station.now();
+    let onboard = map.to_onboard(ground).expect("converged");
+    let error_ns = onboard.as_nanos() as i128 - local_now(epoch).as_nanos() as i128;
+    assert!(error_ns.abs() < 5_000_000, "mapped {error_ns} ns off");
+    let offset = map.offset_ns().expect("converged");
+    assert!(
+        (offset - OFFSET).abs() < 5_000_000,
+        "offset {offset} ns, true {OFFSET}"
+    );
     link.stop();
     station.stop();
 }

@@ -26,8 +26,8 @@ fn summary_without_wall_time(dir: &Path) -> serde_json::Value {
 }
 
 #[test]
-fn a_fault_on_one_simulator_trips_that_simulators_safe_mode() {
-    let mut loaded = floor_deploy_2(14.0);
+fn a_fault_on_one_simulator_holds_the_whole_formation() {
+    let mut loaded = floor_deploy_2(20.0);
     let faulted = loaded.scenario.simulators[1].id;
     let fault_at_s = 10.0;
     loaded.scenario.faults = vec![Fault {
@@ -56,9 +56,37 @@ fn a_fault_on_one_simulator_trips_that_simulators_safe_mode() {
                 "a valve of the faulted simulator opened after its safe mode"
             );
         } else {
-            assert_eq!(sim.safe_mode, None, "simulator {} was not faulted", sim.id);
+            // The formation reacts as one (docs/safety.md): the others hold within one cycle
+            // of hearing the faulted simulator stop, valves closed, reels braked.
+            let reason = sim.safe_mode.as_deref().expect("the peers hold too");
+            assert!(reason.starts_with("PeerStopped"), "held for {reason}");
+            let faulted_at = out
+                .summary
+                .simulators
+                .iter()
+                .find(|s| s.id == faulted)
+                .and_then(|s| s.safe_mode_at_s)
+                .expect("faulted simulator stopped");
+            let at = sim.safe_mode_at_s.expect("hold time");
+            println!(
+                "simulator {} held {:.3} s after the fault's stop",
+                sim.id,
+                at - faulted_at
+            );
+            assert!(
+                at > faulted_at && at <= faulted_at + 0.12 + 1e-9,
+                "simulator {} held at {at} s, {faulted_at} s for the faulted one",
+                sim.id
+            );
+            assert_eq!(sim.valve_open_in_safe_mode_s, Some(0.0));
         }
     }
+    let formation = out.summary.formation.as_ref().expect("formation figures");
+    println!("slack events: {}", formation.slack_events);
+    assert_eq!(
+        formation.slack_events, 0,
+        "no line went slack after the reels braked"
+    );
 }
 
 #[test]
