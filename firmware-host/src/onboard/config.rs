@@ -44,8 +44,63 @@ pub struct OnboardConfig {
     pub reel: Option<ReelPort>,
     /// The MAVLink link to the ground station.
     pub ground_link: GroundLinkSettings,
+    /// The operator's command and telemetry link (`groundctl`), and the formation's
+    /// heartbeats; absent: no operator commands, telemetry or peer watch.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command_link: Option<CommandLinkSettings>,
+    /// How the flight starts: `"operator"` (the default: only `groundctl arm` and `start`,
+    /// which needs `[command_link]`) or `"at-epoch"` (armed and started by itself at the
+    /// program's start, or at `fly --start-at`).
+    #[serde(default)]
+    pub start: StartMode,
     /// Real-time scheduling and memory.
     pub realtime: RealtimeConfig,
+}
+
+/// How a flight starts (`start` in the on-board file).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StartMode {
+    /// Only the operator arms and starts.
+    #[default]
+    Operator,
+    /// Armed and started at the on-board epoch once the sensors are live.
+    AtEpoch,
+}
+
+/// The command link: a UDP socket of its own for the operator's ground station and the other
+/// simulators (ground-link `command`; docs/safety.md).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandLinkSettings {
+    /// Local UDP address commands arrive on.
+    pub bind: SocketAddr,
+    /// Where telemetry goes (the operator's station); anyone who sends a signed message is
+    /// added.
+    #[serde(default)]
+    pub telemetry_to: Vec<SocketAddr>,
+    /// The other simulators of the formation: their HEARTBEATs are watched and ours go to
+    /// them.
+    #[serde(default)]
+    pub peers: Vec<PeerAddress>,
+    /// Watch the ground station's HEARTBEAT on the ground link while running
+    /// (`safety.ground_heartbeat_timeout_ms`).
+    #[serde(default = "yes")]
+    pub watch_ground_heartbeat: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// Another simulator's command socket.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct PeerAddress {
+    /// Its simulator id (its MAVLink system id).
+    pub id: u8,
+    /// Its command socket.
+    pub address: SocketAddr,
 }
 
 /// A pose to hold or a slew, in the scenario files' form.
@@ -311,6 +366,24 @@ impl OnboardConfig {
                 problem("reel.port", "must not be empty".into());
             }
         }
+        if self.start == StartMode::Operator && self.command_link.is_none() {
+            problem(
+                "start",
+                "\"operator\" needs a [command_link] to take the operator's commands; give one, \
+                 or start = \"at-epoch\""
+                    .into(),
+            );
+        }
+        if let Some(c) = &self.command_link {
+            for (i, p) in c.peers.iter().enumerate() {
+                if p.id == self.simulator || p.id == 0 {
+                    problem(
+                        &format!("command_link.peers[{i}].id"),
+                        format!("must be another simulator's id, got {}", p.id),
+                    );
+                }
+            }
+        }
         let g = &self.ground_link;
         if g.timesync_interval_ms == 0 || g.timesync_interval_ms > 1000 {
             problem(
@@ -401,6 +474,7 @@ rig = "../rig.toml"
 gains = "../gains.toml"
 profile = "profile-sim1.csv"
 log_dir = "logs"
+start = "at-epoch"
 [valves.gpio]
 chip_path = "/dev/gpiochip0"
 line_offsets = [0, 1, 2, 3, 4, 5, 6, 7]
@@ -440,6 +514,14 @@ lock_memory = true
             Some(Path::new("/x/profile-sim1.csv"))
         );
         assert!(ok.reel.is_none());
+        // An operator start needs the command link that carries the operator's commands.
+        let operator = GOOD.replace("start = \"at-epoch\"\n", "");
+        assert_eq!(keys(&operator), ["start"]);
+        let with_link = format!(
+            "{operator}[command_link]\nbind = \"0.0.0.0:14601\"\n\
+             peers = [{{ id = 1, address = \"10.0.0.2:14601\" }}]\n"
+        );
+        assert_eq!(keys(&with_link), ["command_link.peers[0].id"], "not itself");
 
         let twice = GOOD.replace("[0, 1, 2, 3, 4, 5, 6, 7]", "[0, 1, 2, 3, 4, 5, 6, 1]");
         assert_eq!(keys(&twice), ["valves.gpio.line_offsets[7]"]);

@@ -6,11 +6,14 @@
 //!   real-time settings), loaded as strictly as every other file;
 //! - [`fly`]: the run itself, start to stop, with its exit codes;
 //! - [`check`]: `check-onboard`, which prints the wiring and opens every device without
-//!   opening a valve.
+//!   opening a valve;
+//! - [`identity`]: the hashes of the configuration parts the formation must share, which the
+//!   ground station compares before it arms.
 
 pub mod check;
 pub mod config;
 pub mod fly;
+pub mod identity;
 pub mod signals;
 
 pub use config::{OnboardConfig, ValveOutputs};

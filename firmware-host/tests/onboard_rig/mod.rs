@@ -275,6 +275,7 @@ rig = "{rig}"
 gains = "{gains}"
 profile = "{profile}"
 log_dir = "{logs}"
+start = "at-epoch"
 [valves.channel]
 socket = "{socket}"
 [heartbeat]

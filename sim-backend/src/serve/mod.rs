@@ -39,7 +39,7 @@ use board::ValveBoard;
 use firmware_host::hw::valve_channel::{ValveChannelReceiver, ValveMessage};
 use firmware_host::onboard::config::{
     GroundLinkSettings, GyroPort, HeartbeatBackend, LinkSigning, OnboardConfig, OnboardReference,
-    RealtimeConfig, ReelPort, ValveBackend, ValveChannelSocket,
+    RealtimeConfig, ReelPort, StartMode, ValveBackend, ValveChannelSocket,
 };
 use ground_link::station::{GroundStation, GroundStationConfig, StationFix};
 use gyro::{GyroOut, open_gyro_pty};
@@ -567,6 +567,8 @@ impl Serve {
                         link_id: sim.id,
                     }),
                 },
+                command_link: None,
+                start: StartMode::AtEpoch,
                 realtime: RealtimeConfig {
                     control_priority: options.control_priority,
                     pwm_priority: options.pwm_priority,
