@@ -171,6 +171,8 @@ struct ClockShared {
     /// Receive time (on-board clock, ns + 1; 0: never) of the newest HEARTBEAT from the
     /// ground station's system.
     heartbeat_ns_plus_one: AtomicU64,
+    /// Datagrams and messages refused so far (every `refused_*` counter).
+    refused: AtomicU64,
 }
 
 impl ClockMap {
@@ -194,6 +196,12 @@ impl ClockMap {
         let offset = self.shared.offset_ns.load(Ordering::Acquire);
         let shift = self.shared.epoch_shift_ns.load(Ordering::Relaxed);
         Some(offset.saturating_add(i64::try_from(shift).unwrap_or(i64::MAX)))
+    }
+
+    /// Datagrams and messages the link refused so far (the sum of its `refused_*`
+    /// counters), for telemetry.
+    pub fn refused(&self) -> u64 {
+        self.shared.refused.load(Ordering::Relaxed)
     }
 
     /// When the newest ground-station HEARTBEAT arrived, on-board clock.
@@ -464,6 +472,18 @@ impl Worker {
 
     fn publish(&self) {
         let shared = &self.clock_map.shared;
+        let st = &self.stats;
+        shared.refused.store(
+            st.refused_source_address
+                + st.refused_parse
+                + st.refused_unsigned
+                + st.refused_bad_signature
+                + st.refused_replay
+                + st.refused_system
+                + st.refused_component
+                + st.refused_non_finite,
+            Ordering::Relaxed,
+        );
         shared
             .epoch_shift_ns
             .store(self.epoch_shift_ns, Ordering::Relaxed);

@@ -148,6 +148,8 @@ pub struct OdometrySender {
     component_id: u8,
     sequence: u8,
     buffer: Vec<u8>,
+    /// When the last HEARTBEAT went out (1 Hz, with the fixes).
+    last_heartbeat: Option<Instant>,
 }
 
 impl std::fmt::Debug for OdometrySender {
@@ -186,6 +188,7 @@ impl OdometrySender {
             component_id: COMPONENT_VISUAL_INERTIAL_ODOMETRY,
             sequence: 0,
             buffer: Vec::with_capacity(512),
+            last_heartbeat: None,
         })
     }
 
@@ -240,6 +243,7 @@ impl OdometrySender {
     /// Send every fix with a pose in `report`; returns how many were sent. A full socket
     /// buffer drops the message (a newer one follows next frame) and is logged.
     pub fn send(&mut self, report: &FrameReport) -> Result<usize, VisionError> {
+        self.heartbeat_if_due()?;
         let mut sent = 0;
         for fix in &report.fixes {
             let Some(data) = odometry(fix, report.capture_time_s) else {
@@ -266,6 +270,39 @@ impl OdometrySender {
             }
         }
         Ok(sent)
+    }
+}
+
+impl OdometrySender {
+    /// Send the service's HEARTBEAT to every simulator once a second, with the fixes: the
+    /// simulators' ground-link watch (`safety.ground_heartbeat_timeout_ms`) listens for it.
+    fn heartbeat_if_due(&mut self) -> Result<(), VisionError> {
+        let now = Instant::now();
+        if self
+            .last_heartbeat
+            .is_some_and(|t| now.duration_since(t) < ground_link::station::HEARTBEAT_INTERVAL)
+        {
+            return Ok(());
+        }
+        self.last_heartbeat = Some(now);
+        let header = MavHeader {
+            system_id: u32::from(self.system_id),
+            component_id: self.component_id,
+            sequence: self.sequence,
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        self.buffer.clear();
+        self.encoder.encode(
+            header,
+            &ground_link::station::station_heartbeat(),
+            &mut self.buffer,
+        )?;
+        for (_, target) in &self.targets {
+            if let Err(e) = self.socket.send_to(&self.buffer, target) {
+                tracing::debug!(%target, error = %e, "HEARTBEAT not sent");
+            }
+        }
+        Ok(())
     }
 }
 

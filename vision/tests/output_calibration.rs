@@ -41,11 +41,18 @@ fn odometry_reaches_each_simulator_with_pose_time_and_covariance() {
     assert_eq!(tx.send(report).expect("send"), 3);
     for (rx, truth) in receivers.iter().zip(&views) {
         let mut buf = [0u8; 512];
-        let n = rx.recv(&mut buf).expect("datagram");
-        let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
-        let (header, msg) = reader
-            .read_any_message::<MavMessage>()
-            .expect("MAVLink 2 message");
+        let mut next = || {
+            let n = rx.recv(&mut buf).expect("datagram");
+            let mut reader = mavlink::MavlinkReader::new(&buf[..n]);
+            reader
+                .read_any_message::<MavMessage>()
+                .expect("MAVLink 2 message")
+        };
+        // The service's HEARTBEAT goes out first, then once a second with the fixes.
+        let (header, msg) = next();
+        assert_eq!(header.system_id, 250);
+        assert!(matches!(msg, MavMessage::HEARTBEAT(_)), "{msg:?}");
+        let (header, msg) = next();
         assert_eq!(header.system_id, 250);
         let MavMessage::ODOMETRY(o) = msg else {
             panic!("expected ODOMETRY, got {msg:?}");
