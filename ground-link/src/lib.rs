@@ -27,15 +27,27 @@
 //!   negative fields;
 //! - [`signing`]: optional MAVLink 2 message signing of both sides ([`signing::LinkKey`]
 //!   from a key file, [`signing::SigningSettings`], [`signing::Signer`]);
+//! - [`command::CommandLink`]: the simulator's second socket, for the operator's commands
+//!   (COMMAND_LONG, answered with COMMAND_ACK), its telemetry (HEARTBEAT, ATTITUDE,
+//!   LOCAL_POSITION_NED, SYS_STATUS, NAMED_VALUE_*, STATUSTEXT) and the other simulators'
+//!   heartbeats; [`command::CommandPort`] is the control loop's lock-free end;
 //! - [`timesync::TimesyncEstimator`]: the ground station's clock offset from MAVLink TIMESYNC
 //!   round trips, pure and allocation-free.
 
+pub mod command;
 pub mod link;
 pub mod receiver;
 pub mod signing;
 pub mod station;
 pub mod timesync;
 
+pub use command::{
+    CalibrationValue, CommandLink, CommandLinkConfig, CommandLinkError, CommandLinkStats,
+    CommandOutcome, CommandPort, ConfigIdentity, FixedStr, IdentityError,
+    MISSION_PLANNER_COMPONENT, OnboardStatus, OperatorCommand, PartHash, PeerHeartbeat,
+    ReceivedCommand, SafetyState, Severity, TelemetryRates, decode_command, encode_command,
+    heartbeat, heartbeat_state,
+};
 pub use link::{
     FixFeed, GroundLink, GroundLinkConfig, GroundLinkError, GroundLinkStats,
     ONBOARD_COMPUTER_COMPONENT, VISUAL_INERTIAL_ODOMETRY_COMPONENT,
