@@ -37,9 +37,12 @@
 //! ([`denial_text`], [`parse_denial`]).
 //!
 //! Telemetry destinations: `telemetry_to`, plus the source address of every verified message
-//! whose MAVLink system id is `ground_system_id` (up to [`MAX_LEARNED_DESTINATIONS`]), so a
-//! ground station, MAVProxy or pymavlink session gets telemetry as soon as it sends anything
-//! (signed, when signing is on), e.g. its own HEARTBEAT.
+//! whose MAVLink system id is `ground_system_id`, so a ground station, MAVProxy or pymavlink
+//! session gets telemetry as soon as it sends anything (signed, when signing is on), e.g. its
+//! own HEARTBEAT. A learned address is dropped after [`LEARNED_TIMEOUT`] without a message
+//! from it (MAVProxy and `groundctl watch` send a HEARTBEAT every second); at most
+//! [`MAX_LEARNED_DESTINATIONS`] are kept, a new one replacing the longest silent. A new
+//! destination gets a HEARTBEAT, SYS_STATUS and the configuration identity at once.
 //!
 //! Floor frame to NED: the floor frame is right-handed (x, y on the floor, z up, heading
 //! counter-clockwise from +x). It maps to MAVLink's local NED frame as
@@ -81,6 +84,9 @@ pub const IDENTITY_PERIOD: Duration = Duration::from_secs(5);
 
 /// Most telemetry destinations learned from senders, beyond `telemetry_to`.
 pub const MAX_LEARNED_DESTINATIONS: usize = 8;
+
+/// A learned telemetry destination silent this long is dropped.
+pub const LEARNED_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// Most shared configuration parts in a [`ConfigIdentity`].
 pub const MAX_SHARED_PARTS: usize = 4;
@@ -845,8 +851,9 @@ pub struct CommandLinkStats {
     pub statustext_dropped: u64,
     /// Telemetry destinations learned from senders.
     pub destinations_learned: u64,
-    /// Senders not added as destinations: [`MAX_LEARNED_DESTINATIONS`] reached.
-    pub destinations_full: u64,
+    /// Learned destinations dropped: silent for [`LEARNED_TIMEOUT`], or replaced by a new
+    /// one when [`MAX_LEARNED_DESTINATIONS`] were kept.
+    pub destinations_dropped: u64,
     /// Failed sends.
     pub send_errors: u64,
     /// Socket errors from `recv_from` other than the timeout.
@@ -1036,7 +1043,6 @@ impl CommandLink {
         let now = Instant::now();
         let mut worker = Worker {
             socket,
-            destinations: config.telemetry_to.clone(),
             config,
             periods,
             epoch,
@@ -1049,7 +1055,7 @@ impl CommandLink {
             sequence: 0,
             pending: Vec::with_capacity(MAX_PENDING),
             next_token: 1,
-            learned: 0,
+            learned: Vec::with_capacity(MAX_LEARNED_DESTINATIONS),
             status: None,
             due: [now; 5],
             next_identity: now,
@@ -1137,9 +1143,8 @@ struct Worker {
     sequence: u8,
     pending: Vec<Pending>,
     next_token: u64,
-    /// `telemetry_to` and then the learned senders.
-    destinations: Vec<SocketAddr>,
-    learned: usize,
+    /// Senders learned as destinations, with when each was last heard.
+    learned: Vec<(SocketAddr, Instant)>,
     /// The newest published status; `None` until the first.
     status: Option<OnboardStatus>,
     due: [Instant; 5],
@@ -1257,9 +1262,11 @@ impl Worker {
         let mut sent = false;
         let peer_addrs = self.config.peers.iter().map(|&(_, a)| a);
         let targets = self
-            .destinations
+            .config
+            .telemetry_to
             .iter()
             .copied()
+            .chain(self.learned.iter().map(|&(a, _)| a))
             .chain(peer_addrs.filter(|_| peers));
         for to in targets {
             match self.socket.send_to(&self.out, to) {
@@ -1378,9 +1385,14 @@ impl Worker {
         }
     }
 
-    /// Forget answered commands past the retry window and unanswered ones past their timeout.
+    /// Forget answered commands past the retry window, unanswered ones past their timeout, and
+    /// learned destinations silent too long.
     fn forget_old(&mut self) {
         let now = Instant::now();
+        let before = self.learned.len();
+        self.learned
+            .retain(|&(_, heard)| now.saturating_duration_since(heard) < LEARNED_TIMEOUT);
+        self.stats.destinations_dropped += (before - self.learned.len()) as u64;
         self.pending.retain(|p| match p.answered {
             Some((_, at)) => now.saturating_duration_since(at) < RETRY_WINDOW,
             None => now.saturating_duration_since(p.since) < UNANSWERED_TIMEOUT,
@@ -1432,18 +1444,26 @@ impl Worker {
     }
 
     fn learn(&mut self, from: SocketAddr) {
-        if self.destinations.contains(&from) {
+        let now = Instant::now();
+        if let Some(known) = self.learned.iter_mut().find(|(a, _)| *a == from) {
+            known.1 = now;
             return;
         }
-        if self.learned >= MAX_LEARNED_DESTINATIONS {
-            self.stats.destinations_full += 1;
+        if self.config.telemetry_to.contains(&from) {
             return;
         }
-        self.destinations.push(from);
-        self.learned += 1;
+        if self.learned.len() >= MAX_LEARNED_DESTINATIONS {
+            if let Some(oldest) = (0..self.learned.len()).min_by_key(|&i| self.learned[i].1) {
+                self.learned.swap_remove(oldest);
+                self.stats.destinations_dropped += 1;
+            }
+        }
+        self.learned.push((from, now));
         self.stats.destinations_learned += 1;
-        // A new listener is told the configuration at once, not in up to 5 s.
-        self.next_identity = Instant::now();
+        // A new listener is told the state and the configuration at once, not in up to 5 s.
+        self.next_identity = now;
+        self.due[HEARTBEAT] = now;
+        self.due[SYS_STATUS] = now;
     }
 
     fn on_message(&mut self, header: MavHeader, message: MavMessage, from: SocketAddr) {
