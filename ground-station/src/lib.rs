@@ -1,0 +1,38 @@
+//! The operator's ground station for the three simulators: `groundctl` and its library.
+//!
+//! - [`config::StationConfig`]: `configs/ground-station.toml`, strict and validated;
+//! - [`station::Station`]: a signed MAVLink 2 socket to the simulators' command links
+//!   (`ground_link::CommandLink`): [`station::Station::status`] collects their telemetry,
+//!   [`station::Station::command`] sends an `OperatorCommand` as COMMAND_LONG and waits for
+//!   each COMMAND_ACK with bounded retries, [`station::Station::start_at`] starts a run with a
+//!   fresh run id, [`station::Station::arm`] arms only if every simulator flies the same
+//!   shared configuration ([`station::check_identity`]);
+//! - [`journal::Journal`]: the station's own log, one JSON line per command sent or answered;
+//! - [`ground_now`]: the ground station's clock, this host's CLOCK_MONOTONIC (the clock the
+//!   vision service stamps its fixes on, and the one `Start { at }` is given on).
+
+pub mod config;
+pub mod journal;
+pub mod station;
+
+pub use config::{ConfigError, SimulatorEntry, StationConfig};
+pub use journal::Journal;
+pub use station::{
+    Answer, ArmRefused, CommandResult, IdentityMismatch, SharedPart, SimStatus, Station,
+    StationError, check_identity, parse_at,
+};
+
+use nix::time::{ClockId, clock_gettime};
+use rig_api::Timestamp;
+
+/// The ground station's clock: this host's CLOCK_MONOTONIC, ns.
+pub fn ground_now() -> Timestamp {
+    // CLOCK_MONOTONIC always exists on Linux; clock_gettime fails only for an unknown clock.
+    match clock_gettime(ClockId::CLOCK_MONOTONIC) {
+        Ok(t) => Timestamp::from_nanos(
+            u64::try_from(t.tv_sec()).unwrap_or(0) * 1_000_000_000
+                + u64::try_from(t.tv_nsec()).unwrap_or(0),
+        ),
+        Err(_) => Timestamp::ZERO,
+    }
+}

@@ -1,0 +1,343 @@
+//! `groundctl`: the operator's tool for the three simulators' command links.
+
+use clap::{Parser, Subcommand};
+use ground_link::OperatorCommand;
+use ground_station::{
+    Answer, ArmRefused, CommandResult, SimStatus, Station, StationConfig, ground_now, parse_at,
+};
+use serde_json::json;
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// Every simulator accepted (or, for `status`/`watch`, every one was heard).
+const EXIT_OK: u8 = 0;
+/// Another failure (socket, terminal).
+const EXIT_OTHER: u8 = 1;
+/// The configuration file, the key file or an argument was refused.
+const EXIT_CONFIG: u8 = 2;
+/// A simulator denied or rejected the command (and every one answered).
+const EXIT_DENIED: u8 = 3;
+/// A simulator never answered (after every retry), or sent no status in time.
+const EXIT_NO_ANSWER: u8 = 4;
+/// `arm` not sent: the simulators' shared configuration differs.
+const EXIT_CONFIG_MISMATCH: u8 = 5;
+
+const AFTER_HELP: &str = "\
+Exit codes:
+  0  every simulator accepted (status, watch: every simulator was heard)
+  1  another failure (socket, terminal)
+  2  configuration, key file or argument refused
+  3  a simulator denied or rejected the command (all answered)
+  4  a simulator never answered after every retry (status: sent nothing in time);
+     takes precedence over 3
+  5  arm not sent: the simulators fly different shared configuration files
+
+Every command is sent signed as MAVLink 2 COMMAND_LONG to each simulator's command socket,
+and every send and answer is appended to the station log (log_file in the configuration).";
+
+/// The operator's tool for the simulators: status, arm, disarm, start, hold, abort, watch.
+#[derive(Debug, Parser)]
+#[command(name = "groundctl", version, after_help = AFTER_HELP)]
+struct Cli {
+    /// The ground station's configuration file.
+    #[arg(
+        long,
+        env = "GROUNDCTL_CONFIG",
+        default_value = "configs/ground-station.toml"
+    )]
+    config: PathBuf,
+    /// Only this simulator (its id in the configuration); default: all of them.
+    #[arg(long, global = true)]
+    sim: Option<u8>,
+    /// Print machine-readable JSON on stdout instead of text.
+    #[arg(long, global = true)]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Wait (up to status_timeout_ms) for each simulator's telemetry and print it: safety
+    /// state and reason, clock offset, link refusals, reel tension and length, air left, the
+    /// shared configuration files with their hashes, and the calibration values.
+    Status,
+    /// Arm. First collects every target's status and refuses (exit 5) unless all of them
+    /// fly the same shared configuration (same hash and file name of each part).
+    Arm,
+    /// Disarm.
+    Disarm,
+    /// Start the run at a time on the ground station's clock (CLOCK_MONOTONIC), with a fresh
+    /// run id (printed and logged).
+    Start {
+        /// `+5s`, `+1.5s`, `+500ms` from now, or absolute ground-clock seconds.
+        #[arg(long, allow_hyphen_values = false)]
+        at: String,
+    },
+    /// Hold: brake to rest and stay.
+    Hold,
+    /// Abort: close the valves.
+    Abort,
+    /// One line per simulator, refreshed in place about 5 times a second until Ctrl-C.
+    Watch {
+        /// Print one refresh and exit.
+        #[arg(long)]
+        once: bool,
+        /// Print this many refreshes and exit.
+        #[arg(long)]
+        count: Option<u64>,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    ExitCode::from(run(&cli))
+}
+
+fn run(cli: &Cli) -> u8 {
+    let config = match StationConfig::load(&cli.config) {
+        Ok(config) => config,
+        Err(e) => {
+            eprintln!("groundctl: {e}");
+            return EXIT_CONFIG;
+        }
+    };
+    let targets = match cli.sim {
+        Some(id) if config.simulator(id).is_none() => {
+            eprintln!(
+                "groundctl: simulator {id} is not in {} (it has {:?})",
+                cli.config.display(),
+                config.simulator_ids()
+            );
+            return EXIT_CONFIG;
+        }
+        Some(id) => vec![id],
+        None => config.simulator_ids(),
+    };
+    let mut station = match Station::connect(config) {
+        Ok(station) => station,
+        Err(e @ ground_station::StationError::Key(_)) => {
+            eprintln!("groundctl: {e}");
+            return EXIT_CONFIG;
+        }
+        Err(e) => {
+            eprintln!("groundctl: {e}");
+            return EXIT_OTHER;
+        }
+    };
+    match &cli.command {
+        Command::Status => {
+            let timeout = station.config().status_timeout();
+            let statuses = station.status(&targets, timeout);
+            if cli.json {
+                println!("{}", json!({ "simulators": statuses }));
+            } else {
+                for s in &statuses {
+                    print_status(s);
+                }
+            }
+            if statuses.iter().all(|s| s.heard) {
+                EXIT_OK
+            } else {
+                EXIT_NO_ANSWER
+            }
+        }
+        Command::Arm => match station.arm(&targets) {
+            Ok(results) => report(cli, "ARM", None, &results),
+            Err((refused, statuses)) => {
+                let code = match refused {
+                    ArmRefused::NoStatus(_) => EXIT_NO_ANSWER,
+                    ArmRefused::Mismatch(_) => EXIT_CONFIG_MISMATCH,
+                };
+                if cli.json {
+                    println!(
+                        "{}",
+                        json!({"command": "ARM", "refused": refused.to_string(),
+                               "simulators": statuses, "exit_code": code})
+                    );
+                }
+                eprintln!("groundctl: {refused}");
+                code
+            }
+        },
+        Command::Disarm => {
+            let results = station.command(&targets, OperatorCommand::Disarm);
+            report(cli, "DISARM", None, &results)
+        }
+        Command::Hold => {
+            let results = station.command(&targets, OperatorCommand::Hold);
+            report(cli, "HOLD", None, &results)
+        }
+        Command::Abort => {
+            let results = station.command(&targets, OperatorCommand::Abort);
+            report(cli, "ABORT", None, &results)
+        }
+        Command::Start { at } => {
+            let now = ground_now();
+            let at = match parse_at(at, now) {
+                Ok(at) => at,
+                Err(e) => {
+                    eprintln!("groundctl: {e}");
+                    return EXIT_CONFIG;
+                }
+            };
+            let (run_id, results) = station.start_at(&targets, at);
+            if !cli.json {
+                println!(
+                    "run {run_id}: start at ground clock {:.3} s ({:+.3} s from now)",
+                    at.as_secs_f64(),
+                    at.secs_since(now)
+                );
+            }
+            report(cli, "START", Some((run_id, at.as_nanos())), &results)
+        }
+        Command::Watch { once, count } => {
+            let count = if *once { Some(1) } else { *count };
+            watch(cli, &mut station, &targets, count)
+        }
+    }
+}
+
+/// Print the results and give the exit code.
+fn report(cli: &Cli, command: &str, start: Option<(u32, u64)>, results: &[CommandResult]) -> u8 {
+    let code = if results.iter().any(|r| r.answer == Answer::NoAnswer) {
+        EXIT_NO_ANSWER
+    } else if results.iter().all(|r| r.answer == Answer::Accepted) {
+        EXIT_OK
+    } else {
+        EXIT_DENIED
+    };
+    if cli.json {
+        let mut out = json!({"command": command, "results": results, "exit_code": code});
+        if let (Some((run_id, at_ns)), Some(map)) = (start, out.as_object_mut()) {
+            map.insert("run_id".into(), json!(run_id));
+            map.insert("at_ns".into(), json!(at_ns));
+        }
+        println!("{out}");
+    } else {
+        for r in results {
+            println!(
+                "sim {}: {} {} ({} send{}, {:.0} ms)",
+                r.simulator,
+                r.command,
+                r.answer.describe(),
+                r.attempts,
+                if r.attempts == 1 { "" } else { "s" },
+                r.elapsed_ms
+            );
+        }
+    }
+    code
+}
+
+fn opt(v: Option<f64>, unit: &str, digits: usize) -> String {
+    v.map_or_else(|| "-".to_string(), |v| format!("{v:.digits$}{unit}"))
+}
+
+fn print_status(s: &SimStatus) {
+    let address = s.address.map_or_else(String::new, |a| a.to_string());
+    if !s.heard {
+        println!("sim {} {address}: no telemetry", s.simulator);
+        return;
+    }
+    println!(
+        "sim {} {address}: {} (reason {}){}  heartbeat {} ago",
+        s.simulator,
+        s.state.as_deref().unwrap_or("?"),
+        s.reason.unwrap_or(0),
+        if s.armed == Some(true) { " ARMED" } else { "" },
+        opt(s.heartbeat_age_s, " s", 1),
+    );
+    println!(
+        "  clock offset {}  fix age {}  refused: ground link {}, command link {}",
+        opt(s.clock_offset_ms, " ms", 3),
+        opt(s.fix_age_s, " s", 2),
+        s.ground_link_refused.map_or("-".into(), |v| v.to_string()),
+        s.command_link_refused.map_or("-".into(), |v| v.to_string()),
+    );
+    println!(
+        "  tension {}  reel {}  air left {}  duty {}  run {}",
+        opt(s.tension_n, " N", 2),
+        opt(s.reel_length_m, " m", 2),
+        opt(s.air_left_percent, " %", 0),
+        opt(s.valve_duty, "", 2),
+        s.run_id.map_or("-".into(), |v| v.to_string()),
+    );
+    let parts: Vec<String> = s
+        .shared
+        .iter()
+        .map(|p| format!("{} {} ({:08x})", p.name, p.file, p.hash))
+        .collect();
+    println!("  config: {}", parts.join(", "));
+    let calibration: Vec<String> = s
+        .calibration
+        .iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect();
+    println!("  calibration: {}", calibration.join(" "));
+    if let Some(text) = &s.last_text {
+        println!("  last text: {text}");
+    }
+}
+
+fn watch_line(s: &SimStatus) -> String {
+    if !s.heard {
+        return format!("sim {}: no telemetry", s.simulator);
+    }
+    format!(
+        "sim {}: {:<9} r{:<4} x {} y {} hdg {} air {} T {} L {} duty {} off {} hb {}",
+        s.simulator,
+        s.state.as_deref().unwrap_or("?"),
+        s.reason.unwrap_or(0),
+        opt(s.x_m, "", 2),
+        opt(s.y_m, "", 2),
+        opt(s.heading_rad, "", 2),
+        opt(s.air_left_percent, "%", 0),
+        opt(s.tension_n, "N", 1),
+        opt(s.reel_length_m, "m", 2),
+        opt(s.valve_duty, "", 2),
+        opt(s.clock_offset_ms, "ms", 1),
+        opt(s.heartbeat_age_s, "s", 1),
+    )
+}
+
+fn watch(cli: &Cli, station: &mut Station, targets: &[u8], count: Option<u64>) -> u8 {
+    const REFRESH: Duration = Duration::from_millis(200);
+    let mut last_greet: Option<Instant> = None;
+    let mut printed = 0u64;
+    let mut stdout = std::io::stdout();
+    loop {
+        // Keep the command links sending here (they forget a silent listener).
+        if last_greet.is_none_or(|t| t.elapsed() >= Duration::from_secs(1)) {
+            station.greet(targets);
+            last_greet = Some(Instant::now());
+        }
+        station.pump(REFRESH);
+        let statuses = station.latest(targets);
+        let result = if cli.json {
+            writeln!(stdout, "{}", json!({ "simulators": statuses }))
+        } else {
+            let mut text = String::new();
+            if printed > 0 {
+                // Back to the first line of the previous refresh.
+                text.push_str(&format!("\x1b[{}A", statuses.len()));
+            }
+            for s in &statuses {
+                text.push_str("\x1b[2K");
+                text.push_str(&watch_line(s));
+                text.push('\n');
+            }
+            stdout.write_all(text.as_bytes())
+        };
+        if result.and_then(|()| stdout.flush()).is_err() {
+            return EXIT_OTHER;
+        }
+        printed += 1;
+        if count.is_some_and(|n| printed >= n) {
+            let all_heard = statuses.iter().all(|s| s.heard);
+            return if all_heard { EXIT_OK } else { EXIT_NO_ANSWER };
+        }
+    }
+}
