@@ -361,13 +361,14 @@ impl Station {
         socket
             .set_read_timeout(Some(RECV_WAIT))
             .map_err(bind_error)?;
+        let last_run_id = last_run_id(&config.log_file);
         Ok(Station {
             socket,
             signer,
             config,
             journal,
             sequence: 0,
-            last_run_id: 0,
+            last_run_id,
             refusals: SigningRefusals::default(),
             telemetry: BTreeMap::new(),
         })
@@ -618,7 +619,8 @@ impl Station {
     }
 
     /// A run id not used before by this station: the Unix time in seconds, or one more than
-    /// the last one given if that is not newer.
+    /// the last one in the station log if that is not newer (two starts in one second, or a
+    /// clock set back).
     fn fresh_run_id(&mut self) -> u32 {
         let unix_s = SystemTime::now()
             .duration_since(UNIX_EPOCH)
@@ -666,6 +668,20 @@ impl Station {
         }
         Ok(self.command(targets, OperatorCommand::Arm))
     }
+}
+
+/// The highest run id of a `start` event in the station log (0 if none or no log).
+fn last_run_id(log: &std::path::Path) -> u32 {
+    let Ok(text) = std::fs::read_to_string(log) else {
+        return 0;
+    };
+    text.lines()
+        .filter_map(|line| serde_json::from_str::<serde_json::Value>(line).ok())
+        .filter(|event| event["event"] == "start")
+        .filter_map(|event| event["run_id"].as_u64())
+        .filter_map(|id| u32::try_from(id).ok())
+        .max()
+        .unwrap_or(0)
 }
 
 fn start_ns(command: &OperatorCommand) -> Option<u64> {
