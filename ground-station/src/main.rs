@@ -30,7 +30,7 @@ Exit codes:
   1  another failure (socket, terminal)
   2  configuration, key file or argument refused
   3  a simulator denied or rejected the command (all answered)
-  4  a simulator never answered after every retry (status: sent nothing in time);
+  4  a simulator never answered after every retry (status, arm: sent no status in time);
      takes precedence over 3
   5  arm not sent: the simulators fly different shared configuration files
 
