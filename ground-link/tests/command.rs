@@ -77,6 +77,7 @@ struct Station {
     socket: UdpSocket,
     signer: Signer,
     sequence: u8,
+    system_id: u8,
 }
 
 impl Station {
@@ -89,6 +90,7 @@ impl Station {
             socket,
             signer: Signer::new(&signing(key, STATION_LINK).expect("signing on")),
             sequence: 0,
+            system_id: GROUND,
         }
     }
 
@@ -99,7 +101,7 @@ impl Station {
     fn header(&mut self) -> MavHeader {
         self.sequence = self.sequence.wrapping_add(1);
         MavHeader {
-            system_id: u32::from(GROUND),
+            system_id: u32::from(self.system_id),
             component_id: GROUND_COMPONENT,
             sequence: self.sequence,
         }
@@ -298,7 +300,7 @@ fn commands_round_trip_with_their_ack() {
 }
 
 #[test]
-fn an_unsupported_command_is_answered_at_once_and_not_queued() {
+fn unsupported_misaddressed_and_foreign_system_commands_are_not_queued() {
     let key = key(2);
     let mut station = Station::new(&key);
     let (link, mut port) =
@@ -315,6 +317,14 @@ fn an_unsupported_command_is_answered_at_once_and_not_queued() {
         &MavMessage::COMMAND_LONG(encode_command(OperatorCommand::Arm, 3, 0, 0)),
     );
     assert!(wait_for(Duration::from_secs(1), || link.stats().not_for_us == 1));
+    // From another MAVLink system id (a peer, say), signed with the right key: refused.
+    let mut other = Station::new(&key);
+    other.system_id = 3;
+    other.command(link.local_addr(), OperatorCommand::Arm, 0);
+    assert!(wait_for(Duration::from_secs(1), || link
+        .stats()
+        .refused_system
+        == 1));
     assert_eq!(port.next_command(), None);
     assert_eq!(link.stats().commands_unsupported, 1);
     assert_eq!(link.stats().commands_queued, 0);
