@@ -36,3 +36,25 @@ pub fn ground_now() -> Timestamp {
         Err(_) => Timestamp::ZERO,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::{SystemTime, UNIX_EPOCH};
+
+    #[test]
+    fn the_ground_clock_is_monotonic_time_not_the_wall_clock() {
+        let wall_ns = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        let a = ground_now();
+        let b = ground_now();
+        assert!(a > Timestamp::ZERO && b >= a);
+        // CLOCK_MONOTONIC counts from boot: far below the Unix time of any year after 1990.
+        assert!(
+            a.as_nanos() < wall_ns / 2,
+            "{a:?} looks like the wall clock"
+        );
+    }
+}
