@@ -42,7 +42,8 @@
 //! own HEARTBEAT. A learned address is dropped after [`LEARNED_TIMEOUT`] without a message
 //! from it (MAVProxy and `groundctl watch` send a HEARTBEAT every second); at most
 //! [`MAX_LEARNED_DESTINATIONS`] are kept, a new one replacing the longest silent. A new
-//! destination gets a HEARTBEAT, SYS_STATUS and the configuration identity at once.
+//! destination gets a HEARTBEAT, SYS_STATUS and the configuration identity at once, and a
+//! HEARTBEAT from the ground station is answered at once with one of ours, to it alone.
 //!
 //! Floor frame to NED: the floor frame is right-handed (x, y on the floor, z up, heading
 //! counter-clockwise from +x). It maps to MAVLink's local NED frame as
@@ -1485,6 +1486,15 @@ impl Worker {
                     return;
                 }
                 self.on_command(&m, from);
+            }
+            MavMessage::HEARTBEAT(_) if from_ground => {
+                // Answered at once, to the sender alone: a station asking for the state need
+                // not wait for the next scheduled HEARTBEAT.
+                let status = self.status.unwrap_or_default();
+                let reply = MavMessage::HEARTBEAT(heartbeat(status.state, status.reason));
+                if self.send_one(&reply, from) {
+                    self.stats.telemetry_sent += 1;
+                }
             }
             MavMessage::HEARTBEAT(h) => {
                 let peer = self

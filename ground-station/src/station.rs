@@ -491,8 +491,15 @@ impl Station {
     /// Each target's status: greets them, then waits until each has sent its state, its whole
     /// configuration identity and a burst of values, or `timeout`.
     pub fn status(&mut self, targets: &[u8], timeout: Duration) -> Vec<SimStatus> {
-        for id in targets {
-            self.telemetry.remove(id);
+        for &id in targets {
+            // A link sends the configuration lines only every 5 s to a station it knows
+            // already: keep the ones received before, reset everything else.
+            let mut fresh = SimStatus::new(id, self.address(id));
+            if let Some(old) = self.telemetry.remove(&id) {
+                fresh.shared = old.shared;
+                fresh.shared_expected = old.shared_expected;
+            }
+            self.telemetry.insert(id, fresh);
         }
         self.greet(targets);
         let deadline = Instant::now() + timeout;

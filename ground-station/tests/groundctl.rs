@@ -241,6 +241,16 @@ fn status_reports_every_simulator() {
             [("rig", 0x11223344, "rig.toml"), ("gains", GAINS.0, GAINS.1)]
         );
     }
+    // Asked again on the same socket: the links know the station already, and answer its
+    // greeting at once.
+    let started = Instant::now();
+    let again = station.status(&[1, 2, 3], Duration::from_millis(1500));
+    assert!(again.iter().all(|s| s.complete()), "{again:?}");
+    assert!(
+        started.elapsed() < Duration::from_millis(600),
+        "{:?}",
+        started.elapsed()
+    );
     // The binary, as JSON.
     let output = rig.groundctl(&["--json", "status"]);
     assert_eq!(output.status.code(), Some(0), "{output:?}");
