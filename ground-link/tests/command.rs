@@ -618,3 +618,87 @@ fn a_retry_is_not_queued_twice_and_gets_the_same_ack() {
         .next_command()
         .is_some()));
 }
+
+#[test]
+fn status_texts_reach_the_station_and_overflow_is_counted() {
+    let key = key(10);
+    let mut station = Station::new(&key);
+    let (link, mut port) = CommandLink::start(
+        config(2, vec![station.addr()]),
+        signing(&key, BOARD_LINK),
+        Instant::now(),
+    )
+    .expect("the link starts");
+    port.status_text(ground_link::Severity::Warning, "valve 3 stuck open");
+    let mut texts = Vec::new();
+    station.receive(Duration::from_secs(1), |_, m| {
+        if let MavMessage::STATUSTEXT(t) = m {
+            if !t.text.to_str().expect("UTF-8").starts_with("cfg ") {
+                texts.push((t.severity, t.text.to_str().expect("UTF-8").to_string()));
+            }
+        }
+        !texts.is_empty()
+    });
+    assert_eq!(
+        texts,
+        [(
+            mavlink::dialects::common::MavSeverity::MAV_SEVERITY_WARNING,
+            "valve 3 stuck open".to_string()
+        )]
+    );
+    // More than the queue holds at once: what does not fit is dropped and counted, never
+    // waited for. Longer than 50 bytes: cut.
+    let long = "x".repeat(80);
+    for _ in 0..40 {
+        port.status_text(ground_link::Severity::Info, &long);
+    }
+    assert!(wait_for(Duration::from_secs(1), || {
+        let s = link.stats();
+        s.statustext_sent + s.statustext_dropped == 41
+    }));
+    let stats = link.stats();
+    assert!(stats.statustext_dropped > 0, "{stats:?}");
+    let got = station.receive(Duration::from_millis(200), |_, _| false);
+    assert!(
+        got.iter()
+            .any(|(_, m)| matches!(m, MavMessage::STATUSTEXT(t)
+        if t.text.to_str().expect("UTF-8") == &long[..50]))
+    );
+}
+
+#[test]
+fn bad_configurations_are_refused() {
+    let epoch = Instant::now();
+    let mut zero_rate = config(2, vec![]);
+    zero_rate.rates.attitude_hz = 0.0;
+    let mut nan_rate = config(2, vec![]);
+    nan_rate.rates.values_hz = f64::NAN;
+    let mut peer_is_self = config(2, vec![]);
+    peer_is_self.peers = vec![(2, SocketAddr::from(([127, 0, 0, 1], 9)))];
+    let mut ground_is_self = config(2, vec![]);
+    ground_is_self.ground_system_id = 2;
+    for bad in [
+        zero_rate,
+        nan_rate,
+        peer_is_self,
+        ground_is_self,
+        config(0, vec![]),
+    ] {
+        assert!(matches!(
+            CommandLink::start(bad, None, epoch),
+            Err(ground_link::CommandLinkError::Config(_))
+        ));
+    }
+    assert_eq!(
+        TelemetryRates::default(),
+        TelemetryRates {
+            heartbeat_hz: 1.0,
+            attitude_hz: 10.0,
+            position_hz: 10.0,
+            sys_status_hz: 1.0,
+            values_hz: 5.0
+        }
+    );
+    fn is_send<T: Send>() {}
+    is_send::<CommandPort>();
+}
