@@ -18,7 +18,9 @@
 //! finishes the log (summary and index) with the reason. The exit codes are in
 //! [`super::signals`].
 
-use super::config::OnboardConfig;
+use super::config::{OnboardConfig, StartMode};
+use super::identity::{Identity, identity};
+use super::operator::OperatorLink;
 use super::signals::{self, StopCause};
 use crate::flight_loop::{FlightLoop, NoReel};
 use crate::fsw::{FlightError, FlightSoftware};
@@ -104,6 +106,9 @@ pub enum FlyError {
     /// The start time (`--start-at`) cannot be kept.
     #[error("--start-at: {0}")]
     StartAt(#[from] StartAtError),
+    /// The command link could not start.
+    #[error("command link: {0}")]
+    Operator(String),
 }
 
 /// How a flight ended.
@@ -206,6 +211,8 @@ pub struct Loaded {
     pub files: Vec<(String, Vec<u8>)>,
     /// The ground link's signing, its key read and checked (None: unsigned).
     pub signing: Option<ground_link::signing::SigningSettings>,
+    /// The shared parts' hashes and the calibrations, for the ground station's arm check.
+    pub identity: Identity,
 }
 
 /// Read the rig, gains and profile the on-board file names, check them and arm the flight
@@ -235,6 +242,17 @@ pub fn load(onboard_path: &Path, onboard: OnboardConfig) -> Result<Loaded, FlyEr
         // The loader refuses a file with neither.
         (None, None) => return Err(FlyError::NoFlight),
     };
+    let fsw = fsw.with_start_policy(match onboard.start {
+        StartMode::Operator => crate::safety::StartPolicy::Operator,
+        StartMode::AtEpoch => crate::safety::StartPolicy::AtEpoch,
+    });
+    let identity = identity(
+        &rig,
+        &onboard.rig,
+        &gains,
+        &onboard.gains,
+        fsw.profile().zip(onboard.profile.as_deref()),
+    );
     let mut files = Vec::new();
     let mut named = vec![
         ("onboard.toml", onboard_path),
@@ -258,6 +276,7 @@ pub fn load(onboard_path: &Path, onboard: OnboardConfig) -> Result<Loaded, FlyEr
         fsw,
         files,
         signing,
+        identity,
     })
 }
 
@@ -399,9 +418,10 @@ pub fn fly_with(
         onboard,
         rig,
         gains,
-        fsw,
+        mut fsw,
         files,
         signing,
+        identity,
     } = loaded;
     if let Some(unix_s) = options.start_at {
         // Past by up to one cycle still flies cycle 1 first; the cycle is the rig's.
@@ -429,8 +449,16 @@ pub fn fly_with(
     );
     let gyro_config = gyro_config(&onboard, &rig.gyro);
     let gyro = gyro_driver::GyroDriver::start(gyro_config, instant)?;
-    let (ground, feed) =
-        ground_link::GroundLink::start_signed(ground_link_config(&onboard), signing, instant)?;
+    let (ground, feed) = ground_link::GroundLink::start_signed(
+        ground_link_config(&onboard),
+        signing.clone(),
+        instant,
+    )?;
+    let mut operator =
+        OperatorLink::start(&onboard, &identity, signing, ground.clock_map(), instant)?;
+    if let Some(op) = &operator {
+        op.prepare(&onboard, &mut fsw);
+    }
     let ground = std::sync::Arc::new(ground);
     let mut status_sources: Vec<(String, Box<dyn FnMut() -> serde_json::Value + Send>)> =
         Vec::new();
@@ -523,6 +551,9 @@ pub fn fly_with(
             epoch.sleep_to_origin_unless(cycle_period, || stop().is_some());
         }
         while stop().is_none() {
+            if let Some(op) = operator.as_mut() {
+                op.before_cycle(flight.flight_software_mut());
+            }
             flight.step();
             cycles += 1;
             if heartbeat.toggle().is_err() {
@@ -534,7 +565,15 @@ pub fn fly_with(
             let telemetry = flight.flight_software().telemetry();
             log.cycle(telemetry);
             on_cycle(telemetry);
-            flight.flight_software_mut().drain_events(|e| log.event(e));
+            if let Some(op) = operator.as_mut() {
+                op.after_cycle(flight.flight_software());
+            }
+            flight.flight_software_mut().drain_events(|e| {
+                log.event(e);
+                if let Some(op) = operator.as_mut() {
+                    op.on_event(e);
+                }
+            });
         }
         cycles
     }));
@@ -554,7 +593,17 @@ pub fn fly_with(
     flight.shutdown(&reason);
     flight.flight_software_mut().drain_events(|e| {
         log.event(e);
+        if let Some(op) = operator.as_mut() {
+            op.on_event(e);
+        }
     });
+    if let Some(op) = operator.take() {
+        // The last state and its STATUSTEXT go out before the link stops.
+        let mut op = op;
+        op.after_cycle(flight.flight_software());
+        std::thread::sleep(Duration::from_millis(100));
+        op.stop();
+    }
     let (_, valves, gyro, _, reel, _) = flight.into_parts();
     // Dropping the executor joins its thread, which closes the lines once more.
     drop(valves);

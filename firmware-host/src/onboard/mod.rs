@@ -14,6 +14,7 @@ pub mod check;
 pub mod config;
 pub mod fly;
 pub mod identity;
+mod operator;
 pub mod signals;
 
 pub use config::{OnboardConfig, ValveOutputs};

@@ -242,6 +242,12 @@ fn free_udp_port() -> SocketAddr {
 
 impl Rig {
     pub fn start() -> Rig {
+        Rig::start_with(None)
+    }
+
+    /// A rig whose ground station signs with `signing` (its link id) and refuses unsigned
+    /// messages.
+    pub fn start_with(signing: Option<ground_link::signing::SigningSettings>) -> Rig {
         let dir = tempfile::tempdir().expect("tempdir");
         let profile = dir.path().join("profile-sim1.csv");
         std::fs::write(
@@ -254,11 +260,14 @@ impl Rig {
         let epoch = Instant::now();
         let station = Arc::new(
             GroundStation::start(
-                GroundStationConfig::new(
-                    "127.0.0.1:0".parse().expect("address"),
-                    GROUND_SYSTEM,
-                    STATION_AHEAD_NS,
-                ),
+                GroundStationConfig {
+                    signing,
+                    ..GroundStationConfig::new(
+                        "127.0.0.1:0".parse().expect("address"),
+                        GROUND_SYSTEM,
+                        STATION_AHEAD_NS,
+                    )
+                },
                 epoch,
             )
             .expect("ground station"),
