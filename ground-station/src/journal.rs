@@ -48,9 +48,14 @@ impl Journal {
         if let (Some(line), Value::Object(fields)) = (line.as_object_mut(), fields) {
             line.extend(fields);
         }
-        let result = serde_json::to_writer(&mut self.file, &line)
+        // One write per line: lines of two groundctl processes (watch and a command, say)
+        // appending to one file do not interleave.
+        let result = serde_json::to_vec(&line)
             .map_err(std::io::Error::other)
-            .and_then(|()| self.file.write_all(b"\n"))
+            .and_then(|mut bytes| {
+                bytes.push(b'\n');
+                self.file.write_all(&bytes)
+            })
             .and_then(|()| self.file.flush());
         if let Err(e) = result {
             eprintln!(
