@@ -127,10 +127,27 @@ fn run(cli: &Cli) -> u8 {
             return EXIT_OTHER;
         }
     };
+    let code = execute(cli, &mut station, &targets);
+    let refused = station.refusals();
+    if refused != ground_link::SigningRefusals::default() {
+        // The usual cause of silence: the simulators sign with another key.
+        eprintln!(
+            "groundctl: dropped {} unsigned, {} bad-signature and {} replayed messages \
+             (is {} the simulators' key?)",
+            refused.unsigned,
+            refused.bad_signature,
+            refused.replay,
+            station.config().key_file.display()
+        );
+    }
+    code
+}
+
+fn execute(cli: &Cli, station: &mut Station, targets: &[u8]) -> u8 {
     match &cli.command {
         Command::Status => {
             let timeout = station.config().status_timeout();
-            let statuses = station.status(&targets, timeout);
+            let statuses = station.status(targets, timeout);
             if cli.json {
                 println!("{}", json!({ "simulators": statuses }));
             } else {
@@ -138,13 +155,27 @@ fn run(cli: &Cli) -> u8 {
                     print_status(s);
                 }
             }
-            if statuses.iter().all(|s| s.heard) {
+            let silent: Vec<String> = statuses
+                .iter()
+                .filter(|s| !s.heard)
+                .map(|s| s.simulator.to_string())
+                .collect();
+            if silent.is_empty() {
                 EXIT_OK
             } else {
+                // A simulator drops whatever is not signed with its key, so a wrong key file
+                // looks like silence from here.
+                eprintln!(
+                    "groundctl: no telemetry from simulator {} within {} ms (not running, \
+                     unreachable, or signing with another key than {})",
+                    silent.join(", "),
+                    station.config().status_timeout_ms,
+                    station.config().key_file.display()
+                );
                 EXIT_NO_ANSWER
             }
         }
-        Command::Arm => match station.arm(&targets) {
+        Command::Arm => match station.arm(targets) {
             Ok(results) => report(cli, "ARM", None, &results),
             Err((refused, statuses)) => {
                 let code = match refused {
@@ -163,15 +194,15 @@ fn run(cli: &Cli) -> u8 {
             }
         },
         Command::Disarm => {
-            let results = station.command(&targets, OperatorCommand::Disarm);
+            let results = station.command(targets, OperatorCommand::Disarm);
             report(cli, "DISARM", None, &results)
         }
         Command::Hold => {
-            let results = station.command(&targets, OperatorCommand::Hold);
+            let results = station.command(targets, OperatorCommand::Hold);
             report(cli, "HOLD", None, &results)
         }
         Command::Abort => {
-            let results = station.command(&targets, OperatorCommand::Abort);
+            let results = station.command(targets, OperatorCommand::Abort);
             report(cli, "ABORT", None, &results)
         }
         Command::Start { at } => {
@@ -183,7 +214,7 @@ fn run(cli: &Cli) -> u8 {
                     return EXIT_CONFIG;
                 }
             };
-            let (run_id, results) = station.start_at(&targets, at);
+            let (run_id, results) = station.start_at(targets, at);
             if !cli.json {
                 println!(
                     "run {run_id}: start at ground clock {:.3} s ({:+.3} s from now)",
@@ -195,7 +226,7 @@ fn run(cli: &Cli) -> u8 {
         }
         Command::Watch { once, count } => {
             let count = if *once { Some(1) } else { *count };
-            watch(cli, &mut station, &targets, count)
+            watch(cli, station, targets, count)
         }
     }
 }

@@ -436,3 +436,19 @@ fn watch_once_prints_one_line_per_simulator() {
         Some(3)
     );
 }
+
+#[test]
+fn a_foreign_key_gets_no_status_and_says_why() {
+    let rig = rig(GAINS, false);
+    let key_path = rig.config_path.with_file_name("link.key");
+    std::fs::write(&key_path, format!("{}\n", "ab".repeat(32))).expect("write another key");
+    let output = rig.groundctl(&["--sim", "1", "status"]);
+    assert_eq!(output.status.code(), Some(4), "{output:?}");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("no telemetry from simulator 1 within 1500 ms"),
+        "{stderr}"
+    );
+    // And the simulator refused the station's greeting.
+    assert!(rig.sims[0].link.stats().refused_bad_signature >= 1);
+}
