@@ -506,6 +506,11 @@ impl FlightSoftware {
         self.safety.mode()
     }
 
+    /// Why the software left Running, while Braking, SafeHold or Abort.
+    pub fn safe_reason(&self) -> Option<SafeReason> {
+        self.safety.reason()
+    }
+
     /// The record of the last cycle.
     pub fn telemetry(&self) -> &CycleTelemetry {
         &self.telemetry

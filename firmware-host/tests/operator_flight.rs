@@ -47,7 +47,12 @@ fn write_key(dir: &Path) -> std::path::PathBuf {
 
 /// The rig with a signed station, `fly` set to wait for the operator on a command link.
 fn operator_rig() -> (Rig, std::net::SocketAddr, std::path::PathBuf) {
-    let rig = Rig::start_with(Some(settings(KEY, 0)));
+    // The position service's clock is the ground station's CLOCK_MONOTONIC, as vision's is:
+    // `start --at` is given on it.
+    let rig = Rig::start_with(
+        Some(settings(KEY, 0)),
+        ground_now().as_nanos() as i64 - 1_000_000,
+    );
     let key = write_key(rig.dir.path());
     let command = free_udp();
     let text = std::fs::read_to_string(&rig.onboard).expect("read the on-board file");
@@ -90,6 +95,10 @@ fn wait_state(station: &mut Station, want: &str, within: Duration) -> bool {
             return true;
         }
     }
+    eprintln!(
+        "last status: {:?}",
+        station.status(&[1], Duration::from_millis(1500))
+    );
     false
 }
 
@@ -125,7 +134,7 @@ fn the_operator_arms_starts_holds_re_arms_and_aborts_a_real_flight() {
     let mut child = rig.fly();
     let mut station = station(&rig, command, &key);
     assert!(
-        wait_state(&mut station, "Standby", Duration::from_secs(10)),
+        wait_state(&mut station, "standby", Duration::from_secs(10)),
         "never in Standby; fly's log:\n{}",
         rig.stderr()
     );
@@ -142,7 +151,10 @@ fn the_operator_arms_starts_holds_re_arms_and_aborts_a_real_flight() {
     let old_arm = command_bytes(Some(&mine), OperatorCommand::Arm);
     // A newer message of the same stream makes the two above stale.
     forger
-        .send_to(&command_bytes(Some(&mine), OperatorCommand::Disarm), command)
+        .send_to(
+            &command_bytes(Some(&mine), OperatorCommand::Disarm),
+            command,
+        )
         .expect("send");
     let other = Signer::new(&settings([0x11; 32], 7));
     let at = Timestamp::from_nanos(ground_now().as_nanos() + 1_000_000_000);
@@ -159,33 +171,38 @@ fn the_operator_arms_starts_holds_re_arms_and_aborts_a_real_flight() {
         forger.send_to(&bytes, command).expect("send");
     }
     std::thread::sleep(Duration::from_millis(300));
-    let s = station
-        .status(&[1], Duration::from_millis(1500))
-        .remove(0);
-    assert_eq!(s.state.as_deref(), Some("Standby"), "a forged command acted");
+    let s = station.status(&[1], Duration::from_millis(1500)).remove(0);
+    assert_eq!(
+        s.state.as_deref(),
+        Some("standby"),
+        "a forged command acted"
+    );
     let refused = s.command_link_refused.unwrap_or(0);
-    assert!(refused >= 8, "forged commands counted on the link: {refused}");
+    assert!(
+        refused >= 8,
+        "forged commands counted on the link: {refused}"
+    );
 
     // Arm, start at a ground-station time two seconds ahead.
     assert!(accepted(&station.arm(&[1]).expect("arm check")));
-    assert_eq!(state(&mut station).as_deref(), Some("Armed"));
+    assert_eq!(state(&mut station).as_deref(), Some("armed"));
     let at = Timestamp::from_nanos(ground_now().as_nanos() + 2_000_000_000);
     let (run_id, results) = station.start_at(&[1], at);
     assert!(accepted(&results), "{results:?}");
-    assert!(wait_state(&mut station, "Running", Duration::from_secs(5)));
+    assert!(wait_state(&mut station, "running", Duration::from_secs(5)));
     let opened = rig.valves.wait_for(Duration::from_secs(5), |m| m.mask != 0);
     assert!(opened.is_some(), "no valve opened while running");
 
     // Hold: valves closed; re-arm and start again; abort latches.
     assert!(accepted(&station.command(&[1], OperatorCommand::Hold)));
-    assert_eq!(state(&mut station).as_deref(), Some("SafeHold"));
+    assert_eq!(state(&mut station).as_deref(), Some("safe-hold"));
     assert!(accepted(&station.arm(&[1]).expect("arm check")));
     let at = Timestamp::from_nanos(ground_now().as_nanos() + 500_000_000);
     let (second_run, results) = station.start_at(&[1], at);
     assert!(accepted(&results));
-    assert!(wait_state(&mut station, "Running", Duration::from_secs(5)));
+    assert!(wait_state(&mut station, "running", Duration::from_secs(5)));
     assert!(accepted(&station.command(&[1], OperatorCommand::Abort)));
-    assert_eq!(state(&mut station).as_deref(), Some("Abort"));
+    assert_eq!(state(&mut station).as_deref(), Some("abort"));
     let again = station.command(&[1], OperatorCommand::Arm);
     assert!(
         matches!(again[0].answer, Answer::Denied { .. }),
@@ -208,7 +225,10 @@ fn the_operator_arms_starts_holds_re_arms_and_aborts_a_real_flight() {
         .filter(|c| c["mode"] == "Running")
         .filter_map(|c| c["run_id"].as_u64())
         .collect();
-    assert!(runs.contains(&u64::from(run_id)), "run id {run_id} in the log");
+    assert!(
+        runs.contains(&u64::from(run_id)),
+        "run id {run_id} in the log"
+    );
     assert!(runs.contains(&u64::from(second_run)));
     let modes: Vec<&str> = cycles.iter().filter_map(|c| c["mode"].as_str()).collect();
     for m in ["Boot", "Standby", "Armed", "Running", "SafeHold", "Abort"] {

@@ -1529,11 +1529,13 @@ impl Worker {
 
     fn on_command(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
         let params = params_of(m);
-        let known = self
-            .pending
-            .iter()
-            .find(|p| p.from == from && p.command == m.command && p.params == params)
-            .copied();
+        let same = |p: &Pending| p.from == from && p.command == m.command && p.params == params;
+        if m.confirmation == 0 {
+            // A first transmission is a new command, even if an equal one was answered a
+            // moment ago (arm, hold, arm again): only a retry (confirmation > 0) is the same.
+            self.pending.retain(|p| !(same(p) && p.answered.is_some()));
+        }
+        let known = self.pending.iter().find(|p| same(p)).copied();
         if let Some(pending) = known {
             self.stats.commands_duplicate += 1;
             if let Some((outcome, _)) = pending.answered {

@@ -461,6 +461,16 @@ impl Station {
         got
     }
 
+    /// Fold in what queued in the socket since the last call: it is older than the call about
+    /// to be made, so a status or an answer is built from messages sent after it began.
+    fn drain_queued(&mut self) {
+        for _ in 0..10_000 {
+            if self.receive(Duration::from_micros(100)).is_empty() {
+                break;
+            }
+        }
+    }
+
     /// Receive and fold telemetry in for `duration`.
     pub fn pump(&mut self, duration: Duration) {
         let deadline = Instant::now() + duration;
@@ -491,6 +501,7 @@ impl Station {
     /// Each target's status: greets them, then waits until each has sent its state, its whole
     /// configuration identity and a burst of values, or `timeout`.
     pub fn status(&mut self, targets: &[u8], timeout: Duration) -> Vec<SimStatus> {
+        self.drain_queued();
         for &id in targets {
             // A link sends the configuration lines only every 5 s to a station it knows
             // already: keep the ones received before, reset everything else.
@@ -531,6 +542,8 @@ impl Station {
         command: OperatorCommand,
         run_id: Option<u32>,
     ) -> Vec<CommandResult> {
+        // An ACK still queued from an earlier command must not answer this one.
+        self.drain_queued();
         let started = Instant::now();
         let mut outstanding: Vec<Outstanding> = targets
             .iter()

@@ -25,6 +25,8 @@ use std::time::Instant;
 /// A start time that cannot be put on the on-board clock yet (TIMESYNC has not converged):
 /// the denial's reason code.
 pub const REFUSED_UNSYNCED: u16 = 106;
+/// A start time more than `fly::START_AT_MAX_AHEAD` ahead: the denial's reason code.
+pub const REFUSED_TOO_FAR_AHEAD: u16 = 107;
 
 /// The command link and what the control thread needs of the ground link.
 #[derive(Debug)]
@@ -114,6 +116,9 @@ impl OperatorLink {
         }
         while let Some(received) = self.port.next_command() {
             let outcome = self.apply(fsw, received.command);
+            // The state the command left is published before its ACK goes out, so a ground
+            // station that asks right after the ACK is told the new state.
+            self.after_cycle(fsw);
             self.port.answer(received.token, outcome);
         }
     }
@@ -125,6 +130,16 @@ impl OperatorLink {
             OperatorCommand::Hold => Command::Hold,
             OperatorCommand::Abort => Command::Abort,
             OperatorCommand::Start { at, run_id } => match self.clock.to_onboard(at) {
+                // Further ahead than `fly --start-at` takes: more likely clocks that disagree
+                // than a plan.
+                Some(at)
+                    if at.secs_since(rig_api::Timestamp::from_secs_f64(fsw.telemetry().time_s))
+                        > super::fly::START_AT_MAX_AHEAD.as_secs_f64() =>
+                {
+                    return CommandOutcome::Denied {
+                        reason: REFUSED_TOO_FAR_AHEAD,
+                    };
+                }
                 Some(at) => Command::Start { at, run_id },
                 None => {
                     return CommandOutcome::Denied {
@@ -148,9 +163,10 @@ impl OperatorLink {
         let open_s: f64 = t.valves.on_time.iter().map(|d| d.as_secs_f64()).sum();
         let status = OnboardStatus {
             time: rig_api::Timestamp::from_secs_f64(t.time_s),
-            state: SafetyState::from_code(t.mode.code()).unwrap_or(SafetyState::Abort),
-            reason: t.safe_reason.map_or(0, |r| r.code()),
-            run_id: t.run_id,
+            // The state now, which a command may have changed since the cycle's record.
+            state: SafetyState::from_code(fsw.mode().code()).unwrap_or(SafetyState::Abort),
+            reason: fsw.safe_reason().map_or(0, |r| r.code()),
+            run_id: fsw.run_id(),
             x_m: t.estimate.x_m,
             y_m: t.estimate.y_m,
             heading_rad: t.estimate.heading_rad,

@@ -242,12 +242,15 @@ fn free_udp_port() -> SocketAddr {
 
 impl Rig {
     pub fn start() -> Rig {
-        Rig::start_with(None)
+        Rig::start_with(None, STATION_AHEAD_NS)
     }
 
     /// A rig whose ground station signs with `signing` (its link id) and refuses unsigned
-    /// messages.
-    pub fn start_with(signing: Option<ground_link::signing::SigningSettings>) -> Rig {
+    /// messages, its clock `station_offset_ns` ahead of the rig's start.
+    pub fn start_with(
+        signing: Option<ground_link::signing::SigningSettings>,
+        station_offset_ns: i64,
+    ) -> Rig {
         let dir = tempfile::tempdir().expect("tempdir");
         let profile = dir.path().join("profile-sim1.csv");
         std::fs::write(
@@ -265,7 +268,7 @@ impl Rig {
                     ..GroundStationConfig::new(
                         "127.0.0.1:0".parse().expect("address"),
                         GROUND_SYSTEM,
-                        STATION_AHEAD_NS,
+                        station_offset_ns,
                     )
                 },
                 epoch,
