@@ -112,10 +112,11 @@ pub fn load_scenario(path: &Path) -> Result<LoadedScenario, ConfigError> {
             );
         }
         let margin = rig.body.half_size_m;
-        for (what, pose) in [
-            ("initial", s.initial),
-            ("reference.target", s.reference.final_pose()),
-        ] {
+        let poses = [
+            Some(("initial", s.initial)),
+            s.reference.final_pose().map(|p| ("reference.target", p)),
+        ];
+        for (what, pose) in poses.into_iter().flatten() {
             let inside = pose.x_m >= margin
                 && pose.x_m <= rig.floor.length_x_m - margin
                 && pose.y_m >= margin

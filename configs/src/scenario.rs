@@ -114,6 +114,21 @@ pub enum Reference {
     },
     /// Move from the initial pose to a target along a smooth (minimum-jerk) path, then hold.
     Slew(SlewReference),
+    /// Drive from the initial pose at a constant velocity (after a smooth ramp), heading held,
+    /// with no end: a test of the floor-edge braking, which is what stops it.
+    Drive(DriveReference),
+}
+
+/// A drive at a constant velocity.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveReference {
+    /// When the ramp up starts, s.
+    pub start_s: f64,
+    /// How long the minimum-jerk ramp from rest to the velocity takes, s.
+    pub ramp_s: f64,
+    /// The floor-frame velocity, m/s.
+    pub velocity_m_s: [f64; 2],
 }
 
 /// A smooth move to a target.
@@ -129,11 +144,12 @@ pub struct SlewReference {
 }
 
 impl Reference {
-    /// The pose held at the end.
-    pub fn final_pose(&self) -> Pose {
+    /// The pose held at the end; a drive has none.
+    pub fn final_pose(&self) -> Option<Pose> {
         match self {
-            Reference::Hold { target } => *target,
-            Reference::Slew(s) => s.target,
+            Reference::Hold { target } => Some(*target),
+            Reference::Slew(s) => Some(s.target),
+            Reference::Drive(_) => None,
         }
     }
 }
@@ -162,6 +178,18 @@ impl Scenario {
                     c.non_negative(&key("reference.start_s"), r.start_s);
                     c.positive(&key("reference.duration_s"), r.duration_s);
                     check_pose(c, &key("reference.target"), &r.target);
+                }
+                Reference::Drive(d) => {
+                    c.non_negative(&key("reference.start_s"), d.start_s);
+                    c.positive(&key("reference.ramp_s"), d.ramp_s);
+                    for (axis, v) in d.velocity_m_s.iter().enumerate() {
+                        c.in_range(
+                            &key(&format!("reference.velocity_m_s[{axis}]")),
+                            *v,
+                            -1.0,
+                            1.0,
+                        );
+                    }
                 }
             }
             if let Some(scale) = &s.true_thrust_scale {

@@ -436,15 +436,19 @@ impl FlightSoftware {
             return;
         }
         if let Some(e) = estimate {
-            let to = self.configured_reference.sample(f64::INFINITY);
-            let dist = (to.x_m - e.x_m).hypot(to.y_m - e.y_m);
-            let turn = rig_api::planar::wrap_angle(to.heading_rad - e.heading_rad).abs();
+            // A reference without an end (a drive) holds where the body is instead.
+            let to =
+                self.configured_reference
+                    .final_pose()
+                    .unwrap_or([e.x_m, e.y_m, e.heading_rad]);
+            let dist = (to[0] - e.x_m).hypot(to[1] - e.y_m);
+            let turn = rig_api::planar::wrap_angle(to[2] - e.heading_rad).abs();
             let duration_s = (dist / self.rearm.speed_m_s)
                 .max(turn / self.rearm.turn_rate_rad_s)
                 .max(self.rearm.min_s);
             self.reference = ReferenceTrajectory::slew_between(
                 [e.x_m, e.y_m, e.heading_rad],
-                [to.x_m, to.y_m, to.heading_rad],
+                to,
                 self.resumed_at_s,
                 duration_s,
             );

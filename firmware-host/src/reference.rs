@@ -34,6 +34,8 @@ pub struct ReferenceTrajectory {
     to: [f64; 3],
     start_s: f64,
     duration_s: f64,
+    /// A drive: the velocity reached after the ramp (`duration_s` is then the ramp).
+    drive_m_s: Option<[f64; 2]>,
 }
 
 impl ReferenceTrajectory {
@@ -48,6 +50,14 @@ impl ReferenceTrajectory {
                 to: pose(target),
                 start_s: 0.0,
                 duration_s: 0.0,
+                drive_m_s: None,
+            },
+            Reference::Drive(d) => ReferenceTrajectory {
+                from: pose(initial),
+                to: pose(initial),
+                start_s: d.start_s,
+                duration_s: d.ramp_s,
+                drive_m_s: Some(d.velocity_m_s),
             },
             Reference::Slew(slew) => {
                 let from = pose(initial);
@@ -58,6 +68,7 @@ impl ReferenceTrajectory {
                     to,
                     start_s: slew.start_s,
                     duration_s: slew.duration_s,
+                    drive_m_s: None,
                 }
             }
         }
@@ -70,6 +81,7 @@ impl ReferenceTrajectory {
             to: [x_m, y_m, heading_rad],
             start_s: 0.0,
             duration_s: 0.0,
+            drive_m_s: None,
         }
     }
 
@@ -83,11 +95,53 @@ impl ReferenceTrajectory {
             to,
             start_s,
             duration_s: duration_s.max(0.0),
+            drive_m_s: None,
+        }
+    }
+
+    /// The pose the reference ends in (x m, y m, heading rad); a drive has none.
+    pub fn final_pose(&self) -> Option<[f64; 3]> {
+        match self.drive_m_s {
+            Some(_) => None,
+            None => Some(self.to),
+        }
+    }
+
+    /// A drive: rest until `start_s`, a minimum-jerk ramp of the velocity over `duration_s`,
+    /// then the constant velocity; the heading is held.
+    fn sample_drive(&self, v: [f64; 2], t_s: f64) -> RefState {
+        let ramp = self.duration_s.max(1e-9);
+        let tau = ((t_s - self.start_s) / ramp).max(0.0);
+        // Speed fraction s(tau), its integral S(tau) and derivative, on the ramp.
+        let (s, integral, ds) = if tau >= 1.0 {
+            (1.0, 0.5 + (tau - 1.0), 0.0)
+        } else {
+            let t2 = tau * tau;
+            let t3 = t2 * tau;
+            (
+                t3 * (10.0 - 15.0 * tau + 6.0 * t2),
+                t2 * t2 * (2.5 - 3.0 * tau + t2),
+                30.0 * t2 * (1.0 - 2.0 * tau + t2) / ramp,
+            )
+        };
+        RefState {
+            x_m: self.from[0] + v[0] * ramp * integral,
+            y_m: self.from[1] + v[1] * ramp * integral,
+            heading_rad: self.from[2],
+            vx_m_s: v[0] * s,
+            vy_m_s: v[1] * s,
+            rate_rad_s: 0.0,
+            ax_m_s2: v[0] * ds,
+            ay_m_s2: v[1] * ds,
+            alpha_rad_s2: 0.0,
         }
     }
 
     /// The reference at `t_s` seconds since the run's epoch.
     pub fn sample(&self, t_s: f64) -> RefState {
+        if let Some(v) = self.drive_m_s {
+            return self.sample_drive(v, t_s);
+        }
         // Minimum-jerk blend s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5: zero velocity and
         // acceleration at both ends, so the feed-forward never jumps.
         let (s, ds, dds) = if self.duration_s > 0.0 && t_s > self.start_s {

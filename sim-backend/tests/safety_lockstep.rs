@@ -78,10 +78,17 @@ fn contacts(lockstep: &Lockstep) -> u32 {
         .floor_contacts
 }
 
-/// A slew from the floor's middle toward the +x wall and beyond it, at about 0.2 m/s where
-/// the stopping distance meets the keep-out line.
-fn toward_the_wall() -> ReferenceTrajectory {
-    ReferenceTrajectory::slew_between([2.0, 1.5, 0.0], [8.0, 1.5, 0.0], 0.5, 52.0)
+/// `wall-approach`: a drive toward the +x wall at 0.2 m/s with nothing but the safety
+/// monitor to stop it.
+fn wall_approach() -> LoadedScenario {
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/scenarios/wall-approach.toml");
+    testbed_config::load_scenario(&path).expect("scenario loads")
+}
+
+fn toward_the_wall(loaded: &LoadedScenario) -> ReferenceTrajectory {
+    let sim = &loaded.scenario.simulators[0];
+    ReferenceTrajectory::from_config(&sim.reference, &sim.initial)
 }
 
 struct WallRun {
@@ -99,7 +106,7 @@ struct WallRun {
 fn drive_into_the_wall(loaded: &LoadedScenario, cut_at_s: Option<f64>) -> WallRun {
     let (lockstep, mut l) = flight(
         loaded,
-        toward_the_wall(),
+        toward_the_wall(loaded),
         cut_at_s.map(Timestamp::from_secs_f64),
     );
     let mut braking_at = None;
@@ -140,7 +147,7 @@ fn drive_into_the_wall(loaded: &LoadedScenario, cut_at_s: Option<f64>) -> WallRu
 
 #[test]
 fn a_body_driven_toward_a_wall_brakes_and_rests_short_of_it() {
-    let loaded = station_keep();
+    let loaded = wall_approach();
     let run = drive_into_the_wall(&loaded, None);
     let (t_brake, v_brake) = run.braking_at.expect("braking began");
     println!(
@@ -149,7 +156,7 @@ fn a_body_driven_toward_a_wall_brakes_and_rests_short_of_it() {
         run.stopped.time_s, run.speed_at_stop_m_s, run.x_at_rest_m, run.speed_later_m_s
     );
     assert!(
-        (0.17..0.23).contains(&v_brake),
+        (0.19..0.21).contains(&v_brake),
         "driven at about 0.2 m/s: {v_brake}"
     );
     assert_eq!(run.stopped.mode, Mode::SafeHold);
@@ -171,7 +178,7 @@ fn a_body_driven_toward_a_wall_brakes_and_rests_short_of_it() {
 
 #[test]
 fn a_body_without_a_fresh_fix_closes_its_valves_instead_of_braking() {
-    let mut loaded = station_keep();
+    let mut loaded = wall_approach();
     let healthy = drive_into_the_wall(&loaded, None);
     let (t_brake, _) = healthy.braking_at.expect("braking began");
     // Fixes stop 0.2 s before the contact is predicted; with the fix timeout stretched, the
@@ -196,7 +203,10 @@ fn a_body_without_a_fresh_fix_closes_its_valves_instead_of_braking() {
 #[test]
 fn a_re_armed_simulator_slews_back_from_where_it_is_without_saturating() {
     let loaded = station_keep();
-    let target = loaded.scenario.simulators[0].reference.final_pose();
+    let target = loaded.scenario.simulators[0]
+        .reference
+        .final_pose()
+        .expect("a hold");
     let reference = ReferenceTrajectory::from_config(
         &loaded.scenario.simulators[0].reference,
         &loaded.scenario.simulators[0].initial,
@@ -249,6 +259,18 @@ fn a_re_armed_simulator_slews_back_from_where_it_is_without_saturating() {
         assert!(!t.mode.is_stopped(), "stopped again: {:?}", t.safe_reason);
         if t.mode != Mode::Running {
             continue;
+        }
+        if running_from.is_none() {
+            // The re-armed run starts from where the body is, not from the old reference.
+            let dx = t.reference.x_m - t.estimate.x_m;
+            let dy = t.reference.y_m - t.estimate.y_m;
+            let dh = wrap_angle(t.reference.heading_rad - t.estimate.heading_rad);
+            assert!(
+                dx.hypot(dy) < 0.002 && dh.abs() < 0.1f64.to_radians(),
+                "the first reference is the pose the re-arm found: {:?} vs {:?}",
+                t.reference,
+                t.estimate
+            );
         }
         let start = *running_from.get_or_insert(t.cycle);
         if t.cycle < start + 5 && t.saturated {

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use firmware_host::hw::clock::{MonotonicClock, MonotonicEpoch};
 use firmware_host::hw::pwm::{OutputLines, PwmExecutor, PwmStatus, PwmTiming};
 use firmware_host::hw::realtime::set_thread_fifo;
-use firmware_host::{FlightLoop, FlightSoftware, Mode, ReferenceTrajectory};
+use firmware_host::{FlightLoop, FlightSoftware, ReferenceTrajectory};
 use rig_api::{
     CycleClock, FeedError, Gyro, GyroSample, PoseFix, PositionFeed, SensorError, THRUSTER_COUNT,
     Timestamp, ValveError, Wake,

@@ -53,7 +53,8 @@ impl ReferenceJudge {
             .simulators
             .iter()
             .map(|sim| {
-                let target = sim.reference.final_pose();
+                // A drive has no end: judged against where it started.
+                let target = sim.reference.final_pose().unwrap_or(sim.initial);
                 Slot {
                     reference: ReferenceTrajectory::from_config(&sim.reference, &sim.initial),
                     final_target: (target.x_m, target.y_m, target.heading_deg.to_radians()),
