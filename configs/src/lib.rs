@@ -25,6 +25,7 @@ pub use rig::{
     SimulatorRig, Thruster, Timing, Valves,
 };
 pub use scenario::{
-    Fault, FaultKind, Pose, Reference, Scenario, ScenarioSimulator, SlewReference, Tolerances,
+    Fault, FaultFile, FaultKind, FaultRunner, Pose, Reference, Scenario, ScenarioSimulator,
+    SlewReference, Tolerances, load_faults,
 };
 pub use vision::{VisionConfig, load_vision};

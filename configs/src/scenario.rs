@@ -38,31 +38,169 @@ pub struct Scenario {
     pub faults: Vec<Fault>,
 }
 
-/// A fault injected into a simulated run.
+/// A fault injected into a simulated run: lockstep (`sim-backend run`) injects it into the
+/// in-process seams, real-time HIL (`serve`, `hil`) into the real transports and processes
+/// (docs/fault-injection.md). Which kinds each can inject: [`FaultKind::lockstep`],
+/// [`FaultKind::realtime`]; [`Scenario::check_faults_for`] says why a kind is refused.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Fault {
     /// Which simulator it hits.
     pub simulator: u8,
-    /// When it starts, s.
+    /// When it starts, s of plant time.
     pub at_s: f64,
     /// What fails.
     pub kind: FaultKind,
+    /// How long it lasts, s, after which it is undone (real time only, and only for the
+    /// kinds that can be undone, [`FaultKind::undoable`]; `sigstop` needs it). None: for the
+    /// rest of the run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub for_s: Option<f64>,
 }
 
 /// What a fault breaks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum FaultKind {
-    /// The position-determination service stops sending fixes.
+    /// The position-determination service stops sending fixes (real time: serve sends that
+    /// simulator no more ODOMETRY). Also spelt `fixes-stop`.
+    #[serde(alias = "fixes-stop")]
     CameraLoss,
     /// The position-determination service keeps sending the last fix, re-stamped as new
-    /// (the frozen-pose failure of other testbeds).
+    /// (the frozen-pose failure of other testbeds). Also spelt `fixes-freeze`.
+    #[serde(alias = "fixes-freeze")]
     FrozenPose,
-    /// The gyro stops sending.
+    /// The gyro stops sending (real time: nothing more is written to its pseudo-terminal).
     GyroLoss,
-    /// The flight loop hangs and stops refreshing the valves.
+    /// The flight loop hangs and stops refreshing the valves (lockstep only; in real time
+    /// `sigstop` stops the whole program).
     LoopStall,
+    /// Real time: serve closes (hangs up) the gyro's pseudo-terminal master.
+    GyroPtyClose,
+    /// Real time: serve closes (hangs up) the served reel's pseudo-terminal master.
+    ReelPtyClose,
+    /// Real time: the bytes written to the gyro's pseudo-terminal are corrupted.
+    GyroGarble,
+    /// Real time: the served reel's replies are corrupted.
+    ReelGarble,
+    /// Real time: the ODOMETRY datagrams to the simulator are corrupted on the wire.
+    DatagramCorrupt,
+    /// Real time: every datagram between the ground station and the simulator is dropped,
+    /// both ways (ODOMETRY down, TIMESYNC up and its answers down).
+    GroundLinkDrop,
+    /// Real time: SIGSTOP to the simulator's `fly` process, SIGCONT after `for_s`.
+    Sigstop,
+    /// Real time: SIGKILL to the simulator's `fly` process.
+    #[serde(rename = "kill9")]
+    Kill9,
+    /// The simulator's air tank is empty: its thrusters give no thrust from then on.
+    AirEmpty,
+}
+
+impl FaultKind {
+    /// Every kind.
+    pub const ALL: [FaultKind; 13] = [
+        FaultKind::CameraLoss,
+        FaultKind::FrozenPose,
+        FaultKind::GyroLoss,
+        FaultKind::LoopStall,
+        FaultKind::GyroPtyClose,
+        FaultKind::ReelPtyClose,
+        FaultKind::GyroGarble,
+        FaultKind::ReelGarble,
+        FaultKind::DatagramCorrupt,
+        FaultKind::GroundLinkDrop,
+        FaultKind::Sigstop,
+        FaultKind::Kill9,
+        FaultKind::AirEmpty,
+    ];
+
+    /// The kind as written in a file.
+    pub fn name(self) -> &'static str {
+        match self {
+            FaultKind::CameraLoss => "camera-loss",
+            FaultKind::FrozenPose => "frozen-pose",
+            FaultKind::GyroLoss => "gyro-loss",
+            FaultKind::LoopStall => "loop-stall",
+            FaultKind::GyroPtyClose => "gyro-pty-close",
+            FaultKind::ReelPtyClose => "reel-pty-close",
+            FaultKind::GyroGarble => "gyro-garble",
+            FaultKind::ReelGarble => "reel-garble",
+            FaultKind::DatagramCorrupt => "datagram-corrupt",
+            FaultKind::GroundLinkDrop => "ground-link-drop",
+            FaultKind::Sigstop => "sigstop",
+            FaultKind::Kill9 => "kill9",
+            FaultKind::AirEmpty => "air-empty",
+        }
+    }
+
+    /// Whether the lockstep runner can inject it (it has in-process seams, no transports
+    /// or processes).
+    pub fn lockstep(self) -> bool {
+        matches!(
+            self,
+            FaultKind::CameraLoss
+                | FaultKind::FrozenPose
+                | FaultKind::GyroLoss
+                | FaultKind::LoopStall
+        )
+    }
+
+    /// Whether real-time serve can inject it. `loop-stall` has no meaning there (the loop
+    /// is the program's: `sigstop` stops it), and the reel kinds are not implemented yet.
+    pub fn realtime(self) -> bool {
+        !matches!(
+            self,
+            FaultKind::LoopStall | FaultKind::ReelPtyClose | FaultKind::ReelGarble
+        )
+    }
+
+    /// Whether it can be undone after `for_s` (a hung-up line, a killed process and an
+    /// empty tank stay so).
+    pub fn undoable(self) -> bool {
+        !matches!(
+            self,
+            FaultKind::GyroPtyClose
+                | FaultKind::ReelPtyClose
+                | FaultKind::Kill9
+                | FaultKind::AirEmpty
+                | FaultKind::LoopStall
+        )
+    }
+
+    /// Whether it acts on the simulator's `fly` process (real time needs its pid: `hil`).
+    pub fn needs_process(self) -> bool {
+        matches!(self, FaultKind::Sigstop | FaultKind::Kill9)
+    }
+}
+
+impl std::fmt::Display for FaultKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Which runner a scenario's faults are checked for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FaultRunner {
+    /// `sim-backend run`: the flight software in process.
+    Lockstep,
+    /// `sim-backend serve` / `hil`: the real transports; `with_processes` when the runner
+    /// started the `fly` processes and knows their pids (`hil`).
+    Realtime {
+        /// Whether the `fly` processes' pids are known.
+        with_processes: bool,
+    },
+}
+
+/// A file of faults for `serve --faults` / `hil --faults`: `[[faults]]` tables, the schema
+/// of a scenario's own.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultFile {
+    /// The faults.
+    #[serde(default)]
+    pub faults: Vec<Fault>,
 }
 
 /// How close counts as "at the target".
@@ -204,6 +342,58 @@ impl Fault {
                 format!("simulator {} is not in this scenario", self.simulator),
             );
         }
+        match self.for_s {
+            Some(_) if !self.kind.undoable() => c.fail(
+                format!("{key}.for_s"),
+                format!("`{}` cannot be undone: leave `for_s` out", self.kind),
+            ),
+            Some(d) => c.positive(&format!("{key}.for_s"), d),
+            None if self.kind == FaultKind::Sigstop => c.fail(
+                format!("{key}.for_s"),
+                "`sigstop` needs `for_s`: how long the process stays stopped before SIGCONT",
+            ),
+            None => {}
+        }
+    }
+
+    /// Why `runner` cannot inject this fault (`key` names it in the message), or None.
+    pub fn unsupported_in(&self, runner: FaultRunner, key: &str) -> Option<String> {
+        let kind = self.kind;
+        match runner {
+            FaultRunner::Lockstep if !kind.lockstep() => Some(format!(
+                "`{key}.kind`: `{kind}` is a real-time fault (sim-backend serve / hil): the \
+                 lockstep runner has no pseudo-terminals, datagrams, processes or air tank to \
+                 break"
+            )),
+            FaultRunner::Lockstep if self.for_s.is_some() => Some(format!(
+                "`{key}.for_s`: the lockstep runner does not undo faults (real time only)"
+            )),
+            FaultRunner::Realtime { .. } if kind == FaultKind::LoopStall => Some(format!(
+                "`{key}.kind`: `loop-stall` is a lockstep fault (the loop is in process); in \
+                 real time stop the program with `sigstop`"
+            )),
+            FaultRunner::Realtime { .. } if !kind.realtime() => Some(format!(
+                "`{key}.kind`: `{kind}` is not implemented in real-time serve yet"
+            )),
+            FaultRunner::Realtime {
+                with_processes: false,
+            } if kind.needs_process() => Some(format!(
+                "`{key}.kind`: `{kind}` acts on the `fly` process, whose pid only `sim-backend \
+                 hil` knows (it starts the processes): run it with `hil`"
+            )),
+            _ => None,
+        }
+    }
+}
+
+impl Scenario {
+    /// Every fault `runner` cannot inject, one message each naming its key; empty: all can.
+    pub fn faults_unsupported_in(&self, runner: FaultRunner) -> Vec<String> {
+        self.faults
+            .iter()
+            .enumerate()
+            .filter_map(|(i, f)| f.unsupported_in(runner, &format!("faults[{i}]")))
+            .collect()
     }
 }
 
@@ -211,4 +401,21 @@ fn check_pose(c: &mut Checker, key: &str, p: &Pose) {
     c.finite(&format!("{key}.x_m"), p.x_m);
     c.finite(&format!("{key}.y_m"), p.y_m);
     c.finite(&format!("{key}.heading_deg"), p.heading_deg);
+}
+
+/// Load a faults file (`serve --faults`, `hil --faults`): `[[faults]]` tables as in a
+/// scenario, checked as a scenario's are against `scenario`'s simulators (keys
+/// `faults[i]...` of the file).
+pub fn load_faults(
+    path: &std::path::Path,
+    scenario: &Scenario,
+) -> Result<Vec<Fault>, crate::ConfigError> {
+    let src = crate::load::read(path)?;
+    let file: FaultFile = crate::load::parse(&src)?;
+    let mut c = Checker::default();
+    for (i, f) in file.faults.iter().enumerate() {
+        f.check(&mut c, &format!("faults[{i}]"), &scenario.simulators);
+    }
+    crate::load::finish(path, c)?;
+    Ok(file.faults)
 }

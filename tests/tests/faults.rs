@@ -13,6 +13,7 @@ fn station_keep_with(kind: FaultKind, at_s: f64) -> LoadedScenario {
         simulator: 1,
         at_s,
         kind,
+        for_s: None,
     }];
     loaded
 }

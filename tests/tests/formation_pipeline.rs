@@ -34,6 +34,7 @@ fn a_fault_on_one_simulator_trips_that_simulators_safe_mode() {
         simulator: faulted,
         at_s: fault_at_s,
         kind: FaultKind::GyroLoss,
+        for_s: None,
     }];
     let timeout_s = loaded.rig.safety.gyro_timeout_ms * 1e-3;
     let dir = tempfile::tempdir().expect("tempdir");

@@ -5,11 +5,26 @@
 //! its last fix with that fix's old capture time; a dead gyro goes silent. The flight software
 //! must notice from the data alone and end in its safe mode with the valves closed.
 
+use super::RunError;
 use crate::devices::SimClock;
 use rig_api::{
     CycleClock, FeedError, Gyro, GyroSample, PoseFix, PositionFeed, SensorError, Timestamp,
 };
-use testbed_config::{Fault, FaultKind};
+use testbed_config::{Fault, FaultKind, FaultRunner, LoadedScenario};
+
+/// Refuse, before anything runs, the faults only real time can inject (and any `for_s`):
+/// one line per fault, naming its key.
+pub(crate) fn check_lockstep(loaded: &LoadedScenario) -> Result<(), RunError> {
+    let problems = loaded.scenario.faults_unsupported_in(FaultRunner::Lockstep);
+    if problems.is_empty() {
+        return Ok(());
+    }
+    Err(RunError::Unsupported(format!(
+        "scenario `{}`: {}",
+        loaded.scenario.name,
+        problems.join("; ")
+    )))
+}
 
 /// When each kind of fault starts for one simulator.
 #[derive(Clone, Copy, Debug, Default)]
@@ -30,6 +45,8 @@ impl FaultPlan {
                 FaultKind::FrozenPose => &mut plan.frozen_pose,
                 FaultKind::GyroLoss => &mut plan.gyro_loss,
                 FaultKind::LoopStall => &mut plan.loop_stall,
+                // Refused by `check_lockstep` before the run.
+                _ => continue,
             };
             // The earliest fault of a kind wins.
             *slot = match *slot {

@@ -143,6 +143,7 @@ fn run(
             scenario.name
         )));
     }
+    faults::check_lockstep(loaded)?;
     std::fs::create_dir_all(out_dir).map_err(output_error(out_dir))?;
     let log_path = out_dir.join("log.mcap");
     let mut recorder = Recorder::create(&log_path, loaded)?;
