@@ -96,6 +96,10 @@ enum Command {
         /// for `fly --start-at`); without it the plant starts at once.
         #[arg(long)]
         start_in_s: Option<f64>,
+        /// A faults file (`[[faults]]` tables, the schema of a scenario's own; see
+        /// docs/fault-injection.md), injected in addition to the scenario's `[[faults]]`.
+        #[arg(long)]
+        faults: Option<PathBuf>,
         #[command(flatten)]
         vision: VisionArgs,
     },
@@ -136,6 +140,10 @@ enum Command {
         /// SCHED_FIFO priority of serve's plant loop (0: normal scheduler).
         #[arg(long, default_value_t = 0)]
         plant_priority: u8,
+        /// A faults file (`[[faults]]` tables, the schema of a scenario's own; see
+        /// docs/fault-injection.md), injected in addition to the scenario's `[[faults]]`.
+        #[arg(long)]
+        faults: Option<PathBuf>,
         #[command(flatten)]
         vision: VisionArgs,
         /// The vision service with --vision (default: the `vision` next to this executable).
@@ -224,9 +232,10 @@ fn execute(command: Command) -> Result<()> {
             reel_priority,
             plant_priority,
             start_in_s,
+            faults,
             vision,
         } => {
-            let loaded = testbed_config::load_scenario(&scenario)?;
+            let loaded = load_with_faults(&scenario, faults.as_deref())?;
             let start_at = start_in_s
                 .map(|s| {
                     std::time::Duration::try_from_secs_f64(s)
@@ -295,10 +304,11 @@ fn execute(command: Command) -> Result<()> {
             pwm_priority,
             reel_priority,
             plant_priority,
+            faults,
             vision,
             vision_program,
         } => {
-            let loaded = testbed_config::load_scenario(&scenario)?;
+            let loaded = load_with_faults(&scenario, faults.as_deref())?;
             let vision_in_loop = vision.in_loop(&loaded);
             let vision_program = match &vision_in_loop {
                 Some(_) => {
@@ -421,6 +431,19 @@ fn execute(command: Command) -> Result<()> {
     }
 }
 
+/// The scenario, with the faults of `faults` (a faults file) added to its own.
+fn load_with_faults(
+    scenario: &std::path::Path,
+    faults: Option<&std::path::Path>,
+) -> Result<testbed_config::LoadedScenario> {
+    let mut loaded = testbed_config::load_scenario(scenario)?;
+    if let Some(path) = faults {
+        let more = testbed_config::load_faults(path, &loaded.scenario)?;
+        loaded.scenario.faults.extend(more);
+    }
+    Ok(loaded)
+}
+
 fn serve_dir(dir: &std::path::Path) -> PathBuf {
     std::path::absolute(dir).unwrap_or_else(|_| dir.to_path_buf())
 }
@@ -475,6 +498,23 @@ fn print_realtime(s: &ServeSummary) {
         println!(
             "  served reels: {} Modbus requests, {} with a bad CRC",
             l.reel_requests, l.reel_bad_requests
+        );
+    }
+    for f in &r.faults {
+        let d = f.detection.clone().unwrap_or_default();
+        let ms = |v: Option<f64>| v.map_or("-".to_string(), |s| format!("{:.0} ms", s * 1e3));
+        println!(
+            "  fault {} on simulator {}: asked at {:.3} s, injected at {}, undone at {}{}; safe after {} ({}), valves closed for good after {}, watchdog cut after {}",
+            f.kind,
+            f.simulator,
+            f.at_s,
+            f.injected_at_s.map_or("never".into(), |t| format!("{t:.3} s")),
+            f.undone_at_s.map_or("never".into(), |t| format!("{t:.3} s")),
+            f.error.as_ref().map(|e| format!(" ({e})")).unwrap_or_default(),
+            ms(d.detected_after_s),
+            d.reason.as_deref().unwrap_or("-"),
+            ms(d.valves_closed_after_s),
+            ms(d.watchdog_cut_after_s),
         );
     }
     for o in &r.onboard {

@@ -653,6 +653,21 @@ impl Plant {
         }
     }
 
+    /// Empty a simulator's air tank now (a fault): its valves still open and close as
+    /// commanded, but its thrusters give no thrust from now on (`impulse_n_s` stops growing).
+    /// False for an unknown simulator.
+    pub fn empty_air_tank(&mut self, simulator: u8) -> bool {
+        let now_ns = self.now_ns;
+        match self.sim_mut(simulator) {
+            Some(sim) => {
+                sim.valves.empty_supply(now_ns);
+                tracing::warn!(simulator, t_s = now_ns as f64 * 1e-9, "air tank empty: no thrust from now on");
+                true
+            }
+            None => false,
+        }
+    }
+
     /// The true state of a simulator now.
     pub fn truth(&self, simulator: u8) -> Option<BodyTruth> {
         let sim = self.sim(simulator)?;

@@ -160,6 +160,17 @@ impl ValveModel {
         self.refresh(now_ns);
     }
 
+    /// The air supply is empty from `now`: the valves still open and close as commanded,
+    /// but no thruster gives thrust any more.
+    pub fn empty_supply(&mut self, now_ns: u64) {
+        for th in &mut self.thrusters {
+            th.force_body_n = [0.0; 2];
+            th.torque_nm = 0.0;
+            th.thrust_n = 0.0;
+        }
+        self.refresh(now_ns);
+    }
+
     /// Recompute the levels that hold from `now` until the next event.
     pub fn refresh(&mut self, now_ns: u64) {
         let mut wrench = BodyWrench::default();

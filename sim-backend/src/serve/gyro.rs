@@ -28,24 +28,45 @@ pub(super) fn open_gyro_pty() -> Result<(std::fs::File, OwnedFd, PathBuf), Serve
     Ok((std::fs::File::from(pty.master), pty.slave, path))
 }
 
-/// Samples written to one gyro pty, with what a slow reader has not taken yet.
-pub(super) struct GyroOut<'a> {
-    pub file: &'a std::fs::File,
+/// Samples written to one gyro pty, with what a slow reader has not taken yet. The master
+/// is owned here, so that a fault can hang the line up (close it); `None` once closed.
+pub(super) struct GyroOut {
+    pub file: Option<std::fs::File>,
     pub pending: Vec<u8>,
 }
 
-impl<'a> GyroOut<'a> {
-    pub fn new(file: &'a std::fs::File) -> Self {
+impl GyroOut {
+    pub fn new(file: Option<std::fs::File>) -> Self {
         GyroOut {
             file,
             pending: Vec::with_capacity(GYRO_PENDING_MAX),
         }
     }
 
+    /// Close the master (the reader sees the line hang up); what was pending is lost.
+    pub fn hang_up(&mut self) -> bool {
+        self.pending.clear();
+        self.file.take().is_some()
+    }
+
     /// Queue one sample's frame (dropped and counted past the buffer) and write what the pty
-    /// takes.
-    pub fn send(&mut self, wire: &GyroWire, sample: &rig_api::GyroSample, links: &mut LinkCounts) {
-        let frame = wire.frame(sample);
+    /// takes. With `garble`, one random bit of every byte of the frame is flipped first.
+    pub fn send(
+        &mut self,
+        wire: &GyroWire,
+        sample: &rig_api::GyroSample,
+        links: &mut LinkCounts,
+        garble: Option<&mut rig_api::planar::SplitMix64>,
+    ) {
+        let Some(file) = self.file.as_ref() else {
+            return;
+        };
+        let mut frame = wire.frame(sample);
+        if let Some(rng) = garble {
+            for b in &mut frame {
+                *b ^= 1 << (rng.next_u64() % 8);
+            }
+        }
         if self.pending.len() + frame.len() > GYRO_PENDING_MAX {
             links.gyro_write_drops += 1;
         } else {
@@ -53,7 +74,7 @@ impl<'a> GyroOut<'a> {
             links.gyro_samples_sent += 1;
         }
         while !self.pending.is_empty() {
-            match self.file.write(&self.pending) {
+            match (&*file).write(&self.pending) {
                 Ok(0) => break,
                 Ok(n) => {
                     self.pending.drain(..n);

@@ -141,7 +141,8 @@ pub fn run(
     let start_at = *options
         .start_at
         .get_or_insert_with(|| SystemTime::now() + fly_after + START_LEAD);
-    let serve = Serve::prepare(loaded, options)?;
+    let pids: super::faults::FlyPids = Arc::default();
+    let serve = Serve::prepare_with_processes(loaded, options, Some(Arc::clone(&pids)))?;
     let dir = serve.dir();
     // The vision service first: it is the programs' ground station.
     let mut vision = match (serve.vision_launch(), &programs.vision) {
@@ -161,9 +162,10 @@ pub fn run(
     let stop = Arc::new(AtomicBool::new(false));
     let launcher = {
         let (dir, firmware, stop) = (dir.clone(), firmware.to_path_buf(), Arc::clone(&stop));
+        let pids = Arc::clone(&pids);
         std::thread::spawn(move || {
             std::thread::sleep(fly_after);
-            let started = launch(&dir, &firmware, &flights, start_at);
+            let started = launch(&dir, &firmware, &flights, start_at, &pids);
             if started.is_err() {
                 stop.store(true, Ordering::Relaxed);
             }
@@ -228,6 +230,7 @@ fn launch(
     firmware: &Path,
     flights: &[(u8, PathBuf, PathBuf)],
     start_at: SystemTime,
+    pids: &super::faults::FlyPids,
 ) -> Result<Flights, HilError> {
     let start_at = format!("{:.6}", unix_seconds(start_at));
     let mut children = Vec::new();
@@ -243,6 +246,9 @@ fn launch(
         let pid_file = dir.join(format!("fly-sim{id}.pid"));
         let written = std::fs::write(&pid_file, format!("{}\n", child.id()));
         tracing::info!(simulator = id, pid = child.id(), "fly started");
+        pids.lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .push((*id, child.id()));
         children.push((*id, child, log_dir.clone()));
         written.map_err(|source| HilError::Output {
             path: pid_file,

@@ -67,6 +67,9 @@ impl ServeJudge {
 pub struct FlownLog {
     /// (cycle time s, what the judge needs of it).
     pub cycles: Vec<(f64, FlownCycle)>,
+    /// Each cycle's mode, safe reason and valve schedule, for the fault judge
+    /// ([`super::faults::detect`]).
+    pub modes: Vec<super::faults::CycleMode>,
 }
 
 impl FlownLog {
@@ -75,6 +78,7 @@ impl FlownLog {
         let Some(t) = v["time_s"].as_f64() else {
             return;
         };
+        self.modes.extend(super::faults::CycleMode::from_record(v));
         let setpoint = &v["reel_setpoint"];
         let tension_setpoint_n = (setpoint["mode"].as_str() == Some("Tension"))
             .then(|| setpoint["tension_n"].as_f64())

@@ -25,6 +25,7 @@
 
 mod board;
 pub mod camera;
+pub mod faults;
 mod gyro;
 pub mod hil;
 pub mod judge;
@@ -269,6 +270,13 @@ pub struct RealtimeFigures {
     /// From each flight log, where read (filled by `hil`).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub onboard: Vec<hil::OnboardFigures>,
+    /// Every fault of the schedule: when it was injected and undone, and what the flight
+    /// log says the program did about it (docs/fault-injection.md).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub faults: Vec<faults::FaultRecord>,
+    /// The ground-link relays of the simulators with a ground-link fault.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub relays: Vec<faults::RelayCounts>,
 }
 
 /// What went over each link, and its error counts (every `*_errors`, `*_malformed`,
@@ -325,10 +333,13 @@ pub struct SimulatorLinks {
     pub onboard_file: PathBuf,
     /// Its flight-log directory.
     pub log_dir: PathBuf,
-    gyro_master: std::fs::File,
+    /// Taken by the run (a fault may close it), given back at its end.
+    gyro_master: Option<std::fs::File>,
     _gyro_slave: OwnedFd,
     fly_bind: SocketAddr,
     valve_socket: PathBuf,
+    /// The ground link through serve, for a simulator with a ground-link fault.
+    relay: Option<faults::Relay>,
 }
 
 /// Serve, set up: every transport bound, the on-board files written.
@@ -344,6 +355,8 @@ pub struct Serve {
     sims: Vec<SimulatorLinks>,
     receivers: Vec<ValveChannelReceiver>,
     camera: Option<(camera::CameraServer, VisionLaunch)>,
+    /// The `fly` processes' pids, when the runner starts them (`hil`).
+    pids: Option<faults::FlyPids>,
 }
 
 impl std::fmt::Debug for Serve {
@@ -363,6 +376,42 @@ pub struct ServeSummary {
     pub summary: Summary,
     /// Serve's real-time figures.
     pub realtime: RealtimeFigures,
+}
+
+/// Refuse, before anything is bound, the faults serve cannot inject: the lockstep kinds,
+/// the process kinds when the pids are not known, the ODOMETRY and ground-link kinds with
+/// the vision service in the loop (it is the programs' ground station, not serve).
+fn check_faults(
+    loaded: &LoadedScenario,
+    options: &ServeOptions,
+    with_processes: bool,
+) -> Result<(), ServeError> {
+    let scenario = &loaded.scenario;
+    let mut problems =
+        scenario.faults_unsupported_in(testbed_config::FaultRunner::Realtime { with_processes });
+    if options.vision.is_some() {
+        use testbed_config::FaultKind as K;
+        for (i, f) in scenario.faults.iter().enumerate() {
+            if matches!(
+                f.kind,
+                K::CameraLoss | K::FrozenPose | K::DatagramCorrupt | K::GroundLinkDrop
+            ) {
+                problems.push(format!(
+                    "`faults[{i}].kind`: `{}` acts on serve's ground station, and with the \
+                     vision service in the loop vision is the ground station",
+                    f.kind
+                ));
+            }
+        }
+    }
+    if problems.is_empty() {
+        return Ok(());
+    }
+    Err(ServeError::Unsupported(format!(
+        "scenario `{}`: {}",
+        scenario.name,
+        problems.join("; ")
+    )))
 }
 
 fn free_udp_port() -> Result<SocketAddr, ServeError> {
@@ -443,7 +492,19 @@ impl Serve {
     /// Build the plant (and a formation's tethers and served reels), bind every transport
     /// and write `<dir>/onboard-sim<N>.toml` (and a formation's `profile-sim<N>.csv`).
     pub fn prepare(loaded: &LoadedScenario, options: ServeOptions) -> Result<Serve, ServeError> {
+        Serve::prepare_with_processes(loaded, options, None)
+    }
+
+    /// [`Serve::prepare`] for a runner that starts the `fly` processes and puts their pids
+    /// into `pids` as it does (`hil`), so that the schedule's `sigstop` and `kill9` can reach
+    /// them.
+    pub fn prepare_with_processes(
+        loaded: &LoadedScenario,
+        options: ServeOptions,
+        pids: Option<faults::FlyPids>,
+    ) -> Result<Serve, ServeError> {
         let scenario = &loaded.scenario;
+        check_faults(loaded, &options, pids.is_some())?;
         let dir = absolute(&options.dir);
         std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
         let epoch = Instant::now();
@@ -508,6 +569,15 @@ impl Serve {
             let receiver = ValveChannelReceiver::bind(&valve_socket)
                 .map_err(io(format!("binding {}", valve_socket.display())))?;
             let fly_bind = free_udp_port()?;
+            let relay = if vision.is_none() && faults::needs_relay(&scenario.faults, sim.id) {
+                Some(faults::Relay::bind(
+                    station.local_addr(),
+                    fly_bind,
+                    scenario.seed ^ u64::from(sim.id),
+                )?)
+            } else {
+                None
+            };
             let log_dir = dir.join(format!("sim{}", sim.id));
             // A formation's simulator flies its profile with its reel; one alone, its hold
             // or slew.
@@ -555,7 +625,7 @@ impl Serve {
                 reel,
                 ground_link: GroundLinkSettings {
                     bind: fly_bind,
-                    ground_station,
+                    ground_station: relay.as_ref().map_or(ground_station, |r| r.down_addr),
                     system_id: sim.id,
                     component_id: 1,
                     ground_system_id,
@@ -585,10 +655,11 @@ impl Serve {
                 id: sim.id,
                 onboard_file,
                 log_dir,
-                gyro_master,
+                gyro_master: Some(gyro_master),
                 _gyro_slave: gyro_slave,
                 fly_bind,
                 valve_socket,
+                relay,
             });
         }
         let camera = match vision {
@@ -622,6 +693,7 @@ impl Serve {
             sims,
             receivers,
             camera,
+            pids,
         })
     }
 
@@ -693,9 +765,10 @@ impl Serve {
             judge,
             judge_ids,
             station,
-            sims,
+            mut sims,
             receivers,
             camera,
+            pids,
         } = self;
         let mut camera = camera.map(|(c, _)| c);
         let monotonic_epoch_ns = camera::monotonic_ns_at(epoch);
@@ -739,8 +812,16 @@ impl Serve {
         drop(tx);
 
         let mut boards: Vec<ValveBoard> = sims.iter().map(|s| ValveBoard::new(s.id)).collect();
-        let mut gyro_out: Vec<GyroOut> =
-            sims.iter().map(|s| GyroOut::new(&s.gyro_master)).collect();
+        let mut gyro_out: Vec<GyroOut> = sims
+            .iter_mut()
+            .map(|s| GyroOut::new(s.gyro_master.take()))
+            .collect();
+        let sim_ids: Vec<u8> = sims.iter().map(|s| s.id).collect();
+        let mut injector =
+            faults::Injector::new(&loaded.scenario.faults, &sim_ids, pids, loaded.scenario.seed);
+        let relays: Vec<Option<faults::Relay>> = sims.iter_mut().map(|s| s.relay.take()).collect();
+        // The last fix before a frozen pose, by slot.
+        let mut frozen: Vec<Option<rig_api::PoseFix>> = vec![None; sims.len()];
         // Judge slot -> index into sims/boards.
         let judge_index: Vec<Option<usize>> = judge_ids
             .iter()
@@ -818,6 +899,9 @@ impl Serve {
                 next_tick_ns += cycle_ns;
             }
             advance(&mut world, &boards, target_ns, cycle_ns);
+            if !injector.is_empty() {
+                injector.step(&mut world, &boards, &mut gyro_out, &relays, origin_ns);
+            }
             if let Some(cam) = camera.as_mut() {
                 if let Some((index, capture_ns)) = cam.frame_due(world.now().as_nanos()) {
                     // The truths at the capture instant, carried back from now.
@@ -859,11 +943,34 @@ impl Serve {
                 if !b.heard {
                     continue;
                 }
-                if let (Some(sample), Some(out)) = (sample, gyro_out.get_mut(slot)) {
-                    out.send(&wire, &sample, &mut figures.links);
+                let effects = &injector.effects[slot];
+                if let (Some(sample), Some(out), false) =
+                    (sample, gyro_out.get_mut(slot), effects.gyro_silent)
+                {
+                    let garble = effects.gyro_garble.then_some(&mut injector.rng);
+                    out.send(&wire, &sample, &mut figures.links, garble);
                 }
+                let effects = &injector.effects[slot];
                 if let Some(links) = sims.get(slot).filter(|_| camera.is_none()) {
+                    // Its program, or its relay.
+                    let fix_to = relays[slot].as_ref().map_or(links.fly_bind, |r| r.up_addr);
                     for f in fixes {
+                        if effects.fixes_stop {
+                            continue;
+                        }
+                        // A frozen pose: the last fix before it, with each new capture time.
+                        let f = if effects.fixes_freeze {
+                            match frozen[slot] {
+                                Some(last) => rig_api::PoseFix {
+                                    capture_time: f.capture_time,
+                                    ..last
+                                },
+                                None => f,
+                            }
+                        } else {
+                            frozen[slot] = Some(f);
+                            f
+                        };
                         let fix = StationFix {
                             capture_time: Timestamp::from_nanos(
                                 (f.capture_time.as_nanos() as i128
@@ -878,7 +985,7 @@ impl Serve {
                             sigma_pos_m: f.sigma_pos_m,
                             sigma_heading_rad: f.sigma_heading_rad,
                         };
-                        match station.send_fix(links.fly_bind, &fix) {
+                        match station.send_fix(fix_to, &fix) {
                             Ok(()) => figures.links.fixes_sent += 1,
                             Err(e) => {
                                 if figures.links.fix_send_errors == 0 {
@@ -918,6 +1025,12 @@ impl Serve {
         }
         for b in &mut boards {
             b.finish(&world, &mut figures);
+        }
+        figures.faults = injector.finish(&world);
+        // The programs still fly until they are stopped: their lines stay up until judged.
+        for ((s, out), relay) in sims.iter_mut().zip(gyro_out).zip(relays) {
+            s.gyro_master = out.file;
+            s.relay = relay;
         }
         // Closing the stream ends `vision run`.
         figures.camera = camera.map(camera::CameraServer::finish);
@@ -982,12 +1095,36 @@ impl Served {
             mut judge,
             judge_ids,
             ticks,
-            figures,
+            mut figures,
             wall_time_s,
             log_dirs: _,
-            links,
+            mut links,
         } = self;
+        for l in &mut links {
+            if let Some(relay) = l.relay.take() {
+                figures.relays.push(relay.finish(l.id));
+            }
+        }
         drop(links);
+        for r in &mut figures.faults {
+            let Some(injected_s) = r.injected_at_s else {
+                continue;
+            };
+            let log = flown.iter().find(|(id, _)| *id == r.simulator).map(|(_, l)| l);
+            let mut d = match (log, r.onboard_at_s) {
+                (Some(log), Some(at)) => faults::detect(log, at),
+                _ => faults::Detection::default(),
+            };
+            // The cuts are on serve's clock; the injection on the plant's.
+            let injected_serve_s = injected_s + figures.start_s;
+            d.watchdog_cut_after_s = figures
+                .cuts
+                .iter()
+                .filter(|c| c.simulator == r.simulator && c.cut_s >= injected_serve_s - 1e-9)
+                .map(|c| c.cut_s - injected_serve_s)
+                .reduce(f64::min);
+            r.detection = Some(d);
+        }
         let logs: Vec<Option<&FlownLog>> = judge_ids
             .iter()
             .map(|id| flown.iter().find(|(f, _)| f == id).map(|(_, l)| l))
