@@ -508,9 +508,14 @@ fn print_realtime(s: &ServeSummary) {
             f.kind,
             f.simulator,
             f.at_s,
-            f.injected_at_s.map_or("never".into(), |t| format!("{t:.3} s")),
-            f.undone_at_s.map_or("never".into(), |t| format!("{t:.3} s")),
-            f.error.as_ref().map(|e| format!(" ({e})")).unwrap_or_default(),
+            f.injected_at_s
+                .map_or("never".into(), |t| format!("{t:.3} s")),
+            f.undone_at_s
+                .map_or("never".into(), |t| format!("{t:.3} s")),
+            f.error
+                .as_ref()
+                .map(|e| format!(" ({e})"))
+                .unwrap_or_default(),
             ms(d.detected_after_s),
             d.reason.as_deref().unwrap_or("-"),
             ms(d.valves_closed_after_s),

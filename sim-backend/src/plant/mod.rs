@@ -661,7 +661,11 @@ impl Plant {
         match self.sim_mut(simulator) {
             Some(sim) => {
                 sim.valves.empty_supply(now_ns);
-                tracing::warn!(simulator, t_s = now_ns as f64 * 1e-9, "air tank empty: no thrust from now on");
+                tracing::warn!(
+                    simulator,
+                    t_s = now_ns as f64 * 1e-9,
+                    "air tank empty: no thrust from now on"
+                );
                 true
             }
             None => false,

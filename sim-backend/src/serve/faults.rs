@@ -380,7 +380,10 @@ pub(super) struct Injector {
 pub(super) fn needs_relay(faults: &[Fault], simulator: u8) -> bool {
     faults.iter().any(|f| {
         f.simulator == simulator
-            && matches!(f.kind, FaultKind::DatagramCorrupt | FaultKind::GroundLinkDrop)
+            && matches!(
+                f.kind,
+                FaultKind::DatagramCorrupt | FaultKind::GroundLinkDrop
+            )
     })
 }
 
@@ -454,8 +457,7 @@ impl Injector {
                         s.record.injected_at_s = Some(now_s);
                         s.record.onboard_at_s = boards.get(slot).and_then(|b| {
                             b.offset_ns.map(|offset| {
-                                (now_ns as i128 + i128::from(origin_ns) - i128::from(offset))
-                                    as f64
+                                (now_ns as i128 + i128::from(origin_ns) - i128::from(offset)) as f64
                                     * 1e-9
                             })
                         });
@@ -479,7 +481,9 @@ impl Injector {
             }
             let Some(for_s) = s.fault.for_s else { continue };
             let undo_ns = ((s.fault.at_s + for_s) * 1e9).round() as u64;
-            if s.record.injected_at_s.is_some() && s.record.undone_at_s.is_none() && now_ns >= undo_ns
+            if s.record.injected_at_s.is_some()
+                && s.record.undone_at_s.is_none()
+                && now_ns >= undo_ns
             {
                 match inject(
                     &s.fault,

@@ -817,8 +817,12 @@ impl Serve {
             .map(|s| GyroOut::new(s.gyro_master.take()))
             .collect();
         let sim_ids: Vec<u8> = sims.iter().map(|s| s.id).collect();
-        let mut injector =
-            faults::Injector::new(&loaded.scenario.faults, &sim_ids, pids, loaded.scenario.seed);
+        let mut injector = faults::Injector::new(
+            &loaded.scenario.faults,
+            &sim_ids,
+            pids,
+            loaded.scenario.seed,
+        );
         let relays: Vec<Option<faults::Relay>> = sims.iter_mut().map(|s| s.relay.take()).collect();
         // The last fix before a frozen pose, by slot.
         let mut frozen: Vec<Option<rig_api::PoseFix>> = vec![None; sims.len()];
@@ -1110,7 +1114,10 @@ impl Served {
             let Some(injected_s) = r.injected_at_s else {
                 continue;
             };
-            let log = flown.iter().find(|(id, _)| *id == r.simulator).map(|(_, l)| l);
+            let log = flown
+                .iter()
+                .find(|(id, _)| *id == r.simulator)
+                .map(|(_, l)| l);
             let mut d = match (log, r.onboard_at_s) {
                 (Some(log), Some(at)) => faults::detect(log, at),
                 _ => faults::Detection::default(),

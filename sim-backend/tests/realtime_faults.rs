@@ -1,0 +1,335 @@
+//! Real-time fault injection: `sim-backend hil --faults <file>` flies station-keep (signed,
+//! one `fly` process) and serve injects one fault into the real transports or the process at
+//! plant time 4 s; the program must latch its safe mode for the expected reason in time
+//! (docs/fault-injection.md).
+//!
+//! Real time, real processes: in nextest's real-time group. They need the test-profile
+//! `firmware-host` next to this test's executable (`cargo build --profile test -p
+//! firmware-host`).
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Plant time of every injection, s.
+const AT_S: f64 = 4.0;
+/// The flight, s of plant time.
+const FLIGHT_S: f64 = 8.0;
+/// One control cycle, s.
+const CYCLE_S: f64 = 0.06;
+/// What the host adds on top of the timeout and the cycle (the program's timeout checks run
+/// once per cycle, serve's plant steps trail by 5 ms, a loaded host wakes late): measured
+/// 0-20 ms beyond timeout plus one cycle on this 2-core machine, see docs/fault-injection.md.
+const SLACK_S: f64 = 0.04;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn firmware() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable's path");
+    let path = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("the test executable is in target/<profile>/deps")
+        .join("firmware-host");
+    assert!(
+        path.is_file(),
+        "{} is missing: build it first (cargo build --profile test -p firmware-host)",
+        path.display()
+    );
+    path
+}
+
+fn rig() -> testbed_config::Rig {
+    testbed_config::load_scenario(&repo().join("configs/scenarios/station-keep.toml"))
+        .expect("station-keep loads")
+        .rig
+}
+
+/// Fly station-keep with `faults` (the TOML of a faults file) for `flight_s`; the summary
+/// and the run directory.
+fn fly_with(faults: &str, flight_s: f64) -> (Value, tempfile::TempDir) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path();
+    let faults_file = out.join("faults.toml");
+    std::fs::write(&faults_file, faults).expect("faults file");
+    let mut hil = Command::new(env!("CARGO_BIN_EXE_sim-backend"))
+        .args(["--log", "warn", "hil"])
+        .arg(repo().join("configs/scenarios/station-keep.toml"))
+        .arg("--out")
+        .arg(out)
+        .arg("--firmware")
+        .arg(firmware())
+        .args(["--duration-s", &flight_s.to_string()])
+        .arg("--faults")
+        .arg(&faults_file)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(out.join("hil.log")).expect("hil log"))
+        .spawn()
+        .expect("start sim-backend hil");
+    let until = Instant::now() + Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = hil.try_wait().expect("try_wait") {
+            break status;
+        }
+        if Instant::now() > until {
+            let _ = hil.kill();
+            panic!("hil did not finish within 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let log = |name: &str| std::fs::read_to_string(out.join(name)).unwrap_or_default();
+    assert!(
+        status.success(),
+        "hil failed ({status}):\n{}\nfly:\n{}",
+        log("hil.log"),
+        log("fly-sim1.log")
+    );
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    (serde_json::from_str(&text).expect("JSON"), dir)
+}
+
+fn one_fault(kind: &str, for_s: Option<f64>) -> String {
+    let mut t = format!("[[faults]]\nsimulator = 1\nat_s = {AT_S}\nkind = \"{kind}\"\n");
+    if let Some(d) = for_s {
+        t += &format!("for_s = {d}\n");
+    }
+    t
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+/// The run's one fault record, checked injected on time; printed.
+fn the_fault(s: &Value, kind: &str) -> Value {
+    let faults = s["realtime"]["faults"].as_array().expect("realtime.faults");
+    assert_eq!(faults.len(), 1, "{faults:?}");
+    let r = faults[0].clone();
+    assert_eq!(r["kind"], kind, "{r}");
+    assert!(r["error"].is_null(), "not injected: {r}");
+    let late_s = f(&r["injected_at_s"]) - AT_S;
+    assert!(
+        (0.0..=0.01).contains(&late_s),
+        "injected {late_s} s after at_s: {r}"
+    );
+    assert!(!r["onboard_at_s"].is_null(), "no on-board time: {r}");
+    let d = &r["detection"];
+    eprintln!(
+        "{kind}: injected at {:.4} s (on board {:.4} s), undone at {}; safe after {} ({} / {}), \
+         valves closed for good after {}, watchdog cut after {}; onboard {}",
+        f(&r["injected_at_s"]),
+        f(&r["onboard_at_s"]),
+        r["undone_at_s"],
+        ms(&d["detected_after_s"]),
+        d["mode"],
+        d["reason"],
+        ms(&d["valves_closed_after_s"]),
+        ms(&d["watchdog_cut_after_s"]),
+        s["realtime"]["onboard"][0]
+    );
+    r
+}
+
+fn ms(v: &Value) -> String {
+    v.as_f64()
+        .map_or("-".into(), |s| format!("{:.1} ms", s * 1e3))
+}
+
+/// The program latched safe with `reason` within `bound_s` of the injection, and its valves
+/// stayed closed from then on.
+fn assert_safe_within(r: &Value, reason: &str, bound_s: f64) -> f64 {
+    let d = &r["detection"];
+    let after_s = f(&d["detected_after_s"]);
+    assert!(
+        after_s.is_finite(),
+        "the program never left its flying mode: {r}"
+    );
+    assert_eq!(d["reason"], reason, "{r}");
+    assert!(
+        after_s <= bound_s,
+        "safe {:.1} ms after the fault, bound {:.1} ms: {r}",
+        after_s * 1e3,
+        bound_s * 1e3
+    );
+    let closed_s = f(&d["valves_closed_after_s"]);
+    assert!(
+        closed_s <= after_s + 1e-9,
+        "valves not closed for good once safe: {r}"
+    );
+    after_s
+}
+
+fn gyro_bound_s() -> f64 {
+    rig().safety.gyro_timeout_ms * 1e-3 + CYCLE_S + SLACK_S
+}
+
+fn fix_bound_s() -> f64 {
+    rig().safety.fix_timeout_ms * 1e-3 + CYCLE_S + SLACK_S
+}
+
+#[test]
+fn gyro_pty_close_latches_stale_gyro_within_the_gyro_timeout_and_a_cycle() {
+    let (s, _dir) = fly_with(&one_fault("gyro-pty-close", None), FLIGHT_S);
+    let r = the_fault(&s, "gyro-pty-close");
+    assert_safe_within(&r, "StaleGyro", gyro_bound_s());
+}
+
+#[test]
+fn gyro_garble_latches_stale_gyro_within_the_gyro_timeout_and_a_cycle() {
+    let (s, _dir) = fly_with(&one_fault("gyro-garble", Some(2.0)), FLIGHT_S);
+    let r = the_fault(&s, "gyro-garble");
+    assert!(
+        (f(&r["undone_at_s"]) - (AT_S + 2.0)).abs() < 0.01,
+        "not undone on time: {r}"
+    );
+    assert_safe_within(&r, "StaleGyro", gyro_bound_s());
+    // Safe is latched: the clean bytes after the fault do not bring it back.
+    let onboard = &s["realtime"]["onboard"][0];
+    assert_eq!(onboard["safe_mode"], "\"StaleGyro\"", "{onboard}");
+}
+
+#[test]
+fn fixes_stop_latches_stale_fix_within_the_fix_timeout_and_a_cycle() {
+    let (s, _dir) = fly_with(&one_fault("fixes-stop", None), FLIGHT_S);
+    let r = the_fault(&s, "camera-loss");
+    assert_safe_within(&r, "StaleFix", fix_bound_s());
+}
+
+#[test]
+fn frozen_pose_is_not_detected_the_frozen_fix_looks_fresh() {
+    let (s, _dir) = fly_with(&one_fault("fixes-freeze", None), FLIGHT_S);
+    let r = the_fault(&s, "frozen-pose");
+    // The known exception: every fix is re-stamped as new, so the fix timeout never trips;
+    // the simulator holds still on a station-keep, so the frozen pose is close to the truth
+    // and the innovation gate passes it. Nothing on board says the pose is frozen.
+    assert!(r["detection"]["detected_after_s"].is_null(), "{r}");
+    assert!(
+        s["simulators"][0]["safe_mode"].is_null(),
+        "{}",
+        s["simulators"][0]
+    );
+    assert!(
+        s["realtime"]["links"]["fixes_sent"].as_u64().unwrap_or(0) > 200,
+        "frozen fixes are still sent: {}",
+        s["realtime"]["links"]
+    );
+}
+
+/// The last `/status/ground_link` record of simulator 1's flight log.
+fn ground_link_status(dir: &Path) -> Value {
+    let log_dir = dir.join("sim1");
+    let mcap = std::fs::read_dir(&log_dir)
+        .expect("sim1 log dir")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .expect("a flight log");
+    let bytes = std::fs::read(mcap).expect("flight log");
+    let (messages, _) = flight_log::read_messages_lenient(&bytes);
+    messages
+        .iter()
+        .rev()
+        .find(|m| m.topic == "/status/ground_link")
+        .and_then(|m| serde_json::from_slice(&m.data).ok())
+        .expect("a /status/ground_link record")
+}
+
+#[test]
+fn datagram_corrupt_is_refused_on_board_and_latches_stale_fix() {
+    let (s, dir) = fly_with(&one_fault("datagram-corrupt", None), FLIGHT_S);
+    let r = the_fault(&s, "datagram-corrupt");
+    assert_safe_within(&r, "StaleFix", fix_bound_s());
+    let relay = &s["realtime"]["relays"][0];
+    assert!(relay["corrupted"].as_u64().unwrap_or(0) > 20, "{relay}");
+    let status = ground_link_status(dir.path());
+    eprintln!("relay {relay}; on board /status/ground_link {status}");
+    let link = &status["link"];
+    let refused = link["refused_parse"].as_u64().unwrap_or(0)
+        + link["refused_bad_signature"].as_u64().unwrap_or(0);
+    assert!(
+        refused > 20,
+        "the corrupted datagrams were not refused on board: {status}"
+    );
+}
+
+#[test]
+fn ground_link_drop_latches_stale_fix_within_the_fix_timeout_and_a_cycle() {
+    let (s, _dir) = fly_with(&one_fault("ground-link-drop", None), FLIGHT_S);
+    let r = the_fault(&s, "ground-link-drop");
+    assert_safe_within(&r, "StaleFix", fix_bound_s());
+    let relay = &s["realtime"]["relays"][0];
+    eprintln!("relay {relay}");
+    // Both ways: the fixes down, the program's TIMESYNC requests up.
+    assert!(relay["dropped_down"].as_u64().unwrap_or(0) > 20, "{relay}");
+    assert!(relay["dropped_up"].as_u64().unwrap_or(0) > 20, "{relay}");
+}
+
+#[test]
+fn sigstop_cuts_the_valves_by_the_watchdog_and_the_program_resumes_loop_stalled() {
+    let stop_s = 1.0;
+    let (s, _dir) = fly_with(&one_fault("sigstop", Some(stop_s)), FLIGHT_S);
+    let r = the_fault(&s, "sigstop");
+    assert!(
+        (f(&r["undone_at_s"]) - (AT_S + stop_s)).abs() < 0.01,
+        "SIGCONT not on time: {r}"
+    );
+    let watchdog_s = rig().valves.watchdog_timeout_ms * 1e-3;
+    let d = &r["detection"];
+    // Stopped, it sends no heartbeat: the board's watchdog cuts the valves meanwhile.
+    let cut_s = f(&d["watchdog_cut_after_s"]);
+    assert!(cut_s <= watchdog_s + SLACK_S, "cut after {cut_s} s: {r}");
+    let cut = &s["realtime"]["cuts"][0];
+    assert_eq!(f(&cut["valve_open_while_cut_s"]), 0.0, "{cut}");
+    assert_eq!(cut["openings_after_restore"], 0, "{cut}");
+    // Resumed, its first cycle sees the stall and latches safe.
+    let after_s = assert_safe_within(&r, "LoopStalled", stop_s + CYCLE_S + SLACK_S);
+    assert!(after_s >= stop_s - 0.01, "safe before SIGCONT? {r}");
+}
+
+#[test]
+fn kill9_cuts_the_valves_by_the_watchdog_within_its_timeout() {
+    let (s, _dir) = fly_with(&one_fault("kill9", None), FLIGHT_S);
+    let r = the_fault(&s, "kill9");
+    let watchdog_s = rig().valves.watchdog_timeout_ms * 1e-3;
+    let cut_s = f(&r["detection"]["watchdog_cut_after_s"]);
+    assert!(
+        cut_s <= watchdog_s + SLACK_S,
+        "cut {:.1} ms after the kill: {r}",
+        cut_s * 1e3
+    );
+    let rt = &s["realtime"];
+    assert_eq!(rt["watchdog_cuts"], 1, "{rt}");
+    let cut = &rt["cuts"][0];
+    assert_eq!(f(&cut["valve_open_while_cut_s"]), 0.0, "{cut}");
+    assert!(cut["restored_s"].is_null(), "{cut}");
+    // Nothing flew after the kill (the log, never closed, may end before it: its unflushed
+    // tail is lost).
+    let ends = f(&r["detection"]["log_ends_after_s"]);
+    assert!(
+        ends.is_nan() || ends <= CYCLE_S + 0.01,
+        "cycles logged after SIGKILL: {r}"
+    );
+    assert!(
+        rt["onboard"][0]["exit"]
+            .as_str()
+            .unwrap_or("")
+            .contains("9"),
+        "{}",
+        rt["onboard"][0]
+    );
+}
+
+#[test]
+fn air_empty_leaves_the_thrusters_without_thrust_though_the_valves_open() {
+    let (s, _dir) = fly_with(&one_fault("air-empty", None), FLIGHT_S);
+    let r = the_fault(&s, "air-empty");
+    eprintln!(
+        "air-empty: impulse after {} N s, valve open time after {} s",
+        r["impulse_after_n_s"], r["valve_open_after_s"]
+    );
+    assert_eq!(f(&r["impulse_after_n_s"]), 0.0, "{r}");
+    // The program, which has no pressure sensor, goes on commanding its valves.
+    assert!(f(&r["valve_open_after_s"]) > 0.0, "{r}");
+}
