@@ -615,11 +615,7 @@ mod tests {
         mavlink::write_v2_msg(
             &mut ts,
             header,
-            &MavMessage::TIMESYNC(TIMESYNC_DATA {
-                tc1: 1,
-                ts1: 2,
-                ..Default::default()
-            }),
+            &MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 1, ts1: 2 }),
         )
         .expect("encodes");
         let mut rng = SplitMix64::new(7);
