@@ -162,6 +162,27 @@ fn assert_safe_within(r: &Value, reason: &str, bound_s: f64) -> f64 {
     after_s
 }
 
+/// The run's first valve-power cut, checked made the watchdog's timeout after the last
+/// heartbeat (serve checks at every 1 ms step; 5 ms for a late step) with no valve open
+/// while cut.
+fn the_cut(s: &Value) -> Value {
+    let cut = s["realtime"]["cuts"][0].clone();
+    let watchdog_s = rig().valves.watchdog_timeout_ms * 1e-3;
+    let after_heartbeat_s = f(&cut["cut_s"]) - f(&cut["last_heartbeat_s"]);
+    eprintln!(
+        "valve power cut {:.1} ms after the last heartbeat: {cut}",
+        after_heartbeat_s * 1e3
+    );
+    assert!(
+        (watchdog_s - 1e-6..=watchdog_s + 0.005).contains(&after_heartbeat_s),
+        "cut {:.1} ms after the last heartbeat, timeout {:.1} ms: {cut}",
+        after_heartbeat_s * 1e3,
+        watchdog_s * 1e3
+    );
+    assert_eq!(f(&cut["valve_open_while_cut_s"]), 0.0, "{cut}");
+    cut
+}
+
 fn gyro_bound_s() -> f64 {
     rig().safety.gyro_timeout_ms * 1e-3 + CYCLE_S + SLACK_S
 }
@@ -280,8 +301,7 @@ fn sigstop_cuts_the_valves_by_the_watchdog_and_the_program_resumes_loop_stalled(
     // Stopped, it sends no heartbeat: the board's watchdog cuts the valves meanwhile.
     let cut_s = f(&d["watchdog_cut_after_s"]);
     assert!(cut_s <= watchdog_s + SLACK_S, "cut after {cut_s} s: {r}");
-    let cut = &s["realtime"]["cuts"][0];
-    assert_eq!(f(&cut["valve_open_while_cut_s"]), 0.0, "{cut}");
+    let cut = the_cut(&s);
     assert_eq!(cut["openings_after_restore"], 0, "{cut}");
     // Resumed, its first cycle sees the stall and latches safe.
     let after_s = assert_safe_within(&r, "LoopStalled", stop_s + CYCLE_S + SLACK_S);
@@ -301,8 +321,7 @@ fn kill9_cuts_the_valves_by_the_watchdog_within_its_timeout() {
     );
     let rt = &s["realtime"];
     assert_eq!(rt["watchdog_cuts"], 1, "{rt}");
-    let cut = &rt["cuts"][0];
-    assert_eq!(f(&cut["valve_open_while_cut_s"]), 0.0, "{cut}");
+    let cut = the_cut(&s);
     assert!(cut["restored_s"].is_null(), "{cut}");
     // Nothing flew after the kill (the log, never closed, may end before it: its unflushed
     // tail is lost).
