@@ -147,12 +147,9 @@ impl FaultKind {
     }
 
     /// Whether real-time serve can inject it. `loop-stall` has no meaning there (the loop
-    /// is the program's: `sigstop` stops it), and the reel kinds are not implemented yet.
+    /// is the program's: `sigstop` stops it), and `reel-garble` is not implemented yet.
     pub fn realtime(self) -> bool {
-        !matches!(
-            self,
-            FaultKind::LoopStall | FaultKind::ReelPtyClose | FaultKind::ReelGarble
-        )
+        !matches!(self, FaultKind::LoopStall | FaultKind::ReelGarble)
     }
 
     /// Whether it can be undone after `for_s` (a hung-up line, a killed process and an

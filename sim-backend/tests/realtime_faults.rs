@@ -51,13 +51,33 @@ fn rig() -> testbed_config::Rig {
 /// Fly station-keep with `faults` (the TOML of a faults file) for `flight_s`; the summary
 /// and the run directory.
 fn fly_with(faults: &str, flight_s: f64) -> (Value, tempfile::TempDir) {
+    fly_scenario("station-keep", faults, flight_s, &[])
+}
+
+/// The real-time priorities a three-simulator run takes on two shared cores (as
+/// realtime_hil's formation test).
+const FORMATION_PRIORITIES: [&str; 6] = [
+    "--pwm-priority",
+    "70",
+    "--control-priority",
+    "60",
+    "--plant-priority",
+    "30",
+];
+
+fn fly_scenario(
+    scenario: &str,
+    faults: &str,
+    flight_s: f64,
+    extra: &[&str],
+) -> (Value, tempfile::TempDir) {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path();
     let faults_file = out.join("faults.toml");
     std::fs::write(&faults_file, faults).expect("faults file");
     let mut hil = Command::new(env!("CARGO_BIN_EXE_sim-backend"))
         .args(["--log", "warn", "hil"])
-        .arg(repo().join("configs/scenarios/station-keep.toml"))
+        .arg(repo().join(format!("configs/scenarios/{scenario}.toml")))
         .arg("--out")
         .arg(out)
         .arg("--firmware")
@@ -65,6 +85,7 @@ fn fly_with(faults: &str, flight_s: f64) -> (Value, tempfile::TempDir) {
         .args(["--duration-s", &flight_s.to_string()])
         .arg("--faults")
         .arg(&faults_file)
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(out.join("hil.log")).expect("hil log"))
         .spawn()
@@ -85,7 +106,9 @@ fn fly_with(faults: &str, flight_s: f64) -> (Value, tempfile::TempDir) {
         status.success(),
         "hil failed ({status}):\n{}\nfly:\n{}",
         log("hil.log"),
-        log("fly-sim1.log")
+        [1, 2, 3]
+            .map(|id| log(&format!("fly-sim{id}.log")))
+            .join("\n")
     );
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
     (serde_json::from_str(&text).expect("JSON"), dir)
@@ -105,6 +128,10 @@ fn f(v: &Value) -> f64 {
 
 /// The run's one fault record, checked injected on time; printed.
 fn the_fault(s: &Value, kind: &str) -> Value {
+    the_fault_on(s, kind, 0)
+}
+
+fn the_fault_on(s: &Value, kind: &str, onboard: usize) -> Value {
     let faults = s["realtime"]["faults"].as_array().expect("realtime.faults");
     assert_eq!(faults.len(), 1, "{faults:?}");
     let r = faults[0].clone();
@@ -128,7 +155,7 @@ fn the_fault(s: &Value, kind: &str) -> Value {
         d["reason"],
         ms(&d["valves_closed_after_s"]),
         ms(&d["watchdog_cut_after_s"]),
-        s["realtime"]["onboard"][0]
+        s["realtime"]["onboard"][onboard]
     );
     r
 }
@@ -351,4 +378,25 @@ fn air_empty_leaves_the_thrusters_without_thrust_though_the_valves_open() {
     assert_eq!(f(&r["impulse_after_n_s"]), 0.0, "{r}");
     // The program, which has no pressure sensor, goes on commanding its valves.
     assert!(f(&r["valve_open_after_s"]) > 0.0, "{r}");
+}
+
+#[test]
+fn formation_reel_pty_close_latches_reel_lost_within_the_reel_timeout_and_a_cycle() {
+    let faults = "[[faults]]\nsimulator = 1\nat_s = 4.0\nkind = \"reel-pty-close\"\n";
+    let (s, _dir) = fly_scenario("floor-deploy-2", faults, FLIGHT_S, &FORMATION_PRIORITIES);
+    let onboard = s["realtime"]["onboard"]
+        .as_array()
+        .expect("three flight logs");
+    let index = onboard
+        .iter()
+        .position(|o| o["simulator"] == 1)
+        .expect("simulator 1's log");
+    let r = the_fault_on(&s, "reel-pty-close", index);
+    let bound_s = rig().safety.reel_timeout_ms * 1e-3 + CYCLE_S + SLACK_S;
+    assert_safe_within(&r, "ReelLost", bound_s);
+    let others: Vec<String> = onboard
+        .iter()
+        .map(|o| format!("simulator {}: safe mode {}", o["simulator"], o["safe_mode"]))
+        .collect();
+    eprintln!("reel-pty-close on simulator 1: {}", others.join("; "));
 }

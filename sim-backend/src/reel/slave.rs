@@ -235,6 +235,13 @@ impl<L: OuterLoad + 'static> ServedTwin<L> {
         lock(&self.control).stats
     }
 
+    /// Hang the line up: stop serving and close the pty (master and the slave side held
+    /// here), as a reel controller whose cable is pulled. The driver's reads see the hang-up;
+    /// the twin stays, for its owner to step. Cannot be undone.
+    pub fn hang_up(&mut self) {
+        self.halt();
+    }
+
     /// Stop serving and hand the twin back.
     pub fn stop(mut self) -> Arc<Mutex<ReelTwin<L>>> {
         self.halt();

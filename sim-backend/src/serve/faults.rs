@@ -373,6 +373,8 @@ pub(super) struct Injector {
     /// By simulator slot (serve's order).
     pub effects: Vec<Effects>,
     pids: Option<FlyPids>,
+    /// Simulator ids by tether (a formation's judge slots: tether j's reel is slot j's).
+    tethers: Vec<u8>,
     pub rng: SplitMix64,
 }
 
@@ -388,8 +390,15 @@ pub(super) fn needs_relay(faults: &[Fault], simulator: u8) -> bool {
 }
 
 impl Injector {
-    /// `ids`: the simulators in serve's slot order.
-    pub fn new(faults: &[Fault], ids: &[u8], pids: Option<FlyPids>, seed: u64) -> Self {
+    /// `ids`: the simulators in serve's slot order; `tethers`: the simulator of each tether,
+    /// in tether order (a formation's judge slots).
+    pub fn new(
+        faults: &[Fault],
+        ids: &[u8],
+        tethers: &[u8],
+        pids: Option<FlyPids>,
+        seed: u64,
+    ) -> Self {
         let mut faults: Vec<Scheduled> = faults
             .iter()
             .map(|f| Scheduled {
@@ -417,6 +426,7 @@ impl Injector {
             faults,
             effects: vec![Effects::default(); ids.len()],
             pids,
+            tethers: tethers.to_vec(),
             rng: SplitMix64::new(seed ^ 0xFA17_FA17),
         }
     }
@@ -450,6 +460,7 @@ impl Injector {
                     gyro_out,
                     relays,
                     self.pids.as_ref(),
+                    &self.tethers,
                     true,
                 );
                 match result {
@@ -493,6 +504,7 @@ impl Injector {
                     gyro_out,
                     relays,
                     self.pids.as_ref(),
+                    &self.tethers,
                     false,
                 ) {
                     Ok(()) => {
@@ -533,6 +545,7 @@ fn inject(
     gyro_out: &mut [GyroOut],
     relays: &[Option<Relay>],
     pids: Option<&FlyPids>,
+    tethers: &[u8],
     on: bool,
 ) -> Result<(), String> {
     let e = effects.get_mut(slot).ok_or("no such simulator")?;
@@ -581,7 +594,21 @@ fn inject(
                 return Err("no such simulator in the plant".into());
             }
         }
-        FaultKind::LoopStall | FaultKind::ReelPtyClose | FaultKind::ReelGarble => {
+        FaultKind::ReelPtyClose => {
+            if on {
+                let tether = tethers
+                    .iter()
+                    .position(|id| *id == fault.simulator)
+                    .ok_or("this simulator has no tether")?;
+                let hung = world
+                    .formation_mut()
+                    .is_some_and(|f| f.hang_up_reel(tether));
+                if !hung {
+                    return Err("no served reel on this simulator's tether".into());
+                }
+            }
+        }
+        FaultKind::LoopStall | FaultKind::ReelGarble => {
             return Err(format!("`{}` is not injected by serve", fault.kind));
         }
     }

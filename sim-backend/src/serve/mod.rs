@@ -389,6 +389,14 @@ fn check_faults(
     let scenario = &loaded.scenario;
     let mut problems =
         scenario.faults_unsupported_in(testbed_config::FaultRunner::Realtime { with_processes });
+    for (i, f) in scenario.faults.iter().enumerate() {
+        if f.kind == testbed_config::FaultKind::ReelPtyClose && scenario.deployment.is_none() {
+            problems.push(format!(
+                "`faults[{i}].kind`: `reel-pty-close` needs a served reel: a formation \
+                 scenario ([deployment])"
+            ));
+        }
+    }
     if options.vision.is_some() {
         use testbed_config::FaultKind as K;
         for (i, f) in scenario.faults.iter().enumerate() {
@@ -820,6 +828,7 @@ impl Serve {
         let mut injector = faults::Injector::new(
             &loaded.scenario.faults,
             &sim_ids,
+            &judge_ids,
             pids,
             loaded.scenario.seed,
         );

@@ -242,6 +242,18 @@ impl TetheredFormation {
         }
     }
 
+    /// Hang up tether j's served reel's pty (a fault; [`ServedTwin::hang_up`]). False for a
+    /// reel in process or no such tether.
+    pub fn hang_up_reel(&mut self, tether: usize) -> bool {
+        match self.reels.get_mut(tether) {
+            Some(FormationReel::Served { slave, .. }) => {
+                slave.hang_up();
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// What tether j's served reel has seen on its link (None for a reel in process).
     pub fn reel_link_stats(&self, tether: usize) -> Option<SlaveStats> {
         match self.reels.get(tether)? {
