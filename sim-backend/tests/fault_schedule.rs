@@ -138,6 +138,18 @@ fn serve_refuses_loop_stall_and_the_process_kinds_without_hil_naming_the_key() {
             kind: FaultKind::GyroPtyClose,
             for_s: None,
         },
+        Fault {
+            simulator: 1,
+            at_s: 2.0,
+            kind: FaultKind::ReelPtyClose,
+            for_s: None,
+        },
+        Fault {
+            simulator: 1,
+            at_s: 2.0,
+            kind: FaultKind::ReelGarble,
+            for_s: Some(1.0),
+        },
     ];
     let dir = tempfile::tempdir().expect("tempdir");
     let err = Serve::prepare(&loaded, options(dir.path()))
@@ -152,7 +164,16 @@ fn serve_refuses_loop_stall_and_the_process_kinds_without_hil_naming_the_key() {
         "{err}"
     );
     assert!(!err.contains("faults[2]"), "{err}");
+    assert!(
+        err.contains("`faults[3].kind`") && err.contains("formation"),
+        "{err}"
+    );
+    assert!(
+        err.contains("`faults[4].kind`") && err.contains("not implemented"),
+        "{err}"
+    );
     // With the pids, kill9 is accepted.
+    loaded.scenario.faults.truncate(3);
     loaded.scenario.faults.remove(0);
     Serve::prepare_with_processes(&loaded, options(dir.path()), Some(Default::default()))
         .expect("hil's serve takes kill9");
