@@ -1,7 +1,7 @@
 //! Real-time fault injection: `sim-backend hil --faults <file>` flies station-keep (signed,
-//! one `fly` process) and serve injects one fault into the real transports or the process at
-//! plant time 4 s; the program must latch its safe mode for the expected reason in time
-//! (docs/fault-injection.md).
+//! one `fly` process; floor-deploy-2 with three for the reel) and serve injects one fault
+//! into the real transports, the process or the plant at plant time 4 s; the program must
+//! latch its safe mode for the expected reason in time (docs/fault-injection.md).
 //!
 //! Real time, real processes: in nextest's real-time group. They need the test-profile
 //! `firmware-host` next to this test's executable (`cargo build --profile test -p
@@ -18,9 +18,10 @@ const AT_S: f64 = 4.0;
 const FLIGHT_S: f64 = 8.0;
 /// One control cycle, s.
 const CYCLE_S: f64 = 0.06;
-/// What the host adds on top of the timeout and the cycle (the program's timeout checks run
-/// once per cycle, serve's plant steps trail by 5 ms, a loaded host wakes late): measured
-/// 0-20 ms beyond timeout plus one cycle on this 2-core machine, see docs/fault-injection.md.
+/// Room on top of the timeout and the cycle for a loaded host (the program's timeout checks
+/// run once per cycle, serve's plant steps trail by 5 ms, a late wake-up). Measured on a
+/// 2-core machine: every detection fell on the cycle grid within timeout plus one cycle,
+/// none used any of it (docs/fault-injection.md).
 const SLACK_S: f64 = 0.04;
 
 fn repo() -> PathBuf {

@@ -12,6 +12,7 @@
 //!   simulator with such a fault): `datagram-corrupt` (a bit of every ODOMETRY datagram's
 //!   payload flipped: its CRC fails on board), `ground-link-drop` (every datagram dropped,
 //!   both ways: ODOMETRY, TIMESYNC requests and answers);
+//! - reel (a formation): `reel-pty-close` (the served twin's slave stopped, its pty closed);
 //! - process (`hil` only, which knows the pids): `sigstop` (SIGCONT after `for_s`), `kill9`;
 //! - plant: `air-empty` (the thrusters give no thrust from then on).
 //!
