@@ -81,7 +81,7 @@ pub enum FaultKind {
     ReelPtyClose,
     /// Real time: the bytes written to the gyro's pseudo-terminal are corrupted.
     GyroGarble,
-    /// Real time: the served reel's replies are corrupted.
+    /// Real time: the served reel's replies are corrupted (one byte's bits flipped in each).
     ReelGarble,
     /// Real time: the ODOMETRY datagrams to the simulator are corrupted on the wire.
     DatagramCorrupt,
@@ -147,9 +147,9 @@ impl FaultKind {
     }
 
     /// Whether real-time serve can inject it. `loop-stall` has no meaning there (the loop
-    /// is the program's: `sigstop` stops it), and `reel-garble` is not implemented yet.
+    /// is the program's: `sigstop` stops it).
     pub fn realtime(self) -> bool {
-        !matches!(self, FaultKind::LoopStall | FaultKind::ReelGarble)
+        self != FaultKind::LoopStall
     }
 
     /// Whether it can be undone after `for_s` (a hung-up line, a killed process and an

@@ -169,7 +169,7 @@ fn serve_refuses_loop_stall_and_the_process_kinds_without_hil_naming_the_key() {
         "{err}"
     );
     assert!(
-        err.contains("`faults[4].kind`") && err.contains("not implemented"),
+        err.contains("`faults[4].kind`") && err.contains("reel-garble"),
         "{err}"
     );
     // With the pids, kill9 is accepted.

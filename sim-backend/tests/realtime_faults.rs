@@ -383,8 +383,22 @@ fn air_empty_leaves_the_thrusters_without_thrust_though_the_valves_open() {
 
 #[test]
 fn formation_reel_pty_close_latches_reel_lost_within_the_reel_timeout_and_a_cycle() {
-    let faults = "[[faults]]\nsimulator = 1\nat_s = 4.0\nkind = \"reel-pty-close\"\n";
-    let (s, _dir) = fly_scenario("floor-deploy-2", faults, FLIGHT_S, &FORMATION_PRIORITIES);
+    formation_reel_fault("reel-pty-close", None);
+}
+
+#[test]
+fn formation_reel_garble_latches_reel_lost_within_the_reel_timeout_and_a_cycle() {
+    formation_reel_fault("reel-garble", Some(2.0));
+}
+
+/// Fly floor-deploy-2 with `kind` on simulator 1's reel at 4 s: ReelLost in time.
+fn formation_reel_fault(kind: &str, for_s: Option<f64>) {
+    let (s, _dir) = fly_scenario(
+        "floor-deploy-2",
+        &one_fault(kind, for_s),
+        FLIGHT_S,
+        &FORMATION_PRIORITIES,
+    );
     let onboard = s["realtime"]["onboard"]
         .as_array()
         .expect("three flight logs");
@@ -392,12 +406,17 @@ fn formation_reel_pty_close_latches_reel_lost_within_the_reel_timeout_and_a_cycl
         .iter()
         .position(|o| o["simulator"] == 1)
         .expect("simulator 1's log");
-    let r = the_fault_on(&s, "reel-pty-close", index);
+    let r = the_fault_on(&s, kind, index);
     let bound_s = rig().safety.reel_timeout_ms * 1e-3 + CYCLE_S + SLACK_S;
     assert_safe_within(&r, "ReelLost", bound_s);
     let others: Vec<String> = onboard
         .iter()
         .map(|o| format!("simulator {}: safe mode {}", o["simulator"], o["safe_mode"]))
         .collect();
-    eprintln!("reel-pty-close on simulator 1: {}", others.join("; "));
+    eprintln!(
+        "{kind} on simulator 1: {}; served reels {} requests, {} bad",
+        others.join("; "),
+        s["realtime"]["links"]["reel_requests"],
+        s["realtime"]["links"]["reel_bad_requests"]
+    );
 }

@@ -84,6 +84,8 @@ struct Marks {
 struct Control {
     faults: std::collections::VecDeque<InjectedFault>,
     silent: bool,
+    /// Every reply corrupted (one byte's bits flipped) while set, after the queued faults.
+    garble: bool,
     stats: SlaveStats,
     marks: Marks,
     late_requests: Vec<u64>,
@@ -233,6 +235,11 @@ impl<L: OuterLoad + 'static> ServedTwin<L> {
     /// What the slave has seen.
     pub fn stats(&self) -> SlaveStats {
         lock(&self.control).stats
+    }
+
+    /// Corrupt every reply from now on (as [`InjectedFault::CorruptByte`]), or stop.
+    pub fn set_garble(&self, on: bool) {
+        lock(&self.control).garble = on;
     }
 
     /// Hang the line up: stop serving and close the pty (master and the slave side held
@@ -477,7 +484,10 @@ impl<L: OuterLoad> Server<L> {
             }
             c.stats.requests_heard += 1;
             let number = c.stats.requests_heard;
-            let f = c.faults.pop_front();
+            let f = c
+                .faults
+                .pop_front()
+                .or(c.garble.then_some(InjectedFault::CorruptByte));
             match f {
                 Some(InjectedFault::LateReply { .. }) => {
                     c.stats.injected += 1;

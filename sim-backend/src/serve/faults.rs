@@ -12,7 +12,8 @@
 //!   simulator with such a fault): `datagram-corrupt` (a bit of every ODOMETRY datagram's
 //!   payload flipped: its CRC fails on board), `ground-link-drop` (every datagram dropped,
 //!   both ways: ODOMETRY, TIMESYNC requests and answers);
-//! - reel (a formation): `reel-pty-close` (the served twin's slave stopped, its pty closed);
+//! - reel (a formation): `reel-pty-close` (the served twin's slave stopped, its pty closed),
+//!   `reel-garble` (every reply's CRC broken by a flipped byte);
 //! - process (`hil` only, which knows the pids): `sigstop` (SIGCONT after `for_s`), `kill9`;
 //! - plant: `air-empty` (the thrusters give no thrust from then on).
 //!
@@ -609,7 +610,19 @@ fn inject(
                 }
             }
         }
-        FaultKind::LoopStall | FaultKind::ReelGarble => {
+        FaultKind::ReelGarble => {
+            let tether = tethers
+                .iter()
+                .position(|id| *id == fault.simulator)
+                .ok_or("this simulator has no tether")?;
+            let set = world
+                .formation_mut()
+                .is_some_and(|f| f.garble_reel(tether, on));
+            if !set {
+                return Err("no served reel on this simulator's tether".into());
+            }
+        }
+        FaultKind::LoopStall => {
             return Err(format!("`{}` is not injected by serve", fault.kind));
         }
     }

@@ -390,10 +390,12 @@ fn check_faults(
     let mut problems =
         scenario.faults_unsupported_in(testbed_config::FaultRunner::Realtime { with_processes });
     for (i, f) in scenario.faults.iter().enumerate() {
-        if f.kind == testbed_config::FaultKind::ReelPtyClose && scenario.deployment.is_none() {
+        use testbed_config::FaultKind as K;
+        if matches!(f.kind, K::ReelPtyClose | K::ReelGarble) && scenario.deployment.is_none() {
             problems.push(format!(
-                "`faults[{i}].kind`: `reel-pty-close` needs a served reel: a formation \
-                 scenario ([deployment])"
+                "`faults[{i}].kind`: `{}` needs a served reel: a formation scenario \
+                 ([deployment])",
+                f.kind
             ));
         }
     }

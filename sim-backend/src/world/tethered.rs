@@ -254,6 +254,18 @@ impl TetheredFormation {
         }
     }
 
+    /// Corrupt every reply of tether j's served reel from now on, or stop (a fault;
+    /// [`ServedTwin::set_garble`]). False for a reel in process or no such tether.
+    pub fn garble_reel(&mut self, tether: usize, on: bool) -> bool {
+        match self.reels.get(tether) {
+            Some(FormationReel::Served { slave, .. }) => {
+                slave.set_garble(on);
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// What tether j's served reel has seen on its link (None for a reel in process).
     pub fn reel_link_stats(&self, tether: usize) -> Option<SlaveStats> {
         match self.reels.get(tether)? {
