@@ -973,18 +973,17 @@ impl Serve {
                         if effects.fixes_stop {
                             continue;
                         }
-                        // A frozen pose: the last fix before it, with each new capture time.
-                        let f = if effects.fixes_freeze {
-                            match frozen[slot] {
-                                Some(last) => rig_api::PoseFix {
-                                    capture_time: f.capture_time,
-                                    ..last
-                                },
-                                None => f,
+                        // A frozen pose: the last fix before it (or the first, if none
+                        // came before), with each new capture time.
+                        let f = match frozen[slot] {
+                            Some(last) if effects.fixes_freeze => rig_api::PoseFix {
+                                capture_time: f.capture_time,
+                                ..last
+                            },
+                            _ => {
+                                frozen[slot] = Some(f);
+                                f
                             }
-                        } else {
-                            frozen[slot] = Some(f);
-                            f
                         };
                         let fix = StationFix {
                             capture_time: Timestamp::from_nanos(
