@@ -251,15 +251,20 @@ fn fixes_stop_latches_stale_fix_within_the_fix_timeout_and_a_cycle() {
 fn frozen_pose_is_not_detected_the_frozen_fix_looks_fresh() {
     let (s, _dir) = fly_with(&one_fault("fixes-freeze", None), FLIGHT_S);
     let r = the_fault(&s, "frozen-pose");
-    // The known exception: every fix is re-stamped as new, so the fix timeout never trips;
-    // the simulator holds still on a station-keep, so the frozen pose is close to the truth
-    // and the innovation gate passes it. Nothing on board says the pose is frozen.
-    assert!(r["detection"]["detected_after_s"].is_null(), "{r}");
-    assert!(
-        s["simulators"][0]["safe_mode"].is_null(),
-        "{}",
-        s["simulators"][0]
+    // The known exception: every fix is re-stamped as new, so the fix timeout never trips,
+    // and every fix is the same pose, so the innovation gate passes it. Nothing on board
+    // says the pose is frozen.
+    let sim = &s["simulators"][0];
+    let off_m = f(&r["truth_off_frozen_pose_m"]);
+    eprintln!(
+        "frozen-pose: at the end the body was {:.1} mm from the frozen pose",
+        off_m * 1e3
     );
+    assert!(r["detection"]["detected_after_s"].is_null(), "{r}");
+    assert!(sim["safe_mode"].is_null(), "{sim}");
+    // Pinned to the frozen pose, the program pushes the body on towards its target and never
+    // sees it move: measured 109 mm off in 4 s (a live fix stays within a few mm).
+    assert!(off_m > 0.02, "the body stayed at the frozen pose: {r}");
     assert!(
         s["realtime"]["links"]["fixes_sent"].as_u64().unwrap_or(0) > 200,
         "frozen fixes are still sent: {}",

@@ -70,6 +70,10 @@ pub struct FaultRecord {
     /// `air-empty`: valve open time the program commanded after the injection, s.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub valve_open_after_s: Option<f64>,
+    /// `frozen-pose`: how far the body truly was from the frozen fix's position at the end
+    /// of the run, m (what the program, pinned to the frozen pose, could not see).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub truth_off_frozen_pose_m: Option<f64>,
     /// What the flight log says the program did about it ([`detect`]; filled at judging).
     pub detection: Option<Detection>,
     #[serde(skip)]
@@ -416,6 +420,7 @@ impl Injector {
                     error: None,
                     impulse_after_n_s: None,
                     valve_open_after_s: None,
+                    truth_off_frozen_pose_m: None,
                     detection: None,
                     impulse_at_injection_n_s: 0.0,
                     valve_open_at_injection_s: 0.0,

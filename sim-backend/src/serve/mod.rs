@@ -1041,6 +1041,16 @@ impl Serve {
             b.finish(&world, &mut figures);
         }
         figures.faults = injector.finish(&world);
+        for r in &mut figures.faults {
+            if r.kind != testbed_config::FaultKind::FrozenPose.name() || r.injected_at_s.is_none() {
+                continue;
+            }
+            let slot = sim_ids.iter().position(|id| *id == r.simulator);
+            let pose = slot.and_then(|s| frozen.get(s).copied().flatten());
+            if let (Some(p), Some(t)) = (pose, world.plant().truth(r.simulator)) {
+                r.truth_off_frozen_pose_m = Some((t.x_m - p.x_m).hypot(t.y_m - p.y_m));
+            }
+        }
         // The programs still fly until they are stopped: their lines stay up until judged.
         for ((s, out), relay) in sims.iter_mut().zip(gyro_out).zip(relays) {
             s.gyro_master = out.file;
