@@ -371,6 +371,18 @@ fn execute(command: Command) -> Result<()> {
             for src in &loaded.sources {
                 println!("  read {}", src.path.display());
             }
+            for f in &s.faults {
+                println!(
+                    "  fault {} on simulator {} at {} s{}",
+                    f.kind,
+                    f.simulator,
+                    f.at_s,
+                    f.for_s.map(|d| format!(" for {d} s")).unwrap_or_default()
+                );
+            }
+            for p in s.faults_unsupported_in(testbed_config::FaultRunner::Lockstep) {
+                println!("  `run` (lockstep) would refuse {p}");
+            }
             Ok(())
         }
         Command::Run {
