@@ -25,7 +25,7 @@ pub use rig::{
     SimulatorRig, Thruster, Timing, Valves,
 };
 pub use scenario::{
-    DriveReference, Fault, FaultKind, Pose, Reference, Scenario, ScenarioSimulator, SlewReference,
-    Tolerances,
+    DriveReference, Fault, FaultFile, FaultKind, FaultRunner, Pose, Reference, Scenario,
+    ScenarioSimulator, SlewReference, Tolerances, load_faults,
 };
 pub use vision::{VisionConfig, load_vision};

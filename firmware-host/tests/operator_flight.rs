@@ -128,10 +128,22 @@ fn command_bytes(signer: Option<&Signer>, command: OperatorCommand) -> Vec<u8> {
     out
 }
 
+/// The `fly` process, killed if the test fails before it stops it.
+struct Flying(std::process::Child);
+
+impl Drop for Flying {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(None)) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 #[test]
 fn the_operator_arms_starts_holds_re_arms_and_aborts_a_real_flight() {
     let (rig, command, key) = operator_rig();
-    let mut child = rig.fly();
+    let mut flying = Flying(rig.fly());
     let mut station = station(&rig, command, &key);
     assert!(
         wait_state(&mut station, "standby", Duration::from_secs(10)),
@@ -210,11 +222,11 @@ fn the_operator_arms_starts_holds_re_arms_and_aborts_a_real_flight() {
     );
 
     nix::sys::signal::kill(
-        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::unistd::Pid::from_raw(flying.0.id() as i32),
         nix::sys::signal::Signal::SIGTERM,
     )
     .expect("SIGTERM");
-    let status = wait_exit(&mut child, Duration::from_secs(10));
+    let status = wait_exit(&mut flying.0, Duration::from_secs(10));
     assert_eq!(status.code(), Some(0), "exit; log:\n{}", rig.stderr());
 
     // The flight log tells the story: the run ids, and each state once the operator asked.
