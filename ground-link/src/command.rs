@@ -821,6 +821,8 @@ pub struct CommandLinkStats {
     pub not_for_us: u64,
     /// Commands queued for the control loop.
     pub commands_queued: u64,
+    /// HEARTBEATs sent at once because the published state changed.
+    pub state_change_heartbeats: u64,
     /// Retries of a command already queued or answered, not queued again.
     pub commands_duplicate: u64,
     /// COMMAND_LONGs that are no operator command, answered `MAV_RESULT_UNSUPPORTED`.
@@ -1185,6 +1187,12 @@ impl Worker {
                 self.on_answer(answer);
             }
             if let Some(status) = self.shared.status.pop() {
+                // A change of state is told at once, to the peers above all: a formation
+                // reacts to a stopped simulator within a cycle, not within a heartbeat period.
+                if self.status.is_some_and(|old| old.state != status.state) {
+                    self.due[HEARTBEAT] = Instant::now();
+                    self.stats.state_change_heartbeats += 1;
+                }
                 self.status = Some(status);
             }
             while let Some((severity, text)) = self.shared.texts.pop() {

@@ -500,6 +500,54 @@ fn peer_heartbeats_are_queued_for_the_control_loop() {
         >= 1));
 }
 
+/// Timing-sensitive. At the 1 Hz heartbeat a peer would learn of a stop up to a second late:
+/// a change of the published state goes out at once.
+#[test]
+fn a_change_of_state_reaches_the_peers_at_once() {
+    let key = key(16);
+    let epoch = Instant::now();
+    let mut b_config = config(2, vec![]);
+    b_config.peers = vec![(1, SocketAddr::from(([127, 0, 0, 1], 9)))];
+    let (b, mut b_port) =
+        CommandLink::start(b_config, signing(&key, 2), epoch).expect("the link starts");
+    let mut a_config = config(1, vec![]);
+    a_config.peers = vec![(2, b.local_addr())];
+    let (a, mut a_port) =
+        CommandLink::start(a_config, signing(&key, 1), epoch).expect("the link starts");
+    let running = OnboardStatus {
+        state: SafetyState::Running,
+        ..OnboardStatus::default()
+    };
+    a_port.publish(&running);
+    assert!(wait_for(Duration::from_secs(2), || {
+        let mut seen = false;
+        while let Some(p) = b_port.next_peer() {
+            seen |= p.state == SafetyState::Running;
+        }
+        seen
+    }));
+    // Well inside the heartbeat period, the state changes.
+    std::thread::sleep(Duration::from_millis(100));
+    let changed = Instant::now();
+    a_port.publish(&OnboardStatus {
+        state: SafetyState::SafeHold,
+        ..running
+    });
+    let mut held = None;
+    assert!(wait_for(Duration::from_millis(500), || {
+        while let Some(p) = b_port.next_peer() {
+            if p.state == SafetyState::SafeHold {
+                held = Some(changed.elapsed());
+            }
+        }
+        held.is_some()
+    }));
+    let after = held.expect("told");
+    eprintln!("the peer heard of the hold {:.1} ms after it", after.as_secs_f64() * 1e3);
+    assert!(after < Duration::from_millis(60), "{after:?}");
+    assert!(a.stats().state_change_heartbeats >= 1);
+}
+
 #[test]
 fn unsigned_foreign_and_replayed_commands_are_dropped_and_counted() {
     let key = key(7);
