@@ -543,7 +543,10 @@ fn a_change_of_state_reaches_the_peers_at_once() {
         held.is_some()
     }));
     let after = held.expect("told");
-    eprintln!("the peer heard of the hold {:.1} ms after it", after.as_secs_f64() * 1e3);
+    eprintln!(
+        "the peer heard of the hold {:.1} ms after it",
+        after.as_secs_f64() * 1e3
+    );
     assert!(after < Duration::from_millis(60), "{after:?}");
     assert!(a.stats().state_change_heartbeats >= 1);
 }

@@ -127,6 +127,18 @@ enum Command {
         /// Start the flight software this long after serve, s (serve up first, as by hand).
         #[arg(long, default_value_t = 0.0)]
         fly_after_s: f64,
+        /// Start as the operator does: the programs are launched --stagger-s apart and wait
+        /// in Standby; once all are, they are armed with groundctl's library (the arm check
+        /// included) and started --start-in-s ahead on the ground station's clock, as
+        /// `groundctl start --at +<s>s` does. Single simulators only; needs signing.
+        #[arg(long)]
+        operator: bool,
+        /// With --operator: between one program's launch and the next, s.
+        #[arg(long, default_value_t = 2.0, requires = "operator")]
+        stagger_s: f64,
+        /// With --operator: the start instant this far ahead of the start command, s.
+        #[arg(long, default_value_t = 3.0, requires = "operator")]
+        start_in_s: f64,
         /// SCHED_FIFO priority of the on-board control thread (0: normal scheduler).
         #[arg(long, default_value_t = 0)]
         control_priority: u8,
@@ -254,6 +266,7 @@ fn execute(command: Command) -> Result<()> {
                     plant_priority,
                     start_at,
                     signed: !vision.unsigned,
+                    operator: false,
                     vision: vision.in_loop(&loaded),
                 },
             )?;
@@ -300,6 +313,9 @@ fn execute(command: Command) -> Result<()> {
             firmware,
             duration_s,
             fly_after_s,
+            operator,
+            stagger_s,
+            start_in_s,
             control_priority,
             pwm_priority,
             reel_priority,
@@ -332,7 +348,19 @@ fn execute(command: Command) -> Result<()> {
                 "{} not found: build it (cargo build -p firmware-host) or pass --firmware",
                 firmware.display()
             );
-            let served = hil::run(
+            let seconds = |s: f64, flag: &str| {
+                std::time::Duration::try_from_secs_f64(s)
+                    .with_context(|| format!("{flag} must be a non-negative number of seconds"))
+            };
+            let operator = if operator {
+                Some(hil::OperatorStart {
+                    stagger: seconds(stagger_s, "--stagger-s")?,
+                    start_in: seconds(start_in_s, "--start-in-s")?,
+                })
+            } else {
+                None
+            };
+            let served = hil::run_with(
                 &loaded,
                 ServeOptions {
                     dir: out.clone(),
@@ -343,14 +371,15 @@ fn execute(command: Command) -> Result<()> {
                     plant_priority,
                     start_at: None,
                     signed: !vision.unsigned,
+                    operator: operator.is_some(),
                     vision: vision_in_loop,
                 },
                 &hil::HilPrograms {
                     firmware,
                     vision: vision_program,
                 },
-                std::time::Duration::try_from_secs_f64(fly_after_s)
-                    .context("--fly-after-s must be a non-negative number of seconds")?,
+                seconds(fly_after_s, "--fly-after-s")?,
+                operator,
             )?;
             print_summary(&served.summary);
             print_realtime(&served);

@@ -32,6 +32,7 @@ fn options(dir: &Path) -> ServeOptions {
         plant_priority: 0,
         vision: None,
         signed: false,
+        operator: false,
         start_at: None,
     }
 }

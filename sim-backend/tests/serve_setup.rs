@@ -57,6 +57,7 @@ fn serve_writes_an_onboard_file_fly_loads_with_the_scenario_hold() {
             plant_priority: 0,
             vision: None,
             signed: false,
+            operator: false,
             start_at: None,
         },
     )
@@ -93,6 +94,7 @@ fn options(dir: &Path) -> ServeOptions {
         plant_priority: 0,
         vision: None,
         signed: false,
+        operator: false,
         start_at: None,
     }
 }

@@ -69,6 +69,48 @@ pub struct OnboardFigures {
     pub seam_errors: Option<Value>,
     /// The fly process's exit status as text.
     pub exit: String,
+    /// Every change of state its cycles record, in order.
+    pub mode_changes: Vec<ModeChange>,
+}
+
+/// A change of the on-board state, as the flight log records it.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ModeChange {
+    /// The state entered.
+    pub mode: String,
+    /// The reason recorded with it.
+    pub reason: Option<String>,
+    /// Its first cycle, on-board clock, s.
+    pub onboard_s: f64,
+    /// The same instant on the plant's clock, s (null if the program's clock is unknown).
+    pub plant_s: Option<f64>,
+}
+
+/// How an operator-started HIL run (`hil --operator`) is started.
+#[derive(Clone, Copy, Debug)]
+pub struct OperatorStart {
+    /// Between one `fly` launch and the next, so each program's clock is offset from the
+    /// others' by this much.
+    pub stagger: Duration,
+    /// `groundctl start --at +<this>` once every simulator is armed.
+    pub start_in: Duration,
+}
+
+/// What the HIL launcher did as the operator.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct OperatorRecord {
+    /// When every simulator was in Standby, plant clock, s.
+    pub standby_at_s: Option<f64>,
+    /// The run id `start` sent.
+    pub run_id: Option<u32>,
+    /// The start instant, on the ground station's clock (CLOCK_MONOTONIC), s.
+    pub start_at_ground_s: Option<f64>,
+    /// The same instant on the plant's clock, s.
+    pub start_at_plant_s: Option<f64>,
+    /// Each command and how each simulator answered.
+    pub commands: Vec<String>,
+    /// Why the operator gave up, if it did.
+    pub error: Option<String>,
 }
 
 /// Why a HIL run failed.
@@ -133,14 +175,35 @@ pub struct HilPrograms {
 /// stop them at the end, judge the run with their flight logs and write `summary.json`.
 pub fn run(
     loaded: &LoadedScenario,
-    mut options: ServeOptions,
+    options: ServeOptions,
     programs: &HilPrograms,
     fly_after: Duration,
 ) -> Result<ServeSummary, HilError> {
+    run_with(loaded, options, programs, fly_after, None)
+}
+
+/// [`run`], or with `operator` an operator-started run: the programs are launched
+/// `operator.stagger` apart with no start instant and wait in Standby; once all are, the
+/// launcher arms them with groundctl's library and starts them at `operator.start_in` ahead
+/// on the ground station's clock, as `groundctl start --at` does.
+pub fn run_with(
+    loaded: &LoadedScenario,
+    mut options: ServeOptions,
+    programs: &HilPrograms,
+    fly_after: Duration,
+    operator: Option<OperatorStart>,
+) -> Result<ServeSummary, HilError> {
     let firmware = programs.firmware.as_path();
-    let start_at = *options
-        .start_at
-        .get_or_insert_with(|| SystemTime::now() + fly_after + START_LEAD);
+    options.operator = operator.is_some();
+    let start_at = if operator.is_some() {
+        None
+    } else {
+        Some(
+            *options
+                .start_at
+                .get_or_insert_with(|| SystemTime::now() + fly_after + START_LEAD),
+        )
+    };
     let pids: super::faults::FlyPids = Arc::default();
     let serve = Serve::prepare_with_processes(loaded, options, Some(Arc::clone(&pids)))?;
     let dir = serve.dir();
@@ -160,21 +223,25 @@ pub fn run(
         .map(|s| (s.id, s.onboard_file.clone(), s.log_dir.clone()))
         .collect();
     let stop = Arc::new(AtomicBool::new(false));
+    let serve_epoch = Instant::now();
     let launcher = {
         let (dir, firmware, stop) = (dir.clone(), firmware.to_path_buf(), Arc::clone(&stop));
         let pids = Arc::clone(&pids);
+        let stagger = operator.map_or(Duration::ZERO, |o| o.stagger);
         std::thread::spawn(move || {
             std::thread::sleep(fly_after);
-            let started = launch(&dir, &firmware, &flights, start_at, &pids);
+            let started = launch(&dir, &firmware, &flights, start_at, stagger, &pids);
             if started.is_err() {
                 stop.store(true, Ordering::Relaxed);
+                return (started, None);
             }
-            started
+            let record = operator.map(|o| act_as_operator(&dir, &flights, o, serve_epoch));
+            (started, record)
         })
     };
     let served = serve.run(&stop);
-    let mut children = match launcher.join() {
-        Ok(started) => started?,
+    let (mut children, operator_record) = match launcher.join() {
+        Ok((started, record)) => (started?, record),
         Err(_) => return Err(HilError::Launcher),
     };
     // Every program is told at once, so none flies on past the plant's end into a safe
@@ -208,12 +275,126 @@ pub fn run(
     }
     let mut summary = served.judge(&logs);
     summary.realtime.vision_exit = vision_exit;
-    for figures in onboard {
+    let plant_s = |id: u8, onboard_s: f64, r: &super::RealtimeFigures| {
+        r.clock_offsets_ns
+            .iter()
+            .find(|(sim, _)| *sim == id)
+            .map(|(_, offset)| {
+                ((onboard_s * 1e9) as i64 + offset - r.origin_ns as i64) as f64 * 1e-9
+            })
+    };
+    for mut figures in onboard {
         merge(&mut summary, &figures);
+        let id = figures.simulator;
+        for change in &mut figures.mode_changes {
+            change.plant_s = plant_s(id, change.onboard_s, &summary.realtime);
+        }
+        if let Some(first) = figures.mode_changes.iter().find(|c| c.mode == "Running") {
+            if let Some(plant) = first.plant_s {
+                summary.realtime.profile_starts.push(super::ProfileStart {
+                    simulator: id,
+                    onboard_s: first.onboard_s,
+                    plant_s: plant,
+                });
+            }
+        }
         summary.realtime.onboard.push(figures);
+    }
+    let starts: Vec<f64> = summary
+        .realtime
+        .profile_starts
+        .iter()
+        .map(|p| p.plant_s)
+        .collect();
+    if starts.len() > 1 {
+        let (lo, hi) = starts
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), t| {
+                (lo.min(*t), hi.max(*t))
+            });
+        summary.realtime.profile_start_spread_ms = Some((hi - lo) * 1e3);
+    }
+    if let Some(mut record) = operator_record {
+        // The start instant on the plant's clock: serve's clock is CLOCK_MONOTONIC less its
+        // epoch, and the plant's zero is serve's start here.
+        record.start_at_plant_s = record.start_at_ground_s.map(|g| {
+            g - super::camera::monotonic_ns_at(serve_epoch) as f64 * 1e-9
+                - summary.realtime.origin_ns as f64 * 1e-9
+        });
+        summary.realtime.operator = Some(record);
     }
     summary.write(&dir)?;
     Ok(summary)
+}
+
+/// The launcher as the operator: wait for every simulator's Standby, arm them (the arm
+/// check compares their shared configuration), start them `start_in` ahead on the ground
+/// station's clock. What went wrong is recorded, not raised: the run goes on and is judged.
+fn act_as_operator(
+    dir: &Path,
+    flights: &[(u8, PathBuf, PathBuf)],
+    o: OperatorStart,
+    serve_epoch: Instant,
+) -> OperatorRecord {
+    let mut record = OperatorRecord::default();
+    let config = match ground_station::StationConfig::load(dir.join("ground-station.toml")) {
+        Ok(c) => c,
+        Err(e) => {
+            record.error = Some(e.to_string());
+            return record;
+        }
+    };
+    let mut station = match ground_station::Station::connect(config) {
+        Ok(s) => s,
+        Err(e) => {
+            record.error = Some(e.to_string());
+            return record;
+        }
+    };
+    let ids: Vec<u8> = flights.iter().map(|(id, _, _)| *id).collect();
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        let statuses = station.status(&ids, Duration::from_millis(1500));
+        if statuses
+            .iter()
+            .all(|s| s.state.as_deref() == Some("standby"))
+        {
+            record.standby_at_s = Some(serve_epoch.elapsed().as_secs_f64());
+            break;
+        }
+        if Instant::now() > until {
+            record.error = Some(format!(
+                "not every simulator reached standby: {:?}",
+                statuses
+                    .iter()
+                    .map(|s| (s.simulator, s.state.clone()))
+                    .collect::<Vec<_>>()
+            ));
+            return record;
+        }
+    }
+    let describe = |what: &str, results: &[ground_station::CommandResult]| {
+        let answers: Vec<String> = results
+            .iter()
+            .map(|r| format!("{} {}", r.simulator, r.answer.describe()))
+            .collect();
+        format!("{what}: {}", answers.join(", "))
+    };
+    match station.arm(&ids) {
+        Ok(results) => record.commands.push(describe("arm", &results)),
+        Err((refused, _)) => {
+            record.error = Some(format!("arm refused: {refused}"));
+            return record;
+        }
+    }
+    let at = rig_api::Timestamp::from_nanos(
+        ground_station::ground_now().as_nanos() + o.start_in.as_nanos() as u64,
+    );
+    let (run_id, results) = station.start_at(&ids, at);
+    record.commands.push(describe("start", &results));
+    record.run_id = Some(run_id);
+    record.start_at_ground_s = Some(at.as_secs_f64());
+    record
 }
 
 /// Unix time of `t`, s, as `fly --start-at` takes it.
@@ -229,19 +410,25 @@ fn launch(
     dir: &Path,
     firmware: &Path,
     flights: &[(u8, PathBuf, PathBuf)],
-    start_at: SystemTime,
+    start_at: Option<SystemTime>,
+    stagger: Duration,
     pids: &super::faults::FlyPids,
 ) -> Result<Flights, HilError> {
-    let start_at = format!("{:.6}", unix_seconds(start_at));
+    let start_at = start_at.map(|t| format!("{:.6}", unix_seconds(t)));
     let mut children = Vec::new();
-    for (id, onboard_file, log_dir) in flights {
-        let args: [&std::ffi::OsStr; 5] = [
+    for (k, (id, onboard_file, log_dir)) in flights.iter().enumerate() {
+        if k > 0 {
+            std::thread::sleep(stagger);
+        }
+        let mut args: Vec<&std::ffi::OsStr> = vec![
             "fly".as_ref(),
             "--onboard".as_ref(),
             onboard_file.as_os_str(),
-            "--start-at".as_ref(),
-            start_at.as_ref(),
         ];
+        if let Some(at) = &start_at {
+            args.push("--start-at".as_ref());
+            args.push(at.as_ref());
+        }
         let child = spawn_logged(firmware, args, &dir.join(format!("fly-sim{id}.log")))?;
         let pid_file = dir.join(format!("fly-sim{id}.pid"));
         let written = std::fs::write(&pid_file, format!("{}\n", child.id()));
@@ -380,6 +567,16 @@ pub fn read_flight_log(simulator: u8, log_dir: &Path, cycle_s: f64) -> (OnboardF
                     f.safe_mode_at_s = v["time_s"].as_f64();
                 }
                 f.seam_errors = Some(v["seam_errors"].clone());
+                if let (Some(mode), Some(t)) = (v["mode"].as_str(), v["time_s"].as_f64()) {
+                    if f.mode_changes.last().is_none_or(|c| c.mode != mode) {
+                        f.mode_changes.push(ModeChange {
+                            mode: mode.to_string(),
+                            reason: v["safe_reason"].as_str().map(str::to_string),
+                            onboard_s: t,
+                            plant_s: None,
+                        });
+                    }
+                }
             }
             "/onboard/valve_edge" => {
                 f.edges += 1;

@@ -39,8 +39,9 @@ use crate::world::{ReelHosting, SimWorld};
 use board::ValveBoard;
 use firmware_host::hw::valve_channel::{ValveChannelReceiver, ValveMessage};
 use firmware_host::onboard::config::{
-    GroundLinkSettings, GyroPort, HeartbeatBackend, LinkSigning, OnboardConfig, OnboardReference,
-    RealtimeConfig, ReelPort, StartMode, ValveBackend, ValveChannelSocket,
+    CommandLinkSettings, GroundLinkSettings, GyroPort, HeartbeatBackend, LinkSigning,
+    OnboardConfig, OnboardReference, PeerAddress, RealtimeConfig, ReelPort, StartMode,
+    ValveBackend, ValveChannelSocket,
 };
 use ground_link::station::{GroundStation, GroundStationConfig, StationFix};
 use gyro::{GyroOut, open_gyro_pty};
@@ -61,9 +62,9 @@ use testbed_config::LoadedScenario;
 pub const STEP: Duration = Duration::from_millis(1);
 /// How far the plant trails serve's clock: edges arriving within it apply at their time.
 pub const PLANT_LAG: Duration = Duration::from_millis(5);
-/// The ground station's clock runs this far ahead of serve's clock (any offset works: the
-/// on-board program learns it by TIMESYNC).
-pub const STATION_AHEAD_NS: i64 = 5_000_000_000;
+/// The operator's ground station (`groundctl`) in a served run: its signing link id on the
+/// programs' command links.
+pub const OPERATOR_LINK_ID: u8 = 200;
 const GROUND_SYSTEM: u8 = 255;
 /// The signing link id of the run's ground side (serve's station or vision); each program
 /// signs with its simulator id.
@@ -159,6 +160,11 @@ pub struct ServeOptions {
     /// Sign every MAVLink message of the run (MAVLink 2 signing, a fresh key in
     /// `<dir>/link.key`, mode 0600): serve's station or vision, and each program.
     pub signed: bool,
+    /// The programs wait for the operator: `start = "operator"` in their on-board files, so
+    /// only `groundctl arm` and `start --at` (with the `ground-station.toml` serve writes)
+    /// fly them, and the plant runs from serve's start. Needs signing; not for a formation,
+    /// whose bodies start already spinning.
+    pub operator: bool,
     /// Put the real vision service in the loop: serve renders the camera's frames for a
     /// `vision run --stream` process, which sends the simulators their ODOMETRY and answers
     /// their TIMESYNC; None: serve's own ground station sends the camera-fix model's fixes.
@@ -277,6 +283,33 @@ pub struct RealtimeFigures {
     /// The ground-link relays of the simulators with a ground-link fault.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub relays: Vec<faults::RelayCounts>,
+    /// When each program's profile started (its first Running cycle), on the plant's clock:
+    /// from its flight log and its clock as its valve messages tell it (HIL runs).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub profile_starts: Vec<ProfileStart>,
+    /// The latest minus the earliest of those, ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub profile_start_spread_ms: Option<f64>,
+    /// An operator-started run (`hil --operator`): what groundctl did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub operator: Option<hil::OperatorRecord>,
+    /// Each program's clock offset (serve's clock minus the on-board clock), ns.
+    #[serde(skip)]
+    pub clock_offsets_ns: Vec<(u8, i64)>,
+    /// The plant's time zero on serve's clock, ns.
+    #[serde(skip)]
+    pub origin_ns: u64,
+}
+
+/// One program's profile start.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ProfileStart {
+    /// Simulator id.
+    pub simulator: u8,
+    /// Its first Running cycle on its own clock, s.
+    pub onboard_s: f64,
+    /// The same instant on the plant's clock, s.
+    pub plant_s: f64,
 }
 
 /// What went over each link, and its error counts (every `*_errors`, `*_malformed`,
@@ -357,6 +390,8 @@ pub struct Serve {
     camera: Option<(camera::CameraServer, VisionLaunch)>,
     /// The `fly` processes' pids, when the runner starts them (`hil`).
     pids: Option<faults::FlyPids>,
+    /// The station's clock (this host's CLOCK_MONOTONIC) at serve's epoch, ns.
+    station_clock_ns: i64,
 }
 
 impl std::fmt::Debug for Serve {
@@ -422,6 +457,31 @@ fn check_faults(
         scenario.name,
         problems.join("; ")
     )))
+}
+
+/// `ground-station.toml` for this run: `groundctl --config <dir>/ground-station.toml` talks to
+/// the programs' command links with the run's key.
+fn write_station_file(
+    dir: &Path,
+    key_file: &Path,
+    command_links: &[(u8, SocketAddr)],
+) -> Result<PathBuf, ServeError> {
+    let mut text = format!(
+        "# groundctl's file for this served run (sim-backend serve writes it).\n\
+         bind = \"127.0.0.1:0\"\nsystem_id = {GROUND_SYSTEM}\ncomponent_id = 190\n\
+         key_file = \"{}\"\nlink_id = {OPERATOR_LINK_ID}\nack_timeout_ms = 300\nretries = 5\n\
+         status_timeout_ms = 1500\nlog_file = \"{}\"\n",
+        key_file.display(),
+        dir.join("groundctl.jsonl").display()
+    );
+    for (id, address) in command_links {
+        text.push_str(&format!(
+            "\n[[simulators]]\nid = {id}\naddress = \"{address}\"\n"
+        ));
+    }
+    let path = dir.join("ground-station.toml");
+    std::fs::write(&path, text).map_err(io(format!("writing {}", path.display())))?;
+    Ok(path)
 }
 
 fn free_udp_port() -> Result<SocketAddr, ServeError> {
@@ -530,6 +590,16 @@ impl Serve {
             judge_ids,
             formation,
         } = build(loaded, &options)?;
+        if options.operator && (!options.signed || !formation.is_empty()) {
+            return Err(ServeError::StartAt(
+                "an operator start needs signing (groundctl signs) and single simulators: a \
+                 formation starts spinning, so its programs start with the plant"
+                    .into(),
+            ));
+        }
+        // The station's clock is this host's CLOCK_MONOTONIC, as the vision service's and
+        // groundctl's are, so that a `start --at` in ground-station time means one instant.
+        let station_clock_ns = camera::monotonic_ns_at(epoch) as i64;
         let station = GroundStation::start(
             GroundStationConfig {
                 signing: key
@@ -543,7 +613,7 @@ impl Serve {
                         .parse()
                         .map_err(|e| io("address")(std::io::Error::other(e)))?,
                     GROUND_SYSTEM,
-                    STATION_AHEAD_NS,
+                    station_clock_ns,
                 )
             },
             epoch,
@@ -567,6 +637,11 @@ impl Serve {
             Some((_, _, bind)) => (*bind, VISION_SYSTEM, VISION_COMPONENT),
             None => (station.local_addr(), GROUND_SYSTEM, 197),
         };
+        // Every program's command link, for groundctl and, in a formation, each other.
+        let mut command_links = Vec::new();
+        for sim in &scenario.simulators {
+            command_links.push((sim.id, free_udp_port()?));
+        }
         let mut sims = Vec::new();
         let mut receivers = Vec::new();
         for sim in &scenario.simulators {
@@ -647,8 +722,31 @@ impl Serve {
                         link_id: sim.id,
                     }),
                 },
-                command_link: None,
-                start: StartMode::AtEpoch,
+                command_link: Some(CommandLinkSettings {
+                    bind: command_links
+                        .iter()
+                        .find(|(id, _)| *id == sim.id)
+                        .map_or(fly_bind, |(_, a)| *a),
+                    telemetry_to: Vec::new(),
+                    peers: if formation.is_empty() {
+                        Vec::new()
+                    } else {
+                        command_links
+                            .iter()
+                            .filter(|(id, _)| *id != sim.id)
+                            .map(|(id, address)| PeerAddress {
+                                id: *id,
+                                address: *address,
+                            })
+                            .collect()
+                    },
+                    watch_ground_heartbeat: true,
+                }),
+                start: if options.operator {
+                    StartMode::Operator
+                } else {
+                    StartMode::AtEpoch
+                },
                 realtime: RealtimeConfig {
                     control_priority: options.control_priority,
                     pwm_priority: options.pwm_priority,
@@ -673,6 +771,9 @@ impl Serve {
                 valve_socket,
                 relay,
             });
+        }
+        if key.is_some() {
+            write_station_file(&dir, &key_file, &command_links)?;
         }
         let camera = match vision {
             Some((v, config, bind)) => {
@@ -706,6 +807,7 @@ impl Serve {
             receivers,
             camera,
             pids,
+            station_clock_ns,
         })
     }
 
@@ -781,6 +883,7 @@ impl Serve {
             receivers,
             camera,
             pids,
+            station_clock_ns,
         } = self;
         let mut camera = camera.map(|(c, _)| c);
         let monotonic_epoch_ns = camera::monotonic_ns_at(epoch);
@@ -991,7 +1094,7 @@ impl Serve {
                             capture_time: Timestamp::from_nanos(
                                 (f.capture_time.as_nanos() as i128
                                     + i128::from(origin_ns)
-                                    + i128::from(STATION_AHEAD_NS))
+                                    + i128::from(station_clock_ns))
                                 .clamp(0, i128::from(u64::MAX))
                                     as u64,
                             ),
@@ -1041,7 +1144,11 @@ impl Serve {
         }
         for b in &mut boards {
             b.finish(&world, &mut figures);
+            if let Some(offset) = b.offset_ns {
+                figures.clock_offsets_ns.push((b.id, offset));
+            }
         }
+        figures.origin_ns = origin_ns;
         figures.faults = injector.finish(&world);
         for r in &mut figures.faults {
             if r.kind != testbed_config::FaultKind::FrozenPose.name() || r.injected_at_s.is_none() {

@@ -1,0 +1,199 @@
+//! Real-time HIL with the operator (docs/safety.md): three `fly` processes launched seconds
+//! apart start their profiles together on `groundctl start --at`; a formation reacts as one
+//! when the operator holds one of its simulators; a body driven toward a wall brakes to rest
+//! short of it. Real time, real processes: in nextest's real-time group, taking every thread.
+
+use ground_link::command::OperatorCommand;
+use ground_station::{Answer, Station, StationConfig};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// `target/<profile>/firmware-host`, next to this test's `deps` directory.
+fn firmware() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable's path");
+    let path = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("the test executable is in target/<profile>/deps")
+        .join("firmware-host");
+    assert!(
+        path.is_file(),
+        "{} is missing: cargo build --profile test -p firmware-host",
+        path.display()
+    );
+    path
+}
+
+/// Two shared cores: each program's PWM and control threads above the reel loops, the plant
+/// below them (docs/realtime-hil.md).
+const PRIORITIES: [&str; 6] = [
+    "--pwm-priority",
+    "70",
+    "--control-priority",
+    "60",
+    "--plant-priority",
+    "30",
+];
+
+fn hil(scenario: &str, out: &Path, duration_s: f64, extra: &[&str]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_sim-backend"))
+        .args(["--log", "warn", "hil"])
+        .arg(repo().join(format!("configs/scenarios/{scenario}.toml")))
+        .arg("--out")
+        .arg(out)
+        .arg("--firmware")
+        .arg(firmware())
+        .args(["--duration-s", &duration_s.to_string()])
+        .args(PRIORITIES)
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(out.join("hil.log")).expect("hil log"))
+        .spawn()
+        .expect("start sim-backend hil")
+}
+
+fn finish(mut hil: Child, out: &Path, timeout: Duration) -> Value {
+    let until = Instant::now() + timeout;
+    let status = loop {
+        if let Some(status) = hil.try_wait().expect("try_wait") {
+            break status;
+        }
+        if Instant::now() > until {
+            let _ = hil.kill();
+            panic!("hil did not finish within {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let log = |name: &str| std::fs::read_to_string(out.join(name)).unwrap_or_default();
+    assert!(
+        status.success(),
+        "hil failed ({status}):\n{}\nfly:\n{}",
+        log("hil.log"),
+        [1, 2, 3]
+            .map(|id| log(&format!("fly-sim{id}.log")))
+            .join("\n")
+    );
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+/// The plant time at which simulator `id` first entered `mode`, and its reason.
+fn entered(summary: &Value, id: u64, mode: &str) -> Option<(f64, String)> {
+    let onboard = summary["realtime"]["onboard"].as_array()?;
+    let sim = onboard.iter().find(|o| o["simulator"] == id)?;
+    let change = sim["mode_changes"]
+        .as_array()?
+        .iter()
+        .find(|c| c["mode"] == mode)?;
+    Some((
+        change["plant_s"].as_f64()?,
+        change["reason"].as_str().unwrap_or("").to_string(),
+    ))
+}
+
+#[test]
+fn three_programs_launched_apart_start_together_on_groundctl_start_at() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run = hil(
+        "three-hold",
+        dir.path(),
+        18.0,
+        &["--operator", "--stagger-s", "2", "--start-in-s", "3"],
+    );
+    let summary = finish(run, dir.path(), Duration::from_secs(90));
+    let rt = &summary["realtime"];
+    let operator = &rt["operator"];
+    assert!(operator["error"].is_null(), "operator: {operator}");
+    let at = operator["start_at_plant_s"]
+        .as_f64()
+        .expect("start instant");
+    let starts = rt["profile_starts"].as_array().expect("profile starts");
+    assert_eq!(starts.len(), 3, "{starts:?}");
+    let spread_ms = rt["profile_start_spread_ms"].as_f64().expect("spread");
+    println!("start instant {at:.3} s; profile starts {starts:?}; spread {spread_ms:.1} ms");
+    for s in starts {
+        let plant = s["plant_s"].as_f64().expect("plant time");
+        // Each starts on its own grid's first cycle at or after the instant.
+        assert!(
+            plant >= at - 0.005 && plant < at + 0.065,
+            "simulator {} started at {plant} s for an instant at {at} s",
+            s["simulator"]
+        );
+    }
+    assert!(spread_ms < 60.0, "profile starts {spread_ms} ms apart");
+    // Launched 2 s apart: each program's clock is seconds off the others'.
+    let onboard: Vec<f64> = starts
+        .iter()
+        .filter_map(|s| s["onboard_s"].as_f64())
+        .collect();
+    for (k, a) in onboard.iter().enumerate() {
+        for b in &onboard[k + 1..] {
+            assert!((a - b).abs() > 1.5, "clocks only {} s apart", (a - b).abs());
+        }
+    }
+    for sim in summary["simulators"].as_array().expect("simulators") {
+        assert!(sim["safe_mode"].is_null(), "{sim}");
+    }
+}
+
+#[test]
+fn a_formation_holds_as_one_when_the_operator_holds_one_of_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run = hil("floor-deploy-2", dir.path(), 24.0, &[]);
+    let station_file = dir.path().join("ground-station.toml");
+    let until = Instant::now() + Duration::from_secs(20);
+    while !station_file.is_file() && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut station =
+        Station::connect(StationConfig::load(&station_file).expect("station file")).expect("up");
+    // The programs start about 2 s after the launch; hold simulator 2 ten seconds in.
+    std::thread::sleep(Duration::from_secs(12));
+    let held = station.command(&[2], OperatorCommand::Hold);
+    assert_eq!(held[0].answer, Answer::Accepted, "{held:?}");
+    let summary = finish(run, dir.path(), Duration::from_secs(120));
+    let (t_hold, why) = entered(&summary, 2, "SafeHold").expect("simulator 2 held");
+    assert_eq!(why, "OperatorHold");
+    for id in [1, 3] {
+        let (t, why) = entered(&summary, id, "SafeHold").expect("the peers hold too");
+        println!(
+            "simulator {id} held {:.1} ms after simulator 2 ({why})",
+            (t - t_hold) * 1e3
+        );
+        assert_eq!(why, "PeerStopped");
+        assert!(
+            t >= t_hold && t <= t_hold + 0.120,
+            "simulator {id} held at {t} s, 2 at {t_hold} s"
+        );
+    }
+    let formation = &summary["formation"];
+    let log = std::fs::read_to_string(dir.path().join("hil.log")).unwrap_or_default();
+    let slack: Vec<&str> = log.lines().filter(|l| l.contains("slack")).collect();
+    // Not asserted: a momentary slack of one line about 90 ms after the reels brake is seen
+    // in some runs (docs/safety.md, "The formation reacts as one").
+    println!("slack events {}: {slack:?}", formation["slack_events"]);
+}
+
+#[test]
+fn a_body_driven_toward_a_wall_in_real_time_brakes_and_rests_short_of_it() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let run = hil("wall-approach", dir.path(), 22.0, &[]);
+    let summary = finish(run, dir.path(), Duration::from_secs(90));
+    let (t_brake, why) = entered(&summary, 1, "Braking").expect("braking began");
+    assert_eq!(why, "NearFloorEdge");
+    let (t_hold, why) = entered(&summary, 1, "SafeHold").expect("then held");
+    assert_eq!(why, "NearFloorEdge");
+    let sim = &summary["simulators"][0];
+    println!(
+        "braking at {t_brake:.2} s, held at {t_hold:.2} s; {} floor contacts",
+        sim["floor_contacts"]
+    );
+    assert!(t_hold > t_brake);
+    assert_eq!(sim["floor_contacts"], Value::from(0), "no floor contact");
+}
