@@ -19,13 +19,13 @@ pub mod vision;
 
 pub use error::{ConfigError, Problem};
 pub use gains::{AttitudeGains, EstimatorGains, FormationGains, Gains, PositionGains};
-pub use load::{LoadedScenario, SourceFile, load_gains, load_rig, load_scenario};
+pub use load::{LoadedScenario, SourceFile, load_faults, load_gains, load_rig, load_scenario};
 pub use rig::{
     AirSupply, Body, CameraFixModel, Floor, GyroLink, GyroModel, PlantModel, Rig, Safety,
     SimulatorRig, Thruster, Timing, Valves,
 };
 pub use scenario::{
     DriveReference, Fault, FaultFile, FaultKind, FaultRunner, Pose, Reference, Scenario,
-    ScenarioSimulator, SlewReference, Tolerances, load_faults,
+    ScenarioSimulator, SlewReference, Tolerances,
 };
 pub use vision::{VisionConfig, load_vision};

@@ -141,3 +141,20 @@ pub fn load_scenario(path: &Path) -> Result<LoadedScenario, ConfigError> {
         sources: vec![src, rig_src, gains_src],
     })
 }
+
+/// Load a faults file (`serve --faults`, `hil --faults`): `[[faults]]` tables as in a
+/// scenario, checked as a scenario's are against `scenario`'s simulators (keys
+/// `faults[i]...` of the file).
+pub fn load_faults(
+    path: &std::path::Path,
+    scenario: &crate::scenario::Scenario,
+) -> Result<Vec<crate::scenario::Fault>, ConfigError> {
+    let src = read(path)?;
+    let file: crate::scenario::FaultFile = parse(&src)?;
+    let mut c = crate::validate::Checker::default();
+    for (i, f) in file.faults.iter().enumerate() {
+        f.check(&mut c, &format!("faults[{i}]"), &scenario.simulators);
+    }
+    finish(path, c)?;
+    Ok(file.faults)
+}

@@ -427,20 +427,3 @@ fn check_pose(c: &mut Checker, key: &str, p: &Pose) {
     c.finite(&format!("{key}.y_m"), p.y_m);
     c.finite(&format!("{key}.heading_deg"), p.heading_deg);
 }
-
-/// Load a faults file (`serve --faults`, `hil --faults`): `[[faults]]` tables as in a
-/// scenario, checked as a scenario's are against `scenario`'s simulators (keys
-/// `faults[i]...` of the file).
-pub fn load_faults(
-    path: &std::path::Path,
-    scenario: &Scenario,
-) -> Result<Vec<Fault>, crate::ConfigError> {
-    let src = crate::load::read(path)?;
-    let file: FaultFile = crate::load::parse(&src)?;
-    let mut c = Checker::default();
-    for (i, f) in file.faults.iter().enumerate() {
-        f.check(&mut c, &format!("faults[{i}]"), &scenario.simulators);
-    }
-    crate::load::finish(path, c)?;
-    Ok(file.faults)
-}

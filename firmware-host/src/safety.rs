@@ -994,6 +994,72 @@ mod tests {
     }
 
     #[test]
+    fn tension_outside_its_limits_for_the_grace_holds_and_a_reel_fault_bit_holds() {
+        let e = at(2.5, 1.5, 0.0, 0.0);
+        let l = limits();
+        let reel = |now: f64, tension: f64, faults: u16| ReelInputs {
+            last: Some(Timestamp::from_secs_f64(now)),
+            faults,
+            outer_tension_n: tension,
+        };
+        let mut m = SafetyMonitor::new(l.clone(), StartPolicy::AtEpoch);
+        let grace_s = l.tension_grace_ns as f64 * 1e-9;
+        let slack = l.tension_range_n.0 * 0.5;
+        let mut t = 0.06;
+        let mut i = inputs(t, &e);
+        i.reel = Some(reel(t, 1.0, 0));
+        assert_eq!(m.check(&i), Mode::Running);
+        let low_from = t + 0.06;
+        while t + 0.06 <= low_from + grace_s {
+            t += 0.06;
+            let mut i = inputs(t, &e);
+            i.reel = Some(reel(t, slack, 0));
+            assert_eq!(m.check(&i), Mode::Running, "within the grace at {t}");
+        }
+        t += 0.06;
+        let mut i = inputs(t, &e);
+        i.reel = Some(reel(t, slack, 0));
+        assert_eq!(m.check(&i), Mode::SafeHold, "one cycle past the grace");
+        assert_eq!(m.reason(), Some(SafeReason::TensionOutOfLimits));
+
+        let mut m = SafetyMonitor::new(l, StartPolicy::AtEpoch);
+        let mut i = inputs(0.06, &e);
+        i.reel = Some(reel(0.06, 1.0, 0));
+        m.check(&i);
+        let mut i = inputs(0.12, &e);
+        i.reel = Some(reel(0.12, 1.0, reel_faults::WATCHDOG_TRIPPED));
+        assert_eq!(m.check(&i), Mode::SafeHold);
+        assert_eq!(m.reason(), Some(SafeReason::ReelFault));
+    }
+
+    #[test]
+    fn a_silent_ground_station_holds_a_running_simulator_after_its_timeout() {
+        let e = at(2.5, 1.5, 0.0, 0.0);
+        let l = limits();
+        let timeout_ns = l.ground_heartbeat_timeout_ns;
+        let mut m = SafetyMonitor::new(l, StartPolicy::AtEpoch);
+        let heard = Timestamp::from_secs_f64(0.06);
+        for k in 1u32.. {
+            let t = 0.06 * f64::from(k);
+            let mut i = inputs(t, &e);
+            i.ground_heartbeat = Some(Some(heard));
+            let mode = m.check(&i);
+            let age_ns = i.now.saturating_since(heard).as_nanos() as u64;
+            if age_ns <= timeout_ns {
+                assert_eq!(mode, Mode::Running, "at {t}");
+            } else {
+                assert_eq!(mode, Mode::SafeHold, "at {t}");
+                assert_eq!(m.reason(), Some(SafeReason::GroundLinkLost));
+                assert!(
+                    age_ns <= timeout_ns + 60_000_000,
+                    "within a cycle of the timeout"
+                );
+                break;
+            }
+        }
+    }
+
+    #[test]
     fn an_overrun_streak_and_air_below_the_reserve_hold() {
         let e = at(2.5, 1.5, 0.0, 0.0);
         let l = limits();

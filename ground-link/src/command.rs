@@ -277,9 +277,9 @@ pub enum OperatorCommand {
         /// The run's id, chosen by the ground station.
         run_id: u32,
     },
-    /// Hold: brake to rest and stay.
+    /// Hold: to SafeHold (valves closed, reel braked) until re-armed.
     Hold,
-    /// Abort: close the valves.
+    /// Abort: valves closed, reel braked, latched until the program restarts.
     Abort,
 }
 

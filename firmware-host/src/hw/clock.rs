@@ -6,6 +6,10 @@ use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use rig_api::{CycleClock, Timestamp, Wake};
 use std::time::Instant;
 
+/// A start time further ahead than this is refused: more likely a typo or clocks that
+/// disagree than a plan.
+pub const START_AT_MAX_AHEAD: core::time::Duration = core::time::Duration::from_secs(3600);
+
 /// Why a start time on CLOCK_REALTIME cannot be the flight's epoch.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[non_exhaustive]

@@ -122,6 +122,31 @@ fn wiring(c: &OnboardConfig) -> String {
             let _ = writeln!(w, "  signing  none: the ground link is unsigned");
         }
     }
+    match &c.command_link {
+        Some(cl) => {
+            let peers: Vec<String> = cl
+                .peers
+                .iter()
+                .map(|p| format!("{}@{}", p.id, p.address))
+                .collect();
+            let _ = writeln!(
+                w,
+                "  command  bind {} (start: {:?}); telemetry to {:?}; peers [{}]; ground heartbeat watched: {}",
+                cl.bind,
+                c.start,
+                cl.telemetry_to,
+                peers.join(", "),
+                cl.watch_ground_heartbeat
+            );
+        }
+        None => {
+            let _ = writeln!(
+                w,
+                "  command  none (start: {:?}): no operator commands",
+                c.start
+            );
+        }
+    }
     let r = &c.realtime;
     let _ = writeln!(
         w,

@@ -46,8 +46,7 @@ use testbed_config::{ConfigError, Gains, Rig};
 const LOG_QUEUE: usize = 4096;
 /// The log is chunked and flushed at least this often, so a `kill -9` loses at most this much.
 const LOG_FLUSH: Duration = Duration::from_millis(500);
-/// A start time further ahead than this is refused: more likely a typo than a plan.
-pub const START_AT_MAX_AHEAD: Duration = Duration::from_secs(3600);
+pub use crate::hw::clock::START_AT_MAX_AHEAD;
 
 /// How a flight starts, beyond its on-board file.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -108,7 +107,7 @@ pub enum FlyError {
     StartAt(#[from] StartAtError),
     /// The command link could not start.
     #[error("command link: {0}")]
-    Operator(String),
+    Operator(#[from] super::operator::OperatorError),
 }
 
 /// How a flight ended.

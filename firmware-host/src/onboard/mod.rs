@@ -8,13 +8,15 @@
 //! - [`check`]: `check-onboard`, which prints the wiring and opens every device without
 //!   opening a valve;
 //! - [`identity`]: the hashes of the configuration parts the formation must share, which the
-//!   ground station compares before it arms.
+//!   ground station compares before it arms;
+//! - [`operator`]: the command link on the control thread: the operator's commands applied
+//!   between cycles, the peers and the ground station watched, status and STATUSTEXT out.
 
 pub mod check;
 pub mod config;
 pub mod fly;
 pub mod identity;
-mod operator;
+pub mod operator;
 pub mod signals;
 
 pub use config::{OnboardConfig, ValveOutputs};

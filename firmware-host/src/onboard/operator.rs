@@ -7,10 +7,10 @@
 //! ground link's clock map is atomics, and STATUSTEXT is formatted into a stack buffer.
 
 use super::config::OnboardConfig;
-use super::fly::FlyError;
 use super::identity::Identity;
 use crate::events::{EventKind, FswEvent};
 use crate::fsw::FlightSoftware;
+use crate::hw::clock::START_AT_MAX_AHEAD;
 use crate::safety::{Command, Mode};
 use core::fmt::Write as _;
 use ground_link::command::{
@@ -25,8 +25,19 @@ use std::time::Instant;
 /// A start time that cannot be put on the on-board clock yet (TIMESYNC has not converged):
 /// the denial's reason code.
 pub const REFUSED_UNSYNCED: u16 = 106;
-/// A start time more than `fly::START_AT_MAX_AHEAD` ahead: the denial's reason code.
+/// A start time more than [`START_AT_MAX_AHEAD`] ahead: the denial's reason code.
 pub const REFUSED_TOO_FAR_AHEAD: u16 = 107;
+
+/// Why the command link could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum OperatorError {
+    /// The configuration identity does not fit the link's table.
+    #[error("configuration identity: {0}")]
+    Identity(#[from] ground_link::command::IdentityError),
+    /// The link itself.
+    #[error(transparent)]
+    Link(#[from] ground_link::command::CommandLinkError),
+}
 
 /// The command link and what the control thread needs of the ground link.
 #[derive(Debug)]
@@ -38,11 +49,10 @@ pub(crate) struct OperatorLink {
 }
 
 /// The shared parts and calibrations in the command link's fixed-size form.
-fn config_identity(identity: &Identity) -> Result<ConfigIdentity, FlyError> {
+fn config_identity(identity: &Identity) -> Result<ConfigIdentity, OperatorError> {
     let mut out = ConfigIdentity::default();
     for part in &identity.shared {
-        out.add_part(part.name, part.hash, &part.file)
-            .map_err(|e| FlyError::Operator(e.to_string()))?;
+        out.add_part(part.name, part.hash, &part.file)?;
     }
     for (name, value) in &identity.calibration {
         // The table holds what fits; the shared parts are what the arm check needs.
@@ -61,7 +71,7 @@ impl OperatorLink {
         signing: Option<SigningSettings>,
         clock: ClockMap,
         instant: Instant,
-    ) -> Result<Option<OperatorLink>, FlyError> {
+    ) -> Result<Option<OperatorLink>, OperatorError> {
         let Some(c) = &onboard.command_link else {
             return Ok(None);
         };
@@ -75,8 +85,7 @@ impl OperatorLink {
             rates: TelemetryRates::default(),
             identity: config_identity(identity)?,
         };
-        let (link, port) = CommandLink::start(config, signing, instant)
-            .map_err(|e| FlyError::Operator(e.to_string()))?;
+        let (link, port) = CommandLink::start(config, signing, instant)?;
         tracing::info!(bind = %link.local_addr(), "command link up");
         Ok(Some(OperatorLink {
             link,
@@ -134,7 +143,7 @@ impl OperatorLink {
                 // than a plan.
                 Some(at)
                     if at.secs_since(rig_api::Timestamp::from_secs_f64(fsw.telemetry().time_s))
-                        > super::fly::START_AT_MAX_AHEAD.as_secs_f64() =>
+                        > START_AT_MAX_AHEAD.as_secs_f64() =>
                 {
                     return CommandOutcome::Denied {
                         reason: REFUSED_TOO_FAR_AHEAD,

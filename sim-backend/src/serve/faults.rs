@@ -22,7 +22,7 @@
 
 use super::board::ValveBoard;
 use super::gyro::GyroOut;
-use super::judge::FlownLog;
+use super::judge::{CycleMode, FlownLog};
 use super::{ServeError, io};
 use crate::world::SimWorld;
 use rig_api::planar::SplitMix64;
@@ -108,40 +108,6 @@ pub struct Detection {
 /// state is `Running`. Every other mode after the start counts as the latched safe mode.
 pub fn is_flying(mode: &str) -> bool {
     matches!(mode, "Active" | "Running")
-}
-
-/// One `/onboard/cycle` record's safety view.
-#[derive(Clone, Debug)]
-pub struct CycleMode {
-    /// The cycle's on-board time, s.
-    pub time_s: f64,
-    /// Its mode.
-    pub mode: String,
-    /// Its safe reason, if any.
-    pub safe_reason: Option<String>,
-    /// Whether its valve schedule keeps every valve closed.
-    pub valves_closed: bool,
-}
-
-impl CycleMode {
-    /// From one `/onboard/cycle` record (None without a time).
-    pub fn from_record(v: &serde_json::Value) -> Option<CycleMode> {
-        let time_s = v["time_s"].as_f64()?;
-        let on_time = v["valves"]["on_time"].as_array();
-        let valves_closed = on_time.is_none_or(|a| {
-            a.iter().all(|d| match d {
-                serde_json::Value::Number(n) => n.as_f64() == Some(0.0),
-                serde_json::Value::Object(o) => o.values().all(|x| x.as_f64() == Some(0.0)),
-                _ => true,
-            })
-        });
-        Some(CycleMode {
-            time_s,
-            mode: v["mode"].as_str().unwrap_or("").to_string(),
-            safe_reason: v["safe_reason"].as_str().map(str::to_string),
-            valves_closed,
-        })
-    }
 }
 
 /// What the log says happened after an injection at on-board time `onboard_at_s`.

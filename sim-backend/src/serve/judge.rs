@@ -69,7 +69,7 @@ pub struct FlownLog {
     pub cycles: Vec<(f64, FlownCycle)>,
     /// Each cycle's mode, safe reason and valve schedule, for the fault judge
     /// ([`super::faults::detect`]).
-    pub modes: Vec<super::faults::CycleMode>,
+    pub modes: Vec<CycleMode>,
 }
 
 impl FlownLog {
@@ -78,7 +78,7 @@ impl FlownLog {
         let Some(t) = v["time_s"].as_f64() else {
             return;
         };
-        self.modes.extend(super::faults::CycleMode::from_record(v));
+        self.modes.extend(CycleMode::from_record(v));
         let setpoint = &v["reel_setpoint"];
         let tension_setpoint_n = (setpoint["mode"].as_str() == Some("Tension"))
             .then(|| setpoint["tension_n"].as_f64())
@@ -132,6 +132,40 @@ pub(super) fn judge_ticks(
                 .and_then(|l| l.at(*t_s, 1.5 * cycle_s));
             judge.cycle(slot, *t_s, flown, truth, line.as_ref());
         }
+    }
+}
+
+/// One `/onboard/cycle` record's safety view.
+#[derive(Clone, Debug)]
+pub struct CycleMode {
+    /// The cycle's on-board time, s.
+    pub time_s: f64,
+    /// Its mode.
+    pub mode: String,
+    /// Its safe reason, if any.
+    pub safe_reason: Option<String>,
+    /// Whether its valve schedule keeps every valve closed.
+    pub valves_closed: bool,
+}
+
+impl CycleMode {
+    /// From one `/onboard/cycle` record (None without a time).
+    pub fn from_record(v: &serde_json::Value) -> Option<CycleMode> {
+        let time_s = v["time_s"].as_f64()?;
+        let on_time = v["valves"]["on_time"].as_array();
+        let valves_closed = on_time.is_none_or(|a| {
+            a.iter().all(|d| match d {
+                serde_json::Value::Number(n) => n.as_f64() == Some(0.0),
+                serde_json::Value::Object(o) => o.values().all(|x| x.as_f64() == Some(0.0)),
+                _ => true,
+            })
+        });
+        Some(CycleMode {
+            time_s,
+            mode: v["mode"].as_str().unwrap_or("").to_string(),
+            safe_reason: v["safe_reason"].as_str().map(str::to_string),
+            valves_closed,
+        })
     }
 }
 
