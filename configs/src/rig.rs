@@ -245,6 +245,9 @@ pub struct Safety {
     pub brake_fix_age_ms: f64,
     /// This many overrun cycles in a row trip SafeHold.
     pub overrun_streak: u32,
+    /// A cycle that woke later than this after its deadline counts as overrun too (a
+    /// starved CPU delays the wake-up rather than the work), ms.
+    pub late_cycle_ms: f64,
     /// Running: no ground-station HEARTBEAT for this long trips SafeHold, ms.
     pub ground_heartbeat_timeout_ms: f64,
     /// Estimated air left below this fraction of a full tank trips SafeHold (the rest keeps
@@ -437,6 +440,16 @@ impl Rig {
         c.positive("safety.brake_fix_age_ms", s.brake_fix_age_ms);
         if s.overrun_streak == 0 {
             c.fail("safety.overrun_streak", "must be at least 1".to_string());
+        }
+        c.positive("safety.late_cycle_ms", s.late_cycle_ms);
+        if s.late_cycle_ms >= f64::from(self.timing.control_cycle_ms) {
+            c.fail(
+                "safety.late_cycle_ms",
+                format!(
+                    "must be shorter than a cycle (timing.control_cycle_ms = {}), got {}",
+                    self.timing.control_cycle_ms, s.late_cycle_ms
+                ),
+            );
         }
         c.positive(
             "safety.ground_heartbeat_timeout_ms",

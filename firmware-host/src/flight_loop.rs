@@ -100,10 +100,10 @@ impl<C: CycleClock, V: ValveBank, G: Gyro, P: PositionFeed, R: Reel> FlightLoop<
             Err(e) => self.fsw.on_reel_error(&e),
         }
 
-        self.fsw.run_cycle(cycle, deadline, wake.overrun);
         // `at` is when the clock says the loop woke: real time on CLOCK_MONOTONIC, the
         // deadline itself in lockstep unless the deadline had already passed.
         self.fsw.note_wake_late(wake.at.saturating_since(deadline));
+        self.fsw.run_cycle(cycle, deadline, wake.overrun);
         if self.fsw.mode().is_stopped() && !self.valves_closed_for_safe {
             self.close_valves_for_safe();
         }

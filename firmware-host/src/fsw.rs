@@ -176,6 +176,8 @@ pub struct FlightSoftware {
     ground_heartbeat: Option<Option<Timestamp>>,
     /// The cycle that just ran overran (judged by the monitor at the next command too).
     last_overrun: bool,
+    /// How late the running cycle woke after its deadline, ns (0 in lockstep).
+    wake_late_ns: u64,
     /// The newest estimate, for commands between cycles.
     last_estimate: Option<Estimate>,
     position_max_force_n: f64,
@@ -239,6 +241,7 @@ impl FlightSoftware {
             peers: [None; MAX_PEERS],
             ground_heartbeat: None,
             last_overrun: false,
+            wake_late_ns: 0,
             last_estimate: None,
             position_max_force_n: gains.position.max_force_n,
             attitude_max_torque_nm: gains.attitude.max_torque_nm,
@@ -355,6 +358,7 @@ impl FlightSoftware {
             estimate: estimate.as_ref(),
             reel: self.reel_inputs(),
             overrun: false,
+            wake_late_ns: 0,
             ground_heartbeat: None,
             air_left_fraction: self.air.left_fraction(),
             peers: peers.as_slice(),
@@ -522,7 +526,10 @@ impl FlightSoftware {
 
     /// Note in the last cycle's record how late the loop woke after that cycle's deadline
     /// (the loop knows; the cycle's computation does not depend on it).
+    /// Call before the cycle's [`FlightSoftware::run_cycle`]: the safety monitor counts a
+    /// late wake-up like an overrun (`safety.late_cycle_ms`).
     pub fn note_wake_late(&mut self, late: core::time::Duration) {
+        self.wake_late_ns = u64::try_from(late.as_nanos()).unwrap_or(u64::MAX);
         self.telemetry.wake_late_us = late.as_secs_f64() * 1e6;
     }
 
@@ -737,6 +744,7 @@ impl FlightSoftware {
             estimate,
             reel: self.reel_inputs(),
             overrun,
+            wake_late_ns: self.wake_late_ns,
             ground_heartbeat: self.ground_heartbeat,
             air_left_fraction: self.air.left_fraction(),
             peers: peers.as_slice(),

@@ -236,6 +236,7 @@ pub struct SafetyLimits {
     braking_timeout_ns: u64,
     brake_fix_age_ns: u64,
     overrun_streak: u32,
+    late_cycle_ns: u64,
     ground_heartbeat_timeout_ns: u64,
     air_reserve_fraction: f64,
     tension_range_n: (f64, f64),
@@ -269,6 +270,7 @@ impl SafetyLimits {
             braking_timeout_ns: ms_to_ns(s.braking_timeout_ms),
             brake_fix_age_ns: ms_to_ns(s.brake_fix_age_ms),
             overrun_streak: s.overrun_streak,
+            late_cycle_ns: ms_to_ns(s.late_cycle_ms),
             ground_heartbeat_timeout_ns: ms_to_ns(s.ground_heartbeat_timeout_ms),
             air_reserve_fraction: s.air_reserve_fraction,
             tension_range_n: (s.tension_low_n, s.tension_high_n),
@@ -364,6 +366,8 @@ pub struct SafetyInputs<'a> {
     pub reel: Option<ReelInputs>,
     /// Whether this cycle overran its deadline.
     pub overrun: bool,
+    /// How late after its deadline this cycle woke, ns.
+    pub wake_late_ns: u64,
     /// The newest ground-station heartbeat, where the program listens for one; `None`
     /// switches the check off (the lockstep simulator).
     pub ground_heartbeat: Option<Option<Timestamp>>,
@@ -700,7 +704,8 @@ impl SafetyMonitor {
     /// Judge one cycle and return the state to fly in.
     pub fn check(&mut self, inputs: &SafetyInputs<'_>) -> Mode {
         self.last_now = inputs.now;
-        self.overruns_in_a_row = if inputs.overrun {
+        let late = inputs.wake_late_ns > self.limits.late_cycle_ns;
+        self.overruns_in_a_row = if inputs.overrun || late {
             self.overruns_in_a_row.saturating_add(1)
         } else {
             0
@@ -872,6 +877,7 @@ mod tests {
             estimate: Some(e),
             reel: None,
             overrun: false,
+            wake_late_ns: 0,
             ground_heartbeat: None,
             air_left_fraction: 1.0,
             peers: &[],
@@ -1082,5 +1088,76 @@ mod tests {
         i.air_left_fraction = l.air_reserve_fraction * 0.99;
         assert_eq!(m.check(&i), Mode::SafeHold);
         assert_eq!(m.reason(), Some(SafeReason::AirLow));
+    }
+
+    /// The ground station names a reason from its code with ground-link's table: each
+    /// reason's code must give its own name there.
+    #[test]
+    fn reason_codes_name_the_reasons_on_the_ground() {
+        use ground_link::command::{REASON_NAMES, reason_name};
+        let all = [
+            SafeReason::StaleFix,
+            SafeReason::StaleGyro,
+            SafeReason::NearFloorEdge,
+            SafeReason::NonFinite,
+            SafeReason::ValveFault,
+            SafeReason::Shutdown,
+            SafeReason::ReelLost,
+            SafeReason::ReelFault,
+            SafeReason::TensionOutOfLimits,
+            SafeReason::LoopStalled,
+            SafeReason::OverrunStreak,
+            SafeReason::GroundLinkLost,
+            SafeReason::AirLow,
+            SafeReason::OperatorHold,
+            SafeReason::OperatorAbort,
+            SafeReason::PeerStopped,
+            SafeReason::BrakingTimeout,
+        ];
+        assert_eq!(all.len(), REASON_NAMES.len());
+        for r in all {
+            assert_eq!(reason_name(r.code()), Some(format!("{r:?}").as_str()));
+        }
+        for r in [
+            Refusal::NotReady,
+            Refusal::Aborted,
+            Refusal::WrongState,
+            Refusal::OtherRun,
+            Refusal::PeersNotReady,
+        ] {
+            assert_eq!(reason_name(r.code()), Some(format!("{r:?}").as_str()));
+        }
+        assert_eq!(reason_name(0), None);
+    }
+
+    /// A starved CPU wakes every cycle late without any cycle overrunning its work: a streak
+    /// of late wake-ups trips like a streak of overruns, a late one now and then does not.
+    #[test]
+    fn a_streak_of_late_wake_ups_counts_as_overruns() {
+        let e = at(2.5, 1.5, 0.0, 0.0);
+        let l = limits();
+        let late_ns = l.late_cycle_ns + 1_000_000;
+        let mut m = SafetyMonitor::new(l.clone(), StartPolicy::AtEpoch);
+        for k in 1..=3 * l.overrun_streak {
+            let mut i = inputs(0.06 * f64::from(k), &e);
+            // Every other cycle late: never a streak.
+            i.wake_late_ns = if k % 2 == 0 { late_ns } else { 0 };
+            assert_eq!(m.check(&i), Mode::Running, "cycle {k}");
+        }
+        let first = 3 * l.overrun_streak + 1;
+        for k in first..first + l.overrun_streak {
+            let mut i = inputs(0.06 * f64::from(k), &e);
+            i.wake_late_ns = late_ns;
+            m.check(&i);
+        }
+        assert_eq!(m.mode(), Mode::SafeHold);
+        assert_eq!(m.reason(), Some(SafeReason::OverrunStreak));
+        // Just under the limit is on time.
+        let mut m = SafetyMonitor::new(l.clone(), StartPolicy::AtEpoch);
+        for k in 1..=2 * l.overrun_streak {
+            let mut i = inputs(0.06 * f64::from(k), &e);
+            i.wake_late_ns = l.late_cycle_ns;
+            assert_eq!(m.check(&i), Mode::Running, "cycle {k}");
+        }
     }
 }

@@ -384,6 +384,52 @@ pub fn decode_command(message: &COMMAND_LONG_DATA) -> Option<OperatorCommand> {
     }
 }
 
+/// The names of the on-board program's stop reasons, by code (HEARTBEAT custom mode bits
+/// 8..24, denial STATUSTEXT): code k is `REASON_NAMES[k - 1]`, 0 is none. The program's
+/// `SafeReason` is checked against this table by a test of its own.
+pub const REASON_NAMES: [&str; 17] = [
+    "StaleFix",
+    "StaleGyro",
+    "NearFloorEdge",
+    "NonFinite",
+    "ValveFault",
+    "Shutdown",
+    "ReelLost",
+    "ReelFault",
+    "TensionOutOfLimits",
+    "LoopStalled",
+    "OverrunStreak",
+    "GroundLinkLost",
+    "AirLow",
+    "OperatorHold",
+    "OperatorAbort",
+    "PeerStopped",
+    "BrakingTimeout",
+];
+
+/// The denial reasons past the stop reasons: an arm or start refused in a state.
+const REFUSAL_NAMES: [(u16, &str); 7] = [
+    (101, "NotReady"),
+    (102, "Aborted"),
+    (103, "WrongState"),
+    (104, "OtherRun"),
+    (105, "PeersNotReady"),
+    (106, "Unsynced"),
+    (107, "TooFarAhead"),
+];
+
+/// The name of a reason code: a stop reason, a refusal, or `None` for 0 and unknown codes.
+pub fn reason_name(code: u16) -> Option<&'static str> {
+    match code {
+        0 => None,
+        1..=17 => REASON_NAMES.get(usize::from(code) - 1).copied(),
+        _ => REFUSAL_NAMES
+            .iter()
+            .find(|(c, _)| *c == code)
+            .map(|(_, n)| *n),
+    }
+}
+
 /// The STATUSTEXT sent just before a `MAV_RESULT_DENIED` COMMAND_ACK.
 pub fn denial_text(command: MavCmd, reason: u16) -> FixedStr<50> {
     let mut text = FixedStr::<50>::EMPTY;

@@ -274,10 +274,10 @@ fn print_status(s: &SimStatus) {
         return;
     }
     println!(
-        "sim {} {address}: {} (reason {}){}  heartbeat {} ago",
+        "sim {} {address}: {} ({}){}  heartbeat {} ago",
         s.simulator,
         s.state.as_deref().unwrap_or("?"),
-        s.reason.unwrap_or(0),
+        reason_text(s),
         if s.armed == Some(true) { " ARMED" } else { "" },
         opt(s.heartbeat_age_s, " s", 1),
     );
@@ -313,15 +313,24 @@ fn print_status(s: &SimStatus) {
     }
 }
 
+/// The reason by name and code ("TensionOutOfLimits, reason 9"), or "no reason".
+fn reason_text(s: &SimStatus) -> String {
+    match (s.reason_name.as_deref(), s.reason.unwrap_or(0)) {
+        (_, 0) => "no reason".to_string(),
+        (Some(name), code) => format!("{name}, reason {code}"),
+        (None, code) => format!("reason {code}"),
+    }
+}
+
 fn watch_line(s: &SimStatus) -> String {
     if !s.heard {
         return format!("sim {}: no telemetry", s.simulator);
     }
     format!(
-        "sim {}: {:<9} r{:<4} x {} y {} hdg {} air {} T {} L {} duty {} off {} hb {}",
+        "sim {}: {:<9} {:<18} x {} y {} hdg {} air {} T {} L {} duty {} off {} hb {}",
         s.simulator,
         s.state.as_deref().unwrap_or("?"),
-        s.reason.unwrap_or(0),
+        s.reason_name.as_deref().unwrap_or("-"),
         opt(s.x_m, "", 2),
         opt(s.y_m, "", 2),
         opt(s.heading_rad, "", 2),

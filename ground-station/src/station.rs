@@ -72,6 +72,8 @@ pub struct SimStatus {
     pub state_code: Option<u8>,
     /// Reason code of the state (0 = none).
     pub reason: Option<u16>,
+    /// The reason's name (`TensionOutOfLimits`), from ground-link's table.
+    pub reason_name: Option<String>,
     /// Thrusters armed (HEARTBEAT's `SAFETY_ARMED`).
     pub armed: Option<bool>,
     /// Seconds since the last HEARTBEAT.
@@ -177,7 +179,10 @@ impl Answer {
     pub fn describe(&self) -> String {
         match self {
             Answer::Accepted => "accepted".into(),
-            Answer::Denied { reason: Some(r) } => format!("denied (reason {r})"),
+            Answer::Denied { reason: Some(r) } => match ground_link::command::reason_name(*r) {
+                Some(name) => format!("denied ({name}, reason {r})"),
+                None => format!("denied (reason {r})"),
+            },
             Answer::Denied { reason: None } => "denied".into(),
             Answer::TemporarilyRejected => "temporarily rejected".into(),
             Answer::Unsupported => "unsupported".into(),
@@ -482,6 +487,21 @@ impl Station {
         }
     }
 
+    /// Receive for `duration` as [`Station::pump`] does, handing each message received to
+    /// `f` with its simulator's id after it is folded into the status (a recorder of the
+    /// run's STATUSTEXTs and changes of state).
+    pub fn pump_each(&mut self, duration: Duration, mut f: impl FnMut(u8, &MavMessage)) {
+        let deadline = Instant::now() + duration;
+        while let Some(left) = deadline.checked_duration_since(Instant::now()) {
+            if left.is_zero() {
+                break;
+            }
+            for (id, message) in self.receive(left) {
+                f(id, &message);
+            }
+        }
+    }
+
     /// The latest telemetry of `targets` (fresh entries for those not heard), ages updated.
     pub fn latest(&self, targets: &[u8]) -> Vec<SimStatus> {
         targets
@@ -726,11 +746,14 @@ fn absorb(status: &mut SimStatus, message: &MavMessage) {
                     status.state = Some(state.name().to_string());
                     status.state_code = Some(state.code());
                     status.reason = Some(reason);
+                    status.reason_name =
+                        ground_link::command::reason_name(reason).map(str::to_string);
                 }
                 None => {
                     status.state = Some(format!("unknown ({})", h.custom_mode & 0xff));
                     status.state_code = None;
                     status.reason = None;
+                    status.reason_name = None;
                 }
             }
         }
