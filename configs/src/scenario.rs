@@ -56,6 +56,9 @@ pub struct Fault {
     /// rest of the run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub for_s: Option<f64>,
+    /// `gauge-offset` only: how far the outer strain gauges read high, N (negative: low).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset_n: Option<f64>,
 }
 
 /// What a fault breaks.
@@ -95,11 +98,25 @@ pub enum FaultKind {
     Kill9,
     /// The simulator's air tank is empty: its thrusters give no thrust from then on.
     AirEmpty,
+    /// Real time: the gyro goes on sending, but every message repeats the last one, sequence
+    /// counter included (a hung sensor whose interface still clocks out its last frame).
+    GyroFreeze,
+    /// Real time: the ground station's HEARTBEATs to the simulator are dropped on the ground
+    /// link; its fixes and TIMESYNC still pass.
+    GroundHeartbeatDrop,
+    /// Real time: the served reel's I/O controller reports its drive-supply fault bit.
+    ReelFault,
+    /// Real time: the served reel's outer strain gauges read `offset_n` N off the true
+    /// tension (a drifted bridge).
+    GaugeOffset,
+    /// Real time (`hil`): the `fly` process is stopped from 10 ms before each of its cycle
+    /// deadlines until 60 % of a cycle after it, so every cycle runs late (a starved CPU).
+    Starve,
 }
 
 impl FaultKind {
     /// Every kind.
-    pub const ALL: [FaultKind; 13] = [
+    pub const ALL: [FaultKind; 18] = [
         FaultKind::CameraLoss,
         FaultKind::FrozenPose,
         FaultKind::GyroLoss,
@@ -113,6 +130,11 @@ impl FaultKind {
         FaultKind::Sigstop,
         FaultKind::Kill9,
         FaultKind::AirEmpty,
+        FaultKind::GyroFreeze,
+        FaultKind::GroundHeartbeatDrop,
+        FaultKind::ReelFault,
+        FaultKind::GaugeOffset,
+        FaultKind::Starve,
     ];
 
     /// The kind as written in a file.
@@ -131,6 +153,11 @@ impl FaultKind {
             FaultKind::Sigstop => "sigstop",
             FaultKind::Kill9 => "kill9",
             FaultKind::AirEmpty => "air-empty",
+            FaultKind::GyroFreeze => "gyro-freeze",
+            FaultKind::GroundHeartbeatDrop => "ground-heartbeat-drop",
+            FaultKind::ReelFault => "reel-fault",
+            FaultKind::GaugeOffset => "gauge-offset",
+            FaultKind::Starve => "starve",
         }
     }
 
@@ -167,7 +194,10 @@ impl FaultKind {
 
     /// Whether it acts on the simulator's `fly` process (real time needs its pid: `hil`).
     pub fn needs_process(self) -> bool {
-        matches!(self, FaultKind::Sigstop | FaultKind::Kill9)
+        matches!(
+            self,
+            FaultKind::Sigstop | FaultKind::Kill9 | FaultKind::Starve
+        )
     }
 }
 
@@ -378,6 +408,25 @@ impl Fault {
                 "`sigstop` needs `for_s`: how long the process stays stopped before SIGCONT",
             ),
             None => {}
+        }
+        match (self.kind, self.offset_n) {
+            (FaultKind::GaugeOffset, Some(offset)) => {
+                if !offset.is_finite() || offset == 0.0 {
+                    c.fail(
+                        format!("{key}.offset_n"),
+                        format!("must be a finite, non-zero tension offset, N; got {offset}"),
+                    );
+                }
+            }
+            (FaultKind::GaugeOffset, None) => c.fail(
+                format!("{key}.offset_n"),
+                "`gauge-offset` needs `offset_n`: how far the outer gauges read off, N",
+            ),
+            (_, Some(_)) => c.fail(
+                format!("{key}.offset_n"),
+                format!("only `gauge-offset` takes `offset_n`, not `{}`", self.kind),
+            ),
+            (_, None) => {}
         }
     }
 

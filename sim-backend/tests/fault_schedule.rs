@@ -41,8 +41,13 @@ fn options(dir: &Path) -> ServeOptions {
 fn every_kind_parses_by_its_name_and_the_fix_kinds_by_their_other_names() {
     for kind in FaultKind::ALL {
         let for_s = if kind.undoable() { "for_s = 1.0\n" } else { "" };
+        let offset = if kind == FaultKind::GaugeOffset {
+            "offset_n = 8.0\n"
+        } else {
+            ""
+        };
         let faults = faults_file(&format!(
-            "[[faults]]\nsimulator = 1\nat_s = 4.0\nkind = \"{kind}\"\n{for_s}"
+            "[[faults]]\nsimulator = 1\nat_s = 4.0\nkind = \"{kind}\"\n{for_s}{offset}"
         ))
         .unwrap_or_else(|e| panic!("{kind}: {e}"));
         assert_eq!(faults[0].kind, kind);
@@ -83,6 +88,22 @@ fn a_faults_file_is_validated_naming_the_key() {
         problems("[[faults]]\nsimulator = 2\nat_s = -1.0\nkind = \"air-empty\"\n"),
         ["faults[0].at_s", "faults[0].simulator"]
     );
+    assert_eq!(
+        problems("[[faults]]\nsimulator = 1\nat_s = 4.0\nkind = \"gauge-offset\"\n"),
+        ["faults[0].offset_n"],
+        "gauge-offset needs offset_n"
+    );
+    assert_eq!(
+        problems(
+            "[[faults]]\nsimulator = 1\nat_s = 4.0\nkind = \"gauge-offset\"\noffset_n = nan\n"
+        ),
+        ["faults[0].offset_n"]
+    );
+    assert_eq!(
+        problems("[[faults]]\nsimulator = 1\nat_s = 4.0\nkind = \"gyro-loss\"\noffset_n = 1.0\n"),
+        ["faults[0].offset_n"],
+        "only gauge-offset takes offset_n"
+    );
     let err = faults_file("[[faults]]\nsimulator = 1\nat_s = 4.0\nkind = \"gyro-melt\"\n")
         .expect_err("an unknown kind");
     assert!(err.to_string().contains("faults[0].kind"), "{err}");
@@ -97,12 +118,14 @@ fn lockstep_refuses_a_real_time_kind_naming_the_key() {
             at_s: 1.0,
             kind: FaultKind::GyroLoss,
             for_s: None,
+            offset_n: None,
         },
         Fault {
             simulator: 1,
             at_s: 2.0,
             kind: FaultKind::DatagramCorrupt,
             for_s: None,
+            offset_n: None,
         },
     ];
     let dir = tempfile::tempdir().expect("tempdir");
@@ -126,30 +149,35 @@ fn serve_refuses_loop_stall_and_the_process_kinds_without_hil_naming_the_key() {
             at_s: 1.0,
             kind: FaultKind::LoopStall,
             for_s: None,
+            offset_n: None,
         },
         Fault {
             simulator: 1,
             at_s: 2.0,
             kind: FaultKind::Kill9,
             for_s: None,
+            offset_n: None,
         },
         Fault {
             simulator: 1,
             at_s: 2.0,
             kind: FaultKind::GyroPtyClose,
             for_s: None,
+            offset_n: None,
         },
         Fault {
             simulator: 1,
             at_s: 2.0,
             kind: FaultKind::ReelPtyClose,
             for_s: None,
+            offset_n: None,
         },
         Fault {
             simulator: 1,
             at_s: 2.0,
             kind: FaultKind::ReelGarble,
             for_s: Some(1.0),
+            offset_n: None,
         },
     ];
     let dir = tempfile::tempdir().expect("tempdir");

@@ -14,6 +14,7 @@ fn station_keep_with(kind: FaultKind, at_s: f64) -> LoadedScenario {
         at_s,
         kind,
         for_s: None,
+        offset_n: None,
     }];
     loaded
 }

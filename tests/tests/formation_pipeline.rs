@@ -35,6 +35,7 @@ fn a_fault_on_one_simulator_holds_the_whole_formation() {
         at_s: fault_at_s,
         kind: FaultKind::GyroLoss,
         for_s: None,
+        offset_n: None,
     }];
     let timeout_s = loaded.rig.safety.gyro_timeout_ms * 1e-3;
     let dir = tempfile::tempdir().expect("tempdir");

@@ -80,6 +80,10 @@ pub struct ReelTwin<L: OuterLoad = Box<dyn OuterLoad>> {
     watchdog_trips: u16,
     truth: TwinTruth,
     faults: u16,
+    /// Fault bits a fault injection holds up (reported on top of the computed ones).
+    forced_faults: u16,
+    /// A fault injection's error of the outer gauges (B and C), N.
+    outer_gauge_error_n: f64,
     /// Integration time not yet stepped, s (kept so real-time advancing stays exact).
     carry_s: f64,
     record_interval_s: Option<f64>,
@@ -146,6 +150,8 @@ impl<L: OuterLoad> ReelTwin<L> {
             watchdog_trips: 0,
             truth: TwinTruth::default(),
             faults: 0,
+            forced_faults: 0,
+            outer_gauge_error_n: 0.0,
             carry_s: 0.0,
             record_interval_s: None,
             next_record_s: 0.0,
@@ -156,6 +162,16 @@ impl<L: OuterLoad> ReelTwin<L> {
         let outer = twin.load.tension_n(0.0, initial_length_m, 0.0).max(0.0);
         twin.truth = twin.compute_truth(outer, inner);
         twin
+    }
+
+    /// A fault: the controller reports its drive-supply fault bit (`on`) or stops.
+    pub fn force_supply_fault(&mut self, on: bool) {
+        self.forced_faults = if on { fault::SUPPLY } else { 0 };
+    }
+
+    /// A fault: the outer gauges (B and C) read `error_n` off the true tension (0: none).
+    pub fn set_outer_gauge_error(&mut self, error_n: f64) {
+        self.outer_gauge_error_n = if error_n.is_finite() { error_n } else { 0.0 };
     }
 
     /// The outer load, to update what it pulls with between steps.
@@ -363,10 +379,11 @@ impl<L: OuterLoad> ReelTwin<L> {
             }
             counts.clamp(0.0, 65535.0) as u16
         };
+        let outer_read_n = truth.outer_tension_n + self.outer_gauge_error_n;
         let gauges = [
             gauge(0, truth.inner_tension_n, &mut self.noise),
-            gauge(1, truth.outer_tension_n, &mut self.noise),
-            gauge(2, truth.outer_tension_n, &mut self.noise),
+            gauge(1, outer_read_n, &mut self.noise),
+            gauge(2, outer_read_n, &mut self.noise),
         ];
         if saturated {
             self.faults |= fault::GAUGE_SATURATED;
@@ -406,7 +423,7 @@ impl<L: OuterLoad> ReelTwin<L> {
                 .round()
                 .clamp(0.0, 65535.0) as u16,
             status: st,
-            faults: self.faults,
+            faults: self.faults | self.forced_faults,
             watchdog_trips: self.watchdog_trips,
         }
     }

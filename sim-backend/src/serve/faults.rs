@@ -5,16 +5,21 @@
 //!
 //! - gyro: `gyro-loss` (nothing more written), `gyro-garble` (one random bit of every byte
 //!   flipped), `gyro-pty-close` (the pseudo-terminal's master closed: the reader sees a
-//!   hang-up);
+//!   hang-up), `gyro-freeze` (the last message sent again and again, counter included);
 //! - position: `camera-loss` / `fixes-stop` (no more ODOMETRY), `frozen-pose` /
 //!   `fixes-freeze` (the last fix before the fault, re-stamped with each new capture time);
 //! - ground link, through a [`Relay`] between the station and the program (set up only for a
 //!   simulator with such a fault): `datagram-corrupt` (a bit of every ODOMETRY datagram's
 //!   payload flipped: its CRC fails on board), `ground-link-drop` (every datagram dropped,
-//!   both ways: ODOMETRY, TIMESYNC requests and answers);
+//!   both ways: ODOMETRY, TIMESYNC requests and answers), `ground-heartbeat-drop` (only the
+//!   station's HEARTBEATs to the program dropped);
 //! - reel (a formation): `reel-pty-close` (the served twin's slave stopped, its pty closed),
-//!   `reel-garble` (every reply's CRC broken by a flipped byte);
-//! - process (`hil` only, which knows the pids): `sigstop` (SIGCONT after `for_s`), `kill9`;
+//!   `reel-garble` (every reply's CRC broken by a flipped byte), `reel-fault` (the twin's
+//!   controller reports its drive-supply fault bit), `gauge-offset` (the outer gauges read
+//!   `offset_n` off);
+//! - process (`hil` only, which knows the pids): `sigstop` (SIGCONT after `for_s`), `kill9`,
+//!   `starve` (stopped around each of the program's cycle deadlines, from its clock offset,
+//!   so every cycle wakes late);
 //! - plant: `air-empty` (the thrusters give no thrust from then on).
 //!
 //! [`detect`] finds, in a simulator's flight log, when the program latched its safe mode
@@ -39,6 +44,12 @@ pub type FlyPids = Arc<Mutex<Vec<(u8, u32)>>>;
 
 /// MAVLink's ODOMETRY message id.
 const ODOMETRY_ID: u32 = 331;
+/// MAVLink's HEARTBEAT message id.
+const HEARTBEAT_ID: u32 = 0;
+/// `starve`: the process is stopped from this long before each cycle deadline ...
+const STARVE_LEAD_NS: i128 = 10_000_000;
+/// ... until this fraction of a cycle after it (beyond `safety.late_cycle_ms`, half a cycle).
+const STARVE_LATE_FRACTION: f64 = 0.6;
 /// How long a relay thread waits in `recv_from` before it looks at the stop flag.
 const RELAY_WAIT: Duration = Duration::from_millis(20);
 
@@ -86,7 +97,7 @@ pub struct FaultRecord {
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct Detection {
     /// On-board time of the first cycle at or after the injection that is not flying
-    /// (mode not Active/Running, [`is_flying`]), less the injection's, s.
+    /// (mode not Running, [`is_flying`]: Braking, SafeHold, Abort), less the injection's, s.
     pub detected_after_s: Option<f64>,
     /// That cycle's mode.
     pub mode: Option<String>,
@@ -103,11 +114,10 @@ pub struct Detection {
     pub log_ends_after_s: Option<f64>,
 }
 
-/// Whether an on-board mode is flying. The one place that knows the names: today's machine
-/// has `Init`/`Active`/`Safe`; a state machine with more states is coming, whose flying
-/// state is `Running`. Every other mode after the start counts as the latched safe mode.
+/// Whether an on-board mode (as the flight log names it) is flying its profile: Running.
+/// After the start, Braking, SafeHold and Abort are the reactions to a fault.
 pub fn is_flying(mode: &str) -> bool {
-    matches!(mode, "Active" | "Running")
+    mode == "Running"
 }
 
 /// What the log says happened after an injection at on-board time `onboard_at_s`.
@@ -150,6 +160,8 @@ pub(super) struct Relay {
 struct RelayFlags {
     drop: AtomicBool,
     corrupt: AtomicBool,
+    drop_heartbeats: AtomicBool,
+    heartbeats_dropped: AtomicU64,
     stop: AtomicBool,
     dropped_up: AtomicU64,
     dropped_down: AtomicU64,
@@ -173,6 +185,8 @@ pub struct RelayCounts {
     pub dropped_down: u64,
     /// ODOMETRY datagrams corrupted (`datagram-corrupt`).
     pub corrupted: u64,
+    /// Station HEARTBEAT datagrams dropped (`ground-heartbeat-drop`).
+    pub heartbeats_dropped: u64,
 }
 
 impl std::fmt::Debug for Relay {
@@ -238,6 +252,12 @@ impl Relay {
                                 flags.dropped_down.fetch_add(1, Ordering::Relaxed);
                                 continue;
                             }
+                            if flags.drop_heartbeats.load(Ordering::Relaxed)
+                                && carries(&buf[..n], HEARTBEAT_ID)
+                            {
+                                flags.heartbeats_dropped.fetch_add(1, Ordering::Relaxed);
+                                continue;
+                            }
                             if flags.corrupt.load(Ordering::Relaxed)
                                 && corrupt_odometry(&mut buf[..n], &mut rng)
                             {
@@ -267,6 +287,10 @@ impl Relay {
         self.flags.corrupt.store(on, Ordering::Relaxed);
     }
 
+    fn set_drop_heartbeats(&self, on: bool) {
+        self.flags.drop_heartbeats.store(on, Ordering::Relaxed);
+    }
+
     /// Stop both threads and say what passed.
     pub fn finish(mut self, simulator: u8) -> RelayCounts {
         self.flags.stop.store(true, Ordering::Relaxed);
@@ -281,6 +305,7 @@ impl Relay {
             dropped_up: f.dropped_up.load(Ordering::Relaxed),
             dropped_down: f.dropped_down.load(Ordering::Relaxed),
             corrupted: f.corrupted.load(Ordering::Relaxed),
+            heartbeats_dropped: f.heartbeats_dropped.load(Ordering::Relaxed),
         }
     }
 }
@@ -291,10 +316,9 @@ impl Drop for Relay {
     }
 }
 
-/// Flip one random bit of the payload of every MAVLink 2 ODOMETRY frame in `datagram`
-/// (its CRC then fails on board); other messages pass untouched. Whether one was corrupted.
-fn corrupt_odometry(datagram: &mut [u8], rng: &mut SplitMix64) -> bool {
-    let mut corrupted = false;
+/// The MAVLink 2 frames of `datagram`: (start, message id, payload length, end).
+fn frames(datagram: &[u8]) -> Vec<(usize, u32, usize, usize)> {
+    let mut out = Vec::new();
     let mut i = 0;
     // 0xFD, len, incompat, compat, seq, sys, comp, msgid (3), payload, crc (2), signature (13).
     while i + 12 <= datagram.len() {
@@ -310,12 +334,27 @@ fn corrupt_odometry(datagram: &mut [u8], rng: &mut SplitMix64) -> bool {
         if end > datagram.len() {
             break;
         }
+        out.push((i, id, len, end));
+        i = end;
+    }
+    out
+}
+
+/// Whether `datagram` holds a MAVLink 2 frame of message `id`.
+fn carries(datagram: &[u8], id: u32) -> bool {
+    frames(datagram).iter().any(|f| f.1 == id)
+}
+
+/// Flip one random bit of the payload of every MAVLink 2 ODOMETRY frame in `datagram`
+/// (its CRC then fails on board); other messages pass untouched. Whether one was corrupted.
+fn corrupt_odometry(datagram: &mut [u8], rng: &mut SplitMix64) -> bool {
+    let mut corrupted = false;
+    for (start, id, len, _) in frames(datagram) {
         if id == ODOMETRY_ID && len > 0 {
-            let at = i + 10 + (rng.next_u64() as usize % len);
+            let at = start + 10 + (rng.next_u64() as usize % len);
             datagram[at] ^= 1 << (rng.next_u64() % 8);
             corrupted = true;
         }
-        i = end;
     }
     corrupted
 }
@@ -331,12 +370,16 @@ pub(super) struct Effects {
     pub fixes_stop: bool,
     /// The last fix is re-sent with each new capture time.
     pub fixes_freeze: bool,
+    /// The last gyro message is re-sent in place of each new one.
+    pub gyro_freeze: bool,
 }
 
 struct Scheduled {
     fault: Fault,
     record: FaultRecord,
     slot: Option<usize>,
+    /// `starve`: whether the process is stopped now.
+    stopped: bool,
 }
 
 /// The run's fault schedule, and what is in effect.
@@ -347,6 +390,8 @@ pub(super) struct Injector {
     pids: Option<FlyPids>,
     /// Simulator ids by tether (a formation's judge slots: tether j's reel is slot j's).
     tethers: Vec<u8>,
+    /// The programs' control cycle, ns (`starve` stops them around its deadlines).
+    cycle_ns: u64,
     pub rng: SplitMix64,
 }
 
@@ -356,20 +401,23 @@ pub(super) fn needs_relay(faults: &[Fault], simulator: u8) -> bool {
         f.simulator == simulator
             && matches!(
                 f.kind,
-                FaultKind::DatagramCorrupt | FaultKind::GroundLinkDrop
+                FaultKind::DatagramCorrupt
+                    | FaultKind::GroundLinkDrop
+                    | FaultKind::GroundHeartbeatDrop
             )
     })
 }
 
 impl Injector {
     /// `ids`: the simulators in serve's slot order; `tethers`: the simulator of each tether,
-    /// in tether order (a formation's judge slots).
+    /// in tether order (a formation's judge slots); `cycle_ns`: the programs' control cycle.
     pub fn new(
         faults: &[Fault],
         ids: &[u8],
         tethers: &[u8],
         pids: Option<FlyPids>,
         seed: u64,
+        cycle_ns: u64,
     ) -> Self {
         let mut faults: Vec<Scheduled> = faults
             .iter()
@@ -392,6 +440,7 @@ impl Injector {
                     valve_open_at_injection_s: 0.0,
                 },
                 slot: ids.iter().position(|id| *id == f.simulator),
+                stopped: false,
             })
             .collect();
         faults.sort_by(|a, b| a.fault.at_s.total_cmp(&b.fault.at_s));
@@ -400,6 +449,7 @@ impl Injector {
             effects: vec![Effects::default(); ids.len()],
             pids,
             tethers: tethers.to_vec(),
+            cycle_ns: cycle_ns.max(1),
             rng: SplitMix64::new(seed ^ 0xFA17_FA17),
         }
     }
@@ -488,10 +538,58 @@ impl Injector {
                 }
             }
         }
+        self.starve(boards, now_ns, origin_ns);
     }
 
-    /// Every record, with the plant's figures of `air-empty` filled in.
+    /// `starve`: stop each starved program from just before each of its cycle deadlines (on
+    /// its own clock, through the valve channel's offset) until well after it, and let it
+    /// run in between; continue it for good once the fault is undone.
+    fn starve(&mut self, boards: &[ValveBoard], now_ns: u64, origin_ns: u64) {
+        let cycle = i128::from(self.cycle_ns);
+        for s in &mut self.faults {
+            if s.fault.kind != FaultKind::Starve || s.record.error.is_some() {
+                continue;
+            }
+            let active = s.record.injected_at_s.is_some() && s.record.undone_at_s.is_none();
+            let offset = s.slot.and_then(|k| boards.get(k)).and_then(|b| b.offset_ns);
+            let want = match (active, offset) {
+                (true, Some(offset)) => {
+                    // The plant trails serve's clock by its lag; the program runs on the wall.
+                    let serve_ns = i128::from(now_ns)
+                        + super::PLANT_LAG.as_nanos() as i128
+                        + i128::from(origin_ns);
+                    let onboard = serve_ns - i128::from(offset);
+                    let phase = onboard.rem_euclid(cycle);
+                    phase >= cycle - STARVE_LEAD_NS
+                        || (phase as f64) < STARVE_LATE_FRACTION * cycle as f64
+                }
+                _ => false,
+            };
+            if want == s.stopped {
+                continue;
+            }
+            let signal = if want {
+                nix::sys::signal::Signal::SIGSTOP
+            } else {
+                nix::sys::signal::Signal::SIGCONT
+            };
+            match pid_of(self.pids.as_ref(), s.fault.simulator).and_then(|pid| {
+                nix::sys::signal::kill(pid, signal).map_err(|e| format!("{signal}: {e}"))
+            }) {
+                Ok(()) => s.stopped = want,
+                Err(e) => s.record.error = Some(e),
+            }
+        }
+    }
+
+    /// Every record, with the plant's figures of `air-empty` filled in. A program still
+    /// stopped by `starve` is continued, so that it can be told to stop.
     pub fn finish(self, world: &SimWorld) -> Vec<FaultRecord> {
+        for s in self.faults.iter().filter(|s| s.stopped) {
+            if let Ok(pid) = pid_of(self.pids.as_ref(), s.fault.simulator) {
+                let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGCONT);
+            }
+        }
         self.faults
             .into_iter()
             .map(|s| {
@@ -506,6 +604,22 @@ impl Injector {
             })
             .collect()
     }
+}
+
+/// The `fly` process of `simulator`, as the launcher learnt it.
+fn pid_of(pids: Option<&FlyPids>, simulator: u8) -> Result<nix::unistd::Pid, String> {
+    let pid = pids
+        .and_then(|p| {
+            p.lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .iter()
+                .find(|(id, _)| *id == simulator)
+                .map(|(_, pid)| *pid)
+        })
+        .ok_or("the fly process's pid is not known (not started yet?)")?;
+    Ok(nix::unistd::Pid::from_raw(
+        i32::try_from(pid).map_err(|e| e.to_string())?,
+    ))
 }
 
 /// Inject (`on`) or undo one fault.
@@ -543,17 +657,37 @@ fn inject(
         FaultKind::FrozenPose => e.fixes_freeze = on,
         FaultKind::DatagramCorrupt => relay()?.set_corrupt(on),
         FaultKind::GroundLinkDrop => relay()?.set_drop(on),
+        FaultKind::GyroFreeze => e.gyro_freeze = on,
+        FaultKind::GroundHeartbeatDrop => relay()?.set_drop_heartbeats(on),
+        // The duty of stops and continues is [`Injector::starve`]'s; here only the pid.
+        FaultKind::Starve => {
+            pid_of(pids, fault.simulator)?;
+        }
+        FaultKind::ReelFault | FaultKind::GaugeOffset => {
+            let tether = tethers
+                .iter()
+                .position(|id| *id == fault.simulator)
+                .ok_or("this simulator has no tether")?;
+            let set = world.formation_mut().is_some_and(|f| {
+                if fault.kind == FaultKind::ReelFault {
+                    f.force_reel_fault(tether, on)
+                } else {
+                    f.offset_outer_gauges(
+                        tether,
+                        if on {
+                            fault.offset_n.unwrap_or(0.0)
+                        } else {
+                            0.0
+                        },
+                    )
+                }
+            });
+            if !set {
+                return Err("no served reel on this simulator's tether".into());
+            }
+        }
         FaultKind::Sigstop | FaultKind::Kill9 => {
-            let pid = pids
-                .and_then(|p| {
-                    p.lock()
-                        .unwrap_or_else(PoisonError::into_inner)
-                        .iter()
-                        .find(|(id, _)| *id == fault.simulator)
-                        .map(|(_, pid)| *pid)
-                })
-                .ok_or("the fly process's pid is not known (not started yet?)")?;
-            let pid = nix::unistd::Pid::from_raw(i32::try_from(pid).map_err(|e| e.to_string())?);
+            let pid = pid_of(pids, fault.simulator)?;
             use nix::sys::signal::Signal;
             let signal = match (fault.kind, on) {
                 (FaultKind::Kill9, _) => Signal::SIGKILL,
@@ -646,16 +780,16 @@ mod tests {
             serde_json::json!({
                 "time_s": t,
                 "mode": mode,
-                "safe_reason": if mode == "Safe" { serde_json::json!("StaleGyro") } else { serde_json::Value::Null },
+                "safe_reason": if mode == "SafeHold" { serde_json::json!("StaleGyro") } else { serde_json::Value::Null },
                 "valves": {"on_time": [{"secs": 0, "nanos": if open { 20_000_000 } else { 0 }}, {"secs": 0, "nanos": 0}]},
             })
         };
         for (t, mode, open) in [
-            (3.9, "Active", true),
-            (3.96, "Active", false),
-            (4.02, "Active", true),
-            (4.08, "Safe", false),
-            (4.14, "Safe", false),
+            (3.9, "Running", true),
+            (3.96, "Running", false),
+            (4.02, "Running", true),
+            (4.08, "SafeHold", false),
+            (4.14, "SafeHold", false),
         ] {
             log.record(&cycle(t, mode, open));
         }
@@ -663,6 +797,6 @@ mod tests {
         assert!((d.detected_after_s.expect("detected") - 0.08).abs() < 1e-9);
         assert_eq!(d.reason.as_deref(), Some("StaleGyro"));
         assert!((d.valves_closed_after_s.expect("closed") - 0.08).abs() < 1e-9);
-        assert!(is_flying("Running") && is_flying("Active") && !is_flying("Safe"));
+        assert!(is_flying("Running") && !is_flying("SafeHold") && !is_flying("Braking"));
     }
 }

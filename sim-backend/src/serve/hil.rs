@@ -4,6 +4,7 @@
 //! flown, and merge the logs' own figures into the summary.
 
 use super::judge::FlownLog;
+use super::observer::Observer;
 use super::{Serve, ServeError, ServeOptions, ServeSummary};
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -16,6 +17,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 use testbed_config::LoadedScenario;
 
+/// The listening station's `groundctl status` is taken this long before the plant's end,
+/// while every program still flies on live sensors.
+const STATUS_BEFORE_END: Duration = Duration::from_millis(1500);
 /// How long a fly process gets to exit after SIGTERM before it is killed.
 const EXIT_WAIT: Duration = Duration::from_secs(10);
 /// The start instant is this long after the programs are launched: time to come up, open
@@ -205,6 +209,13 @@ pub fn run_with(
         )
     };
     let pids: super::faults::FlyPids = Arc::default();
+    let duration = Duration::from_secs_f64(
+        options
+            .duration_s
+            .unwrap_or(loaded.scenario.duration_s)
+            .max(0.0),
+    );
+    let signed = options.signed;
     let serve = Serve::prepare_with_processes(loaded, options, Some(Arc::clone(&pids)))?;
     let dir = serve.dir();
     // The vision service first: it is the programs' ground station.
@@ -224,6 +235,15 @@ pub fn run_with(
         .collect();
     let stop = Arc::new(AtomicBool::new(false));
     let serve_epoch = Instant::now();
+    // A signed run has a ground station file: listen to the run as the operator would.
+    let observer = signed.then(|| {
+        let plant_zero = start_at.map_or(serve_epoch, |t| {
+            serve_epoch + t.duration_since(SystemTime::now()).unwrap_or_default()
+        });
+        let status_at = plant_zero + duration.saturating_sub(STATUS_BEFORE_END);
+        let ids = flights.iter().map(|(id, _, _)| *id).collect();
+        Observer::start(dir.join("ground-station.toml"), ids, status_at)
+    });
     let launcher = {
         let (dir, firmware, stop) = (dir.clone(), firmware.to_path_buf(), Arc::clone(&stop));
         let pids = Arc::clone(&pids);
@@ -240,6 +260,7 @@ pub fn run_with(
         })
     };
     let served = serve.run(&stop);
+    let station_record = observer.map(Observer::finish);
     let (mut children, operator_record) = match launcher.join() {
         Ok((started, record)) => (started?, record),
         Err(_) => return Err(HilError::Launcher),
@@ -314,14 +335,17 @@ pub fn run_with(
             });
         summary.realtime.profile_start_spread_ms = Some((hi - lo) * 1e3);
     }
+    // The plant's zero on the ground station's clock: serve's clock is CLOCK_MONOTONIC less
+    // its epoch, and the plant's zero is `origin_ns` on it.
+    let plant_zero_ground_s = super::camera::monotonic_ns_at(serve_epoch) as f64 * 1e-9
+        + summary.realtime.origin_ns as f64 * 1e-9;
     if let Some(mut record) = operator_record {
-        // The start instant on the plant's clock: serve's clock is CLOCK_MONOTONIC less its
-        // epoch, and the plant's zero is serve's start here.
-        record.start_at_plant_s = record.start_at_ground_s.map(|g| {
-            g - super::camera::monotonic_ns_at(serve_epoch) as f64 * 1e-9
-                - summary.realtime.origin_ns as f64 * 1e-9
-        });
+        record.start_at_plant_s = record.start_at_ground_s.map(|g| g - plant_zero_ground_s);
         summary.realtime.operator = Some(record);
+    }
+    if let Some(mut record) = station_record {
+        record.to_plant_time(plant_zero_ground_s);
+        summary.realtime.station = Some(record);
     }
     summary.write(&dir)?;
     Ok(summary)

@@ -29,6 +29,7 @@ pub mod faults;
 mod gyro;
 pub mod hil;
 pub mod judge;
+pub mod observer;
 
 use crate::gyro_wire::GyroWire;
 use crate::runner::formation::{DeploymentJudge, PreparedDeployment, prepare_deployment};
@@ -293,6 +294,10 @@ pub struct RealtimeFigures {
     /// An operator-started run (`hil --operator`): what groundctl did.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub operator: Option<hil::OperatorRecord>,
+    /// A signed HIL run: what a ground station listening to every command link heard (each
+    /// STATUSTEXT and change of state) and its `groundctl status` near the end.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub station: Option<observer::StationRecord>,
     /// Each program's clock offset (serve's clock minus the on-board clock), ns.
     #[serde(skip)]
     pub clock_offsets_ns: Vec<(u8, i64)>,
@@ -938,10 +943,13 @@ impl Serve {
             &judge_ids,
             pids,
             loaded.scenario.seed,
+            cycle_ns,
         );
         let relays: Vec<Option<faults::Relay>> = sims.iter_mut().map(|s| s.relay.take()).collect();
         // The last fix before a frozen pose, by slot.
         let mut frozen: Vec<Option<rig_api::PoseFix>> = vec![None; sims.len()];
+        // The last gyro sample before a `gyro-freeze`, sent again in place of each new one.
+        let mut frozen_gyro: Vec<Option<rig_api::GyroSample>> = vec![None; sims.len()];
         // Judge slot -> index into sims/boards.
         let judge_index: Vec<Option<usize>> = judge_ids
             .iter()
@@ -1067,6 +1075,13 @@ impl Serve {
                 if let (Some(sample), Some(out), false) =
                     (sample, gyro_out.get_mut(slot), effects.gyro_silent)
                 {
+                    let sample = match frozen_gyro[slot] {
+                        Some(last) if effects.gyro_freeze => last,
+                        _ => {
+                            frozen_gyro[slot] = Some(sample);
+                            sample
+                        }
+                    };
                     let garble = effects.gyro_garble.then_some(&mut injector.rng);
                     out.send(&wire, &sample, &mut figures.links, garble);
                 }

@@ -266,6 +266,30 @@ impl TetheredFormation {
         }
     }
 
+    /// Make tether j's served reel report its drive-supply fault bit, or stop (a fault).
+    /// False for a reel in process or no such tether.
+    pub fn force_reel_fault(&mut self, tether: usize, on: bool) -> bool {
+        match self.reels.get(tether) {
+            Some(FormationReel::Served { twin, .. }) => {
+                lock(twin).force_supply_fault(on);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Make tether j's served reel's outer gauges read `error_n` off (0: none; a fault).
+    /// False for a reel in process or no such tether.
+    pub fn offset_outer_gauges(&mut self, tether: usize, error_n: f64) -> bool {
+        match self.reels.get(tether) {
+            Some(FormationReel::Served { twin, .. }) => {
+                lock(twin).set_outer_gauge_error(error_n);
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// What tether j's served reel has seen on its link (None for a reel in process).
     pub fn reel_link_stats(&self, tether: usize) -> Option<SlaveStats> {
         match self.reels.get(tether)? {
