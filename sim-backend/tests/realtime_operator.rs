@@ -197,3 +197,98 @@ fn a_body_driven_toward_a_wall_in_real_time_brakes_and_rests_short_of_it() {
     assert!(t_hold > t_brake);
     assert_eq!(sim["floor_contacts"], Value::from(0), "no floor contact");
 }
+
+/// The same drive, the fixes stopped a second before the healthy run brakes (in lockstep,
+/// the same plan) and the fix timeout stretched to 3 s by a rig file of the test's: the
+/// estimate is not stale yet, but its newest fix is older than `safety.brake_fix_age_ms`,
+/// so the monitor does not brake on it: the valves close (SafeHold, NearFloorEdge).
+#[test]
+fn a_body_toward_a_wall_without_fresh_fixes_closes_its_valves_in_real_time_instead() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let lockstep_out = dir.path().join("lockstep");
+    let ran = Command::new(env!("CARGO_BIN_EXE_sim-backend"))
+        .args(["--log", "warn", "run"])
+        .arg(repo().join("configs/scenarios/wall-approach.toml"))
+        .arg("--out")
+        .arg(&lockstep_out)
+        .arg("--quiet")
+        .status()
+        .expect("sim-backend run");
+    assert!(ran.success());
+    let healthy: Value = serde_json::from_str(
+        &std::fs::read_to_string(lockstep_out.join("summary.json")).expect("lockstep summary"),
+    )
+    .expect("JSON");
+    let t_brake = healthy["simulators"][0]["braking_at_s"]
+        .as_f64()
+        .expect("the healthy drive brakes");
+
+    let rig_text = std::fs::read_to_string(repo().join("configs/rig.toml")).expect("rig.toml");
+    let key = "fix_timeout_ms = ";
+    let at = rig_text.find(key).expect("fix_timeout_ms") + key.len();
+    let end = at + rig_text[at..].find(' ').expect("a comment after the value");
+    let rig_file = dir.path().join("rig.toml");
+    std::fs::write(
+        &rig_file,
+        format!("{}3000.0{}", &rig_text[..at], &rig_text[end..]),
+    )
+    .expect("write the rig");
+    let scenario = std::fs::read_to_string(repo().join("configs/scenarios/wall-approach.toml"))
+        .expect("wall-approach")
+        .replace("rig = \"../rig.toml\"", &format!("rig = {rig_file:?}"))
+        .replace(
+            "gains = \"../gains.toml\"",
+            &format!("gains = {:?}", repo().join("configs/gains.toml")),
+        );
+    let scenario_file = dir.path().join("wall-approach.toml");
+    std::fs::write(&scenario_file, scenario).expect("write the scenario");
+    let faults = dir.path().join("faults.toml");
+    std::fs::write(
+        &faults,
+        format!(
+            "[[faults]]\nsimulator = 1\nat_s = {:.3}\nkind = \"fixes-stop\"\n",
+            t_brake - 1.0
+        ),
+    )
+    .expect("faults file");
+    let out = dir.path().join("rt");
+    std::fs::create_dir_all(&out).expect("run dir");
+    let run = Command::new(env!("CARGO_BIN_EXE_sim-backend"))
+        .args(["--log", "warn", "hil"])
+        .arg(&scenario_file)
+        .arg("--out")
+        .arg(&out)
+        .arg("--firmware")
+        .arg(firmware())
+        .args(["--duration-s", &format!("{:.1}", t_brake + 3.0)])
+        .arg("--faults")
+        .arg(&faults)
+        .args(PRIORITIES)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(out.join("hil.log")).expect("hil log"))
+        .spawn()
+        .expect("start sim-backend hil");
+    let summary = finish(run, &out, Duration::from_secs(90));
+    assert!(
+        entered(&summary, 1, "Braking").is_none(),
+        "braked on a stale estimate: {:?}",
+        summary["realtime"]["onboard"][0]["mode_changes"]
+    );
+    let (t_hold, why) = entered(&summary, 1, "SafeHold").expect("held");
+    println!(
+        "healthy run brakes at {t_brake:.2} s (lockstep); fixes stopped 1 s before; held at {t_hold:.2} s ({why})"
+    );
+    assert_eq!(why, "NearFloorEdge");
+    assert!(
+        (t_brake - 1.0..t_brake + 1.0).contains(&t_hold),
+        "held at {t_hold} s, the healthy run braked at {t_brake} s"
+    );
+    let detection = &summary["realtime"]["faults"][0]["detection"];
+    assert!(
+        detection["valves_closed_after_s"]
+            .as_f64()
+            .unwrap_or(f64::NAN)
+            <= detection["detected_after_s"].as_f64().unwrap_or(f64::NAN) + 1e-9,
+        "valves not closed for good once held: {detection}"
+    );
+}
