@@ -519,6 +519,12 @@ impl FlightSoftware {
         self.safety.reason()
     }
 
+    /// The controllers' integral terms: position (N per floor axis) and attitude (N m). A
+    /// re-arm starts them from zero.
+    pub fn control_integrals(&self) -> ([f64; 2], f64) {
+        (self.position.integral_n(), self.attitude.integral_nm())
+    }
+
     /// The record of the last cycle.
     pub fn telemetry(&self) -> &CycleTelemetry {
         &self.telemetry

@@ -248,7 +248,19 @@ fn a_re_armed_simulator_slews_back_from_where_it_is_without_saturating() {
     );
 
     let fsw = l.flight_software_mut();
+    // The hold kept what the first run integrated; the re-arm starts from nothing.
+    let (position_i, attitude_i) = fsw.control_integrals();
+    println!("integrals held: {position_i:?} N, {attitude_i:e} N m");
+    assert!(
+        position_i.iter().any(|v| v.abs() > 1e-4) || attitude_i.abs() > 1e-6,
+        "the first run left an integral to forget"
+    );
     assert_eq!(fsw.command(Command::Arm), Ok(()));
+    assert_eq!(
+        fsw.control_integrals(),
+        ([0.0; 2], 0.0),
+        "re-armed from zero"
+    );
     let now = Timestamp::from_secs_f64(22.0);
     assert_eq!(fsw.command(Command::Start { at: now, run_id: 2 }), Ok(()));
     let mut running_from = None;
