@@ -260,7 +260,6 @@ pub fn run_with(
         })
     };
     let served = serve.run(&stop);
-    let station_record = observer.map(Observer::finish);
     let (mut children, operator_record) = match launcher.join() {
         Ok((started, record)) => (started?, record),
         Err(_) => return Err(HilError::Launcher),
@@ -270,6 +269,8 @@ pub fn run_with(
     for (_, child, _) in &children {
         signal_stop(child);
     }
+    // Only then the listening station: it may be between two receive passes.
+    let station_record = observer.map(Observer::finish);
     let mut exits = Vec::new();
     for (id, child, _) in &mut children {
         exits.push((*id, stop_child(child)));
