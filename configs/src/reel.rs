@@ -43,6 +43,8 @@ pub struct ReelRig {
     pub gauge_c: GaugeCalibration,
     /// Tension limits and fault detection.
     pub limits: ReelLimits,
+    /// The holding brake and the controlled stop that comes before it.
+    pub brake: ReelBrake,
     /// Parameters only the simulated twin uses.
     pub twin: ReelTwin,
 }
@@ -126,6 +128,26 @@ pub struct ReelLimits {
     pub max_speed_m_s: f64,
 }
 
+/// The holding brake and the controlled stop before it (rig.toml `[reel.brake]`). The brake
+/// holds a line at rest; engaged on a moving drum it would stop the drum at once, and on a
+/// short, stiff line the bodies' closing or parting speed would then go slack or ring the
+/// line. So a `Brake` set-point while the loop is running first brings the line to rest in
+/// the tension loop, then engages the brake. A fault, a lost link or a loop that was not
+/// running engages it at once.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReelBrake {
+    /// Deceleration of the line's speed reference during the stop, m/s^2.
+    pub stop_deceleration_m_s2: f64,
+    /// The line counts as at rest below this measured speed, m/s.
+    pub rest_speed_m_s: f64,
+    /// How long the line must stay at rest, once the reference is zero, before the brake
+    /// engages, ms.
+    pub rest_time_ms: u32,
+    /// The brake engages after this long whether or not the line has come to rest, ms.
+    pub stop_timeout_ms: u32,
+}
+
 /// Parameters of the simulated twin that the flight software never sees.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -162,6 +184,8 @@ pub struct ReelGains {
     pub outer: OuterLoopGains,
     /// Reactions to slack and over-tension.
     pub reactions: FaultReactions,
+    /// The controlled stop before the brake.
+    pub stop: StopGains,
 }
 
 /// PID on the outer tension, output a motor B torque.
@@ -239,6 +263,25 @@ pub struct FaultReactions {
     pub slack_take_up_speed_m_s: f64,
     /// Speed at which the reel pays out on over-tension, m/s.
     pub over_tension_pay_out_speed_m_s: f64,
+}
+
+/// The controlled stop before the brake (gains.toml `[reel.stop]`). The tension loop keeps
+/// running with its set-point the tension at the stop's start plus a spring and a damper on
+/// the line's length and rate about the stop's reference, which slows to rest at the rig's
+/// stop deceleration. So the line's own pull slows the bodies at its end: on a short, stiff
+/// line the drum cannot, it moves with them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StopGains {
+    /// Tension added per m the line is longer than the stop's length reference (taken away
+    /// when it is shorter), N/m.
+    pub length_gain_n_per_m: f64,
+    /// Tension added per m/s the line pays out faster than the stop's speed reference (taken
+    /// away when it reels in faster), N s/m.
+    pub speed_gain_n_s_per_m: f64,
+    /// Time constant of the first-order filter the stop puts on the measured rate, on top of
+    /// the speed loop's own, s.
+    pub rate_filter_s: f64,
 }
 
 /// The reel bench (scenario `[reel_bench]`): one simulator held fixed, its tether tied to an
@@ -379,6 +422,30 @@ impl ReelRig {
         }
         c.positive("reel.limits.recovery_margin_n", lim.recovery_margin_n);
         c.positive("reel.limits.max_speed_m_s", lim.max_speed_m_s);
+        let b = &self.brake;
+        c.positive(
+            "reel.brake.stop_deceleration_m_s2",
+            b.stop_deceleration_m_s2,
+        );
+        c.positive("reel.brake.rest_speed_m_s", b.rest_speed_m_s);
+        if b.rest_speed_m_s.is_finite() && b.rest_speed_m_s >= lim.max_speed_m_s {
+            c.fail(
+                "reel.brake.rest_speed_m_s",
+                "must be below reel.limits.max_speed_m_s",
+            );
+        }
+        if b.rest_time_ms < self.loop_period_ms {
+            c.fail(
+                "reel.brake.rest_time_ms",
+                "must be at least one loop period, or one sample decides",
+            );
+        }
+        if b.stop_timeout_ms <= b.rest_time_ms || b.stop_timeout_ms > 5000 {
+            c.fail(
+                "reel.brake.stop_timeout_ms",
+                "must be longer than rest_time_ms and at most 5000 ms",
+            );
+        }
         let t = &self.twin;
         c.in_range(
             "reel.twin.integration_step_ms",
@@ -470,6 +537,15 @@ impl ReelGains {
             "reel.reactions.over_tension_pay_out_speed_m_s",
             r.over_tension_pay_out_speed_m_s,
         );
+        c.non_negative(
+            "reel.stop.length_gain_n_per_m",
+            self.stop.length_gain_n_per_m,
+        );
+        c.non_negative(
+            "reel.stop.speed_gain_n_s_per_m",
+            self.stop.speed_gain_n_s_per_m,
+        );
+        c.non_negative("reel.stop.rate_filter_s", self.stop.rate_filter_s);
     }
 }
 

@@ -154,3 +154,42 @@ fn unknown_reference_kind_is_refused() {
     assert!(m.contains("simulators[0].reference"), "{m}");
     assert!(m.contains("hover"), "{m}");
 }
+
+#[test]
+fn a_reel_stop_that_could_not_come_to_rest_is_refused() {
+    let (_d, _p, r) = rig_with("rest_time_ms = 100", "rest_time_ms = 5");
+    let p = r.expect_err("a rest shorter than a loop period").problems();
+    assert_eq!(p[0].key, "reel.brake.rest_time_ms");
+    let (_d, _p, r) = rig_with("stop_timeout_ms = 2000", "stop_timeout_ms = 100");
+    let p = r
+        .expect_err("a timeout no longer than the rest time")
+        .problems();
+    assert_eq!(p[0].key, "reel.brake.stop_timeout_ms");
+    let (_d, _p, r) = rig_with("rest_speed_m_s = 0.0005", "rest_speed_m_s = 0.5");
+    let p = r
+        .expect_err("a rest speed above the reel's top speed")
+        .problems();
+    assert_eq!(p[0].key, "reel.brake.rest_speed_m_s");
+    let (_d, _p, r) = rig_with(
+        "stop_deceleration_m_s2 = 0.03",
+        "stop_deceleration_m_s2 = 0.0",
+    );
+    let p = r.expect_err("a stop that never slows").problems();
+    assert_eq!(p[0].key, "reel.brake.stop_deceleration_m_s2");
+}
+
+#[test]
+fn a_negative_reel_stop_gain_is_refused() {
+    let text = std::fs::read_to_string(configs_dir().join("gains.toml")).expect("gains");
+    let from = "speed_gain_n_s_per_m = 80.0";
+    assert!(text.contains(from));
+    let dir = tempfile::tempdir().expect("tempdir");
+    let path = dir.path().join("gains.toml");
+    std::fs::write(
+        &path,
+        text.replacen(from, "speed_gain_n_s_per_m = -80.0", 1),
+    )
+    .expect("write");
+    let p = load_gains(&path).expect_err("refused").problems();
+    assert_eq!(p[0].key, "reel.stop.speed_gain_n_s_per_m");
+}

@@ -6,6 +6,9 @@
 //! never below the rig's inner minimum. Slack and over-tension are detected here and answered
 //! by taking up or paying out tether until the tension is back inside its limits.
 //!
+//! `Brake` while a loop is running is a controlled stop: the tension loop brings the line to
+//! rest at the rig's stop deceleration, and only then is the brake engaged (see [`Stop`]).
+//!
 //! The step is pure: no I/O, no allocation, no clock. The driver task and the lockstep bench
 //! both call it.
 
@@ -45,6 +48,39 @@ pub enum ReelEvent {
     OverTensionDetected(f64),
     /// The reaction ended; normal mode resumed.
     Recovered(Reaction),
+    /// A controlled stop ended and the brake engaged.
+    BrakeEngaged {
+        /// How long the stop took, s.
+        stop_s: f64,
+        /// The measured line rate when the brake engaged, m/s.
+        rate_m_s: f64,
+        /// Whether the line had come to rest (false: the stop timed out, or a fault cut it
+        /// short).
+        at_rest: bool,
+    },
+}
+
+/// A controlled stop in progress. The speed reference runs from the rate measured at the
+/// `Brake` set-point down to zero at the rig's stop deceleration, and the length reference
+/// with it; the tension loop holds the tension of the stop's start plus a spring and a damper
+/// about them (gains `[reel.stop]`), so a line paid out past its reference is pulled harder
+/// and one reeled in past it is eased. That is what slows the bodies at the line's end: on a
+/// short, stiff line the drum moves with them, and a brake engaged on it at once turns their
+/// speed along the line into slack (closing) or a ringing line (parting).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stop {
+    /// Time since the `Brake` set-point, s.
+    pub elapsed_s: f64,
+    /// The speed reference now, m/s, positive paying out.
+    pub reference_m_s: f64,
+    /// The length reference now (the reference speed's integral), m.
+    pub reference_m: f64,
+    /// The tension the stop holds about, N.
+    pub hold_n: f64,
+    /// How long the line has been at rest with the reference at zero, s.
+    pub rest_s: f64,
+    /// The measured rate filtered again for the stop, m/s.
+    pub rate_m_s: f64,
 }
 
 /// The calibrated measurements of one step.
@@ -116,6 +152,8 @@ pub struct ReelController {
     above_over_s: f64,
     reaction: Option<Reaction>,
     counters: ControllerCounters,
+    stop: Option<Stop>,
+    braked: bool,
 }
 
 fn tension_gains(g: &ReelGains) -> PidGains {
@@ -166,6 +204,8 @@ impl ReelController {
             above_over_s: 0.0,
             reaction: None,
             counters: ControllerCounters::default(),
+            stop: None,
+            braked: false,
         }
     }
 
@@ -187,10 +227,17 @@ impl ReelController {
         self.reaction
     }
 
-    /// The link was lost: the controller's watchdog has stopped the motors, so the loops
-    /// restart from rest when it comes back, and the rate estimate restarts.
+    /// The controlled stop in progress, if any.
+    pub fn stop(&self) -> Option<Stop> {
+        self.stop
+    }
+
+    /// The link was lost: the controller's watchdog has stopped the motors and engaged the
+    /// brake, so the loops restart from rest when it comes back (a `Brake` set-point then
+    /// brakes at once), and the rate estimate restarts.
     pub fn link_lost(&mut self) {
         self.active = Loop::Off;
+        self.stop = None;
         self.last_count = None;
         self.rate_m_s = 0.0;
         self.hold_length_m = None;
@@ -282,6 +329,67 @@ impl ReelController {
         None
     }
 
+    /// A `Brake` set-point's step: the stop's tension set-point while the line is brought to
+    /// rest, or None once the brake is (or is to be) engaged. The brake engages at once when
+    /// no loop was running (nothing moves the drum) or the controller reports a fault or a
+    /// watchdog trip (the motors cannot be trusted to stop it).
+    fn brake_step(&mut self, m: &Measurements, dt_s: f64) -> (Option<f64>, Option<ReelEvent>) {
+        if self.braked {
+            return (None, None);
+        }
+        let lim = &self.rig.limits;
+        let cfg = &self.rig.brake;
+        let faulted = m.faults & (0x0FFF | flags::WATCHDOG_TRIPPED) != 0;
+        let stop = match self.stop.take() {
+            Some(stop) => Some(stop),
+            None if self.active != Loop::Off && !faulted => Some(Stop {
+                elapsed_s: 0.0,
+                reference_m_s: m.rate_m_s.clamp(-lim.max_speed_m_s, lim.max_speed_m_s),
+                reference_m: m.length_m,
+                hold_n: if self.active == Loop::Tension && self.limited_setpoint_n.is_finite() {
+                    self.limited_setpoint_n
+                } else {
+                    m.outer_tension_n
+                }
+                .clamp(lim.tension_min_n, lim.tension_max_n),
+                rest_s: 0.0,
+                rate_m_s: m.rate_m_s,
+            }),
+            None => None,
+        };
+        let Some(mut stop) = stop else {
+            self.braked = true;
+            return (None, None);
+        };
+        stop.elapsed_s += dt_s;
+        let alpha = dt_s / (self.gains.stop.rate_filter_s + dt_s);
+        stop.rate_m_s += alpha * (m.rate_m_s - stop.rate_m_s);
+        let slowed = (stop.reference_m_s.abs() - cfg.stop_deceleration_m_s2 * dt_s).max(0.0);
+        stop.reference_m_s = slowed.copysign(stop.reference_m_s);
+        stop.reference_m += stop.reference_m_s * dt_s;
+        let at_rest = stop.reference_m_s == 0.0 && stop.rate_m_s.abs() <= cfg.rest_speed_m_s;
+        stop.rest_s = if at_rest { stop.rest_s + dt_s } else { 0.0 };
+        // A small allowance for the float sum of periods.
+        let rested = stop.rest_s >= f64::from(cfg.rest_time_ms) * 1e-3 - 1e-9;
+        let timed_out = stop.elapsed_s >= f64::from(cfg.stop_timeout_ms) * 1e-3 - 1e-9;
+        if rested || timed_out || faulted {
+            self.braked = true;
+            return (
+                None,
+                Some(ReelEvent::BrakeEngaged {
+                    stop_s: stop.elapsed_s,
+                    rate_m_s: m.rate_m_s,
+                    at_rest: rested,
+                }),
+            );
+        }
+        self.stop = Some(stop);
+        let g = &self.gains.stop;
+        let pull_n = g.length_gain_n_per_m * (m.length_m - stop.reference_m)
+            + g.speed_gain_n_s_per_m * (stop.rate_m_s - stop.reference_m_s);
+        (Some(stop.hold_n + pull_n), None)
+    }
+
     /// One loop period: `dt_s` is the time since the previous step.
     pub fn step(&mut self, inputs: &Inputs, setpoint: &ReelSetpoint, dt_s: f64) -> StepResult {
         let m = self.measure(inputs, dt_s);
@@ -290,7 +398,16 @@ impl ReelController {
             setpoint.mode,
             ReelMode::Tension | ReelMode::LengthHold | ReelMode::Speed
         );
-        let event = self.detect(m.outer_tension_n, running, dt_s);
+        let (stop_tension_n, brake_event) = if setpoint.mode == ReelMode::Brake {
+            self.brake_step(&m, dt_s)
+        } else {
+            self.stop = None;
+            self.braked = false;
+            (None, None)
+        };
+        let event = self
+            .detect(m.outer_tension_n, running, dt_s)
+            .or(brake_event);
         let mut measurements = m;
         match self.reaction {
             Some(Reaction::SlackTakeUp) => measurements.faults |= flags::SLACK,
@@ -298,7 +415,7 @@ impl ReelController {
             None => {}
         }
 
-        if !running {
+        if !running && stop_tension_n.is_none() {
             self.active = Loop::Off;
             self.hold_length_m = None;
             let mut outputs = Outputs::safe(watchdog_ms);
@@ -369,10 +486,9 @@ impl ReelController {
                 (u, f64::NAN)
             }
             None => {
-                let wanted = if setpoint.tension_n.is_finite() {
-                    setpoint
-                        .tension_n
-                        .clamp(lim.tension_min_n, lim.tension_max_n)
+                let requested_n = stop_tension_n.unwrap_or(setpoint.tension_n);
+                let wanted = if requested_n.is_finite() {
+                    requested_n.clamp(lim.tension_min_n, lim.tension_max_n)
                 } else {
                     lim.tension_min_n
                 };

@@ -378,6 +378,20 @@ impl LoopTask {
                 tracing::warn!(outer_tension_n = t, "tether over-tension: paying out")
             }
             ReelEvent::Recovered(r) => tracing::info!(reaction = ?r, "tension back in limits"),
+            ReelEvent::BrakeEngaged {
+                stop_s,
+                rate_m_s,
+                at_rest: true,
+            } => tracing::info!(stop_s, rate_m_s, "line at rest: brake engaged"),
+            ReelEvent::BrakeEngaged {
+                stop_s,
+                rate_m_s,
+                at_rest: false,
+            } => tracing::warn!(
+                stop_s,
+                rate_m_s,
+                "brake engaged before the line came to rest"
+            ),
         }
     }
 

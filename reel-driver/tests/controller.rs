@@ -1,7 +1,7 @@
 //! The tension loop's modes and fault reactions, on synthetic register inputs.
 
 use reel_driver::controller::{Reaction, ReelController, ReelEvent, flags};
-use reel_driver::registers::{ENABLE_A, ENABLE_B, Inputs};
+use reel_driver::registers::{self, ENABLE_A, ENABLE_B, Inputs, fault};
 use rig_api::{ReelMode, ReelSetpoint};
 use std::path::Path;
 use testbed_config::reel::{ReelGains, ReelRig};
@@ -235,4 +235,204 @@ fn pay_out_speed_mode_drives_outward_and_length_follows_the_encoder() {
         r.measurements.rate_m_s > 0.0,
         "paying out is a positive rate"
     );
+}
+
+fn brake() -> ReelSetpoint {
+    ReelSetpoint {
+        mode: ReelMode::Brake,
+        ..tension(1.0)
+    }
+}
+
+/// A controller holding 1 N while the line pays out one encoder count (about 3 mm/s) a
+/// period; returns it and the last count.
+fn paying_out(rig: &ReelRig, gains: &ReelGains) -> (ReelController, i32) {
+    let mut c = ReelController::new(rig, gains);
+    let mut count = 0;
+    for _ in 0..50 {
+        count -= 1;
+        c.step(&inputs(rig, 1.0, 1.0, count), &tension(1.0), DT);
+    }
+    (c, count)
+}
+
+fn periods(ms: u32) -> usize {
+    (f64::from(ms) * 1e-3 / DT).round() as usize
+}
+
+#[test]
+fn brake_on_a_moving_line_slows_it_to_rest_before_the_brake_engages() {
+    let (rig, gains) = config();
+    let (mut c, mut count) = paying_out(&rig, &gains);
+    // The line keeps paying out for a few periods: the loop stays on, brake released.
+    let mut references = Vec::new();
+    for _ in 0..5 {
+        count -= 1;
+        let r = c.step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT);
+        assert_eq!(r.outputs.enable, ENABLE_A | ENABLE_B, "{r:?}");
+        assert!(!r.outputs.brake);
+        assert_eq!(r.event, None);
+        references.push(c.stop().expect("stopping").reference_m_s);
+    }
+    // The speed reference falls at the rig's deceleration, from the measured pay-out rate.
+    let slowing = rig.brake.stop_deceleration_m_s2 * DT;
+    assert!(references[0] > 0.0, "{references:?}");
+    for w in references.windows(2) {
+        assert!(
+            (w[0] - w[1] - slowing).abs() < 1e-12 || w[1] == 0.0,
+            "{references:?}"
+        );
+    }
+    // The line stops: the brake engages once the reference is zero and the line has been at
+    // rest for the rest time, not before.
+    let mut engaged = None;
+    let mut rest_from = None;
+    for k in 1..=periods(rig.brake.stop_timeout_ms) {
+        let r = c.step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT);
+        if let Some(stop) = c.stop() {
+            if stop.reference_m_s == 0.0 && stop.rest_s > 0.0 && rest_from.is_none() {
+                rest_from = Some(k);
+            }
+            assert!(!r.outputs.brake);
+        }
+        if let Some(ReelEvent::BrakeEngaged {
+            at_rest, rate_m_s, ..
+        }) = r.event
+        {
+            assert!(at_rest);
+            assert!(rate_m_s.abs() <= rig.brake.rest_speed_m_s, "{rate_m_s}");
+            assert!(r.outputs.brake);
+            assert_eq!(r.outputs.enable, 0);
+            assert_eq!(r.outputs.command_ma, [0, 0]);
+            engaged = Some(k);
+            break;
+        }
+    }
+    let (from, at) = (rest_from.expect("came to rest"), engaged.expect("braked"));
+    assert_eq!(
+        at - from + 1,
+        periods(rig.brake.rest_time_ms),
+        "{from} {at}"
+    );
+    // Braked it stays, without a new stop or event.
+    for _ in 0..5 {
+        let r = c.step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT);
+        assert!(r.outputs.brake && r.outputs.enable == 0 && r.event.is_none());
+        assert!(c.stop().is_none());
+    }
+}
+
+#[test]
+fn the_stop_pulls_a_line_paying_out_past_its_reference_and_eases_one_reeling_in() {
+    let (rig, gains) = config();
+    let (mut c, mut count) = paying_out(&rig, &gains);
+    let mut setpoint = f64::NAN;
+    for _ in 0..10 {
+        count -= 1;
+        setpoint = c
+            .step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT)
+            .tension_setpoint_n;
+    }
+    assert!(setpoint > 1.0 + 0.05, "{setpoint}");
+    let (mut c, mut count) = paying_out(&rig, &gains);
+    for _ in 0..30 {
+        count += 1;
+        setpoint = c
+            .step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT)
+            .tension_setpoint_n;
+    }
+    assert!(setpoint < 1.0 - 0.05, "{setpoint}");
+    // Never below the loop's lowest set-point: the stop does not slacken the line.
+    assert!(setpoint >= rig.limits.tension_min_n, "{setpoint}");
+}
+
+#[test]
+fn a_stop_that_never_comes_to_rest_brakes_at_its_timeout() {
+    let (rig, gains) = config();
+    let (mut c, mut count) = paying_out(&rig, &gains);
+    let timeout = periods(rig.brake.stop_timeout_ms);
+    for k in 1..=timeout {
+        count -= 1;
+        let r = c.step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT);
+        if k < timeout {
+            assert!(!r.outputs.brake, "braked after {k} periods");
+        } else {
+            assert!(r.outputs.brake && r.outputs.enable == 0);
+            assert!(
+                matches!(
+                    r.event,
+                    Some(ReelEvent::BrakeEngaged { at_rest: false, .. })
+                ),
+                "{:?}",
+                r.event
+            );
+        }
+    }
+}
+
+#[test]
+fn a_fault_or_a_watchdog_trip_during_the_stop_brakes_at_once() {
+    let (rig, gains) = config();
+    for (faults, status) in [
+        (fault::MOTOR_B_CURRENT_LIMIT, 0),
+        (fault::GAUGE_SATURATED, 0),
+        (0, registers::status::WATCHDOG_TRIPPED),
+    ] {
+        let (mut c, mut count) = paying_out(&rig, &gains);
+        count -= 1;
+        let r = c.step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT);
+        assert!(!r.outputs.brake && c.stop().is_some());
+        let bad = Inputs {
+            faults,
+            status,
+            ..inputs(&rig, 1.0, 1.0, count - 1)
+        };
+        let r = c.step(&bad, &brake(), DT);
+        assert!(r.outputs.brake, "{faults:#x} {status:#x}");
+        assert_eq!(r.outputs.enable, 0);
+        assert!(matches!(
+            r.event,
+            Some(ReelEvent::BrakeEngaged { at_rest: false, .. })
+        ));
+        // A fault present at the Brake set-point brakes on its first step.
+        let (mut c, count) = paying_out(&rig, &gains);
+        let bad = Inputs {
+            faults,
+            status,
+            ..inputs(&rig, 1.0, 1.0, count - 1)
+        };
+        let r = c.step(&bad, &brake(), DT);
+        assert!(r.outputs.brake && r.outputs.enable == 0);
+        assert!(c.stop().is_none());
+    }
+}
+
+#[test]
+fn after_a_lost_link_a_brake_engages_at_once() {
+    let (rig, gains) = config();
+    let (mut c, count) = paying_out(&rig, &gains);
+    c.link_lost();
+    let r = c.step(&inputs(&rig, 1.0, 1.0, count - 1), &brake(), DT);
+    assert!(r.outputs.brake && r.outputs.enable == 0);
+    assert!(c.stop().is_none());
+    assert_eq!(r.event, None);
+    // And the motors-off-brake-on words of a stopping driver are immediate too.
+    assert!(c.safe_outputs().brake && c.safe_outputs().enable == 0);
+}
+
+#[test]
+fn a_running_mode_during_the_stop_ends_it_and_the_next_brake_stops_again() {
+    let (rig, gains) = config();
+    let (mut c, mut count) = paying_out(&rig, &gains);
+    count -= 1;
+    c.step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT);
+    assert!(c.stop().is_some());
+    count -= 1;
+    let r = c.step(&inputs(&rig, 1.0, 1.0, count), &tension(1.0), DT);
+    assert!(c.stop().is_none());
+    assert_eq!(r.outputs.enable, ENABLE_A | ENABLE_B);
+    count -= 1;
+    let r = c.step(&inputs(&rig, 1.0, 1.0, count), &brake(), DT);
+    assert!(!r.outputs.brake);
+    assert!(c.stop().is_some_and(|s| s.elapsed_s <= DT + 1e-12));
 }

@@ -42,7 +42,13 @@ fn lockstep_reel_holds_the_commanded_tension_and_stops_on_command() {
         speed_m_s: 0.0,
     })
     .expect("command");
-    reel.advance_to(3.1);
+    // The line is at rest on the bench spring: the controlled stop ends once it has stayed at
+    // rest for the rest time, and the brake engages then, not before.
+    let rest_s = f64::from(rig.brake.rest_time_ms) * 1e-3;
+    reel.advance_to(3.0 + rest_s - 0.02);
+    let out = reel.last_step().expect("step").outputs;
+    assert!(!out.brake && out.enable != 0, "{out:?}");
+    reel.advance_to(3.0 + rest_s + 0.02);
     let out = reel.last_step().expect("step").outputs;
     assert_eq!(out.enable, 0);
     assert!(out.brake);
