@@ -132,8 +132,8 @@ pub struct ReelLimits {
 /// holds a line at rest; engaged on a moving drum it would stop the drum at once, and on a
 /// short, stiff line the bodies' closing or parting speed would then go slack or ring the
 /// line. So a `Brake` set-point while the loop is running first brings the line to rest in
-/// the tension loop, then engages the brake. A fault, a lost link or a loop that was not
-/// running engages it at once.
+/// the tension loop, then engages the brake. A fault, a lost link, a slack line or a loop that
+/// was not running engages it at once.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ReelBrake {

@@ -81,6 +81,8 @@ pub struct Stop {
     pub rest_s: f64,
     /// The measured rate filtered again for the stop, m/s.
     pub rate_m_s: f64,
+    /// How long the outer tension has been below the slack limit, s.
+    pub slack_s: f64,
 }
 
 /// The calibrated measurements of one step.
@@ -331,8 +333,9 @@ impl ReelController {
 
     /// A `Brake` set-point's step: the stop's tension set-point while the line is brought to
     /// rest, or None once the brake is (or is to be) engaged. The brake engages at once when
-    /// no loop was running (nothing moves the drum) or the controller reports a fault or a
-    /// watchdog trip (the motors cannot be trusted to stop it).
+    /// no loop was running (nothing moves the drum), the controller reports a fault or a
+    /// watchdog trip (the motors cannot be trusted to stop it), or the line is slack (no
+    /// bodies to slow at its end, and a broken line would be reeled in for the whole stop).
     fn brake_step(&mut self, m: &Measurements, dt_s: f64) -> (Option<f64>, Option<ReelEvent>) {
         if self.braked {
             return (None, None);
@@ -340,9 +343,10 @@ impl ReelController {
         let lim = &self.rig.limits;
         let cfg = &self.rig.brake;
         let faulted = m.faults & (0x0FFF | flags::WATCHDOG_TRIPPED) != 0;
+        let taking_up_slack = self.reaction == Some(Reaction::SlackTakeUp);
         let stop = match self.stop.take() {
             Some(stop) => Some(stop),
-            None if self.active != Loop::Off && !faulted => Some(Stop {
+            None if self.active != Loop::Off && !faulted && !taking_up_slack => Some(Stop {
                 elapsed_s: 0.0,
                 reference_m_s: m.rate_m_s.clamp(-lim.max_speed_m_s, lim.max_speed_m_s),
                 reference_m: m.length_m,
@@ -354,6 +358,7 @@ impl ReelController {
                 .clamp(lim.tension_min_n, lim.tension_max_n),
                 rest_s: 0.0,
                 rate_m_s: m.rate_m_s,
+                slack_s: 0.0,
             }),
             None => None,
         };
@@ -372,7 +377,13 @@ impl ReelController {
         // A small allowance for the float sum of periods.
         let rested = stop.rest_s >= f64::from(cfg.rest_time_ms) * 1e-3 - 1e-9;
         let timed_out = stop.elapsed_s >= f64::from(cfg.stop_timeout_ms) * 1e-3 - 1e-9;
-        if rested || timed_out || faulted {
+        stop.slack_s = if m.outer_tension_n < lim.slack_tension_n {
+            stop.slack_s + dt_s
+        } else {
+            0.0
+        };
+        let slack = stop.slack_s >= f64::from(lim.slack_time_ms) * 1e-3 - 1e-9;
+        if rested || timed_out || faulted || slack {
             self.braked = true;
             return (
                 None,

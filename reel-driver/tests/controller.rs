@@ -436,3 +436,33 @@ fn a_running_mode_during_the_stop_ends_it_and_the_next_brake_stops_again() {
     assert!(!r.outputs.brake);
     assert!(c.stop().is_some_and(|s| s.elapsed_s <= DT + 1e-12));
 }
+
+#[test]
+fn a_line_that_goes_slack_during_the_stop_is_braked_after_the_slack_time() {
+    let (rig, gains) = config();
+    let (mut c, mut count) = paying_out(&rig, &gains);
+    let slack_after = periods(rig.limits.slack_time_ms);
+    for k in 1..=slack_after {
+        count -= 1;
+        let r = c.step(&inputs(&rig, 1.0, 0.0, count), &brake(), DT);
+        if k < slack_after {
+            assert!(!r.outputs.brake, "braked after {k} periods");
+        } else {
+            assert!(r.outputs.brake && r.outputs.enable == 0);
+            assert!(matches!(
+                r.event,
+                Some(ReelEvent::BrakeEngaged { at_rest: false, .. })
+            ));
+        }
+    }
+    // A Brake while the loop is already taking up slack brakes at once.
+    let mut c = ReelController::new(&rig, &gains);
+    c.step(&inputs(&rig, 1.0, 1.0, 0), &tension(1.0), DT);
+    for _ in 0..=slack_after {
+        c.step(&inputs(&rig, 1.0, 0.0, 0), &tension(1.0), DT);
+    }
+    assert_eq!(c.reaction(), Some(Reaction::SlackTakeUp));
+    let r = c.step(&inputs(&rig, 1.0, 0.0, 0), &brake(), DT);
+    assert!(r.outputs.brake && r.outputs.enable == 0);
+    assert!(c.stop().is_none());
+}
