@@ -172,12 +172,61 @@ fn a_formation_holds_as_one_when_the_operator_holds_one_of_it() {
             "simulator {id} held at {t} s, 2 at {t_hold} s"
         );
     }
-    let formation = &summary["formation"];
+    // No line goes slack once the reels are told to brake (simulator 2's first, at its hold),
+    // through their stops and after. Serve logs each line that goes slack with its plant time;
+    // a line it cannot read counts as after.
     let log = std::fs::read_to_string(dir.path().join("hil.log")).unwrap_or_default();
-    let slack: Vec<&str> = log.lines().filter(|l| l.contains("slack")).collect();
-    // Not asserted: a momentary slack of one line about 90 ms after the reels brake is seen
-    // in some runs (docs/safety.md, "The formation reacts as one").
-    println!("slack events {}: {slack:?}", formation["slack_events"]);
+    let slack: Vec<&str> = log.lines().filter(|l| l.contains("went slack")).collect();
+    let after_brake: Vec<&str> = slack
+        .iter()
+        .copied()
+        .filter(|l| log_field(l, "t_s").is_none_or(|t| t >= t_hold))
+        .collect();
+    let events = summary["formation"]["slack_events"].as_u64();
+    println!(
+        "slack events {events:?} in the run, {} after the brake: {after_brake:?}",
+        after_brake.len()
+    );
+    assert_eq!(
+        events,
+        Some(slack.len() as u64),
+        "the summary's count is the log's: {slack:?}"
+    );
+    assert!(
+        after_brake.is_empty(),
+        "slack after the brake: {after_brake:?}"
+    );
+    // And every reel did brake, after bringing its line to rest (reel-driver logs it).
+    for id in [1, 2, 3] {
+        let fly = std::fs::read_to_string(dir.path().join(format!("fly-sim{id}.log")))
+            .unwrap_or_default();
+        let stop_s: Vec<f64> = fly
+            .lines()
+            .filter(|l| l.contains("brake engaged"))
+            .filter_map(|l| log_field(l, "stop_s"))
+            .collect();
+        println!("simulator {id}'s reel braked after a stop of {stop_s:?} s");
+        assert_eq!(stop_s.len(), 1, "simulator {id}: {stop_s:?}");
+    }
+}
+
+/// The number after `key=` in a log line (the log may be coloured).
+fn log_field(line: &str, key: &str) -> Option<f64> {
+    let mut plain = String::with_capacity(line.len());
+    let mut escape = false;
+    for c in line.chars() {
+        match (escape, c) {
+            (false, '\u{1b}') => escape = true,
+            (false, c) => plain.push(c),
+            (true, 'm') => escape = false,
+            (true, _) => {}
+        }
+    }
+    let (_, rest) = plain.split_once(&format!(" {key}="))?;
+    rest.split(|c: char| c.is_whitespace() || c == ',')
+        .next()?
+        .parse()
+        .ok()
 }
 
 #[test]

@@ -90,6 +90,52 @@ fn a_fault_on_one_simulator_holds_the_whole_formation() {
     );
 }
 
+/// Holds at four phases of the flight, each of which left a line slack when the brake stopped
+/// the drums at once (39, 4, 50 and 3 slack events with the one-step brake): early in the
+/// spin-up (0.4 N), at 0.26 rad/s, mid-deployment (the lines paying out at about 8 mm/s) and
+/// in the final hold. The reels first bring their lines to rest, then brake
+/// (docs/safety.md, "The formation reacts as one").
+#[test]
+fn a_formation_held_at_any_phase_keeps_every_line_taut_after_the_reels_brake() {
+    let mut slack = Vec::new();
+    for fault_at_s in [3.0, 9.54, 45.51, 94.56] {
+        // Long enough after the hold for the slowest stop (2 s at most) and what follows it.
+        let mut loaded = floor_deploy_2(fault_at_s + 3.2);
+        loaded.scenario.faults = vec![Fault {
+            simulator: 2,
+            at_s: fault_at_s,
+            kind: FaultKind::GyroLoss,
+            for_s: None,
+        }];
+        let dir = tempfile::tempdir().expect("tempdir");
+        let out = run_scenario(&loaded, dir.path(), &mut |_| {}).expect("run");
+        for sim in &out.summary.simulators {
+            let reason = sim.safe_mode.as_deref().unwrap_or("none");
+            let want = if sim.id == 2 {
+                "StaleGyro"
+            } else {
+                "PeerStopped"
+            };
+            assert!(
+                reason.starts_with(want),
+                "simulator {} held for {reason}",
+                sim.id
+            );
+        }
+        let count = |f: Option<&sim_backend::runner::summary::FormationFigures>| {
+            f.expect("formation figures").slack_events
+        };
+        let own = count(out.summary.formation.as_ref());
+        let other = count(out.summary.formation_comparison.as_ref());
+        println!("gyro lost at {fault_at_s} s: {own} slack events ({other} for the other kind)");
+        slack.push((fault_at_s, own, other));
+    }
+    assert!(
+        slack.iter().all(|&(_, own, other)| own == 0 && other == 0),
+        "slack events after the holds (fault time, own kind, other kind): {slack:?}"
+    );
+}
+
 #[test]
 fn a_deployment_counts_its_fixes_and_repeats_bit_for_bit() {
     let mut loaded = floor_deploy_2(12.0);
