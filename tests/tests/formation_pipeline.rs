@@ -107,6 +107,7 @@ fn a_formation_held_at_any_phase_keeps_every_line_taut_after_the_reels_brake() {
             at_s: fault_at_s,
             kind: FaultKind::GyroLoss,
             for_s: None,
+            offset_n: None,
         }];
         let dir = tempfile::tempdir().expect("tempdir");
         let out = run_scenario(&loaded, dir.path(), &mut |_| {}).expect("run");
