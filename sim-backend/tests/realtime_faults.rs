@@ -337,8 +337,8 @@ fn frozen_pose_is_not_detected_the_frozen_fix_looks_fresh() {
     );
 }
 
-/// The last `/status/ground_link` record of simulator 1's flight log.
-fn ground_link_status(dir: &Path) -> Value {
+/// Every record on `topic` in simulator 1's flight log, in order.
+fn records(dir: &Path, topic: &str) -> Vec<Value> {
     let log_dir = dir.join("sim1");
     let mcap = std::fs::read_dir(&log_dir)
         .expect("sim1 log dir")
@@ -349,9 +349,15 @@ fn ground_link_status(dir: &Path) -> Value {
     let (messages, _) = flight_log::read_messages_lenient(&bytes);
     messages
         .iter()
-        .rev()
-        .find(|m| m.topic == "/status/ground_link")
-        .and_then(|m| serde_json::from_slice(&m.data).ok())
+        .filter(|m| m.topic == topic)
+        .filter_map(|m| serde_json::from_slice(&m.data).ok())
+        .collect()
+}
+
+/// The last `/status/ground_link` record of simulator 1's flight log.
+fn ground_link_status(dir: &Path) -> Value {
+    records(dir, "/status/ground_link")
+        .pop()
         .expect("a /status/ground_link record")
 }
 
@@ -568,19 +574,7 @@ fn regex_free_replace(text: &str, key: &str, value: &str) -> String {
 
 /// Every `/onboard/cycle` record of simulator 1's flight log.
 fn cycles(dir: &Path) -> Vec<Value> {
-    let log_dir = dir.join("sim1");
-    let mcap = std::fs::read_dir(&log_dir)
-        .expect("sim1 log dir")
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .expect("a flight log");
-    let bytes = std::fs::read(mcap).expect("flight log");
-    let (messages, _) = flight_log::read_messages_lenient(&bytes);
-    messages
-        .iter()
-        .filter(|m| m.topic == "/onboard/cycle")
-        .filter_map(|m| serde_json::from_slice(&m.data).ok())
-        .collect()
+    records(dir, "/onboard/cycle")
 }
 
 #[test]
