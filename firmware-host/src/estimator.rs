@@ -344,6 +344,12 @@ impl Estimator {
         });
     }
 
+    /// One-sigma velocity uncertainty per floor axis at the newest fix, m/s.
+    pub fn velocity_sigma_m_s(&self) -> Option<[f64; 2]> {
+        self.position
+            .map(|p| p.axes.map(|a| a.covariance[(1, 1)].max(0.0).sqrt()))
+    }
+
     /// Capture time of the newest accepted fix.
     pub fn last_fix_time(&self) -> Option<Timestamp> {
         self.position.map(|p| p.time)

@@ -85,6 +85,32 @@ fn fly(cycles: u64, accel: impl Fn(f64) -> f64 + Copy, record_history: bool) -> 
     (est, out)
 }
 
+/// A re-arm restarts the integrated parts: the velocity's uncertainty goes back to its
+/// initial value, so the first fixes after a hold set it; the position is kept.
+#[test]
+fn a_restart_reopens_the_velocity_and_keeps_the_position() {
+    let gains = common::gains();
+    let (mut est, track) = fly(300, |_| 0.0, true);
+    let &(now, x, _, _, _) = track.last().expect("ran");
+    let converged = est.velocity_sigma_m_s().expect("initialised");
+    let initial = gains.estimator.initial_velocity_sigma_m_s;
+    assert!(
+        converged.iter().all(|s| *s < 0.5 * initial),
+        "converged {converged:?}, initial {initial}"
+    );
+    est.restart_integrators();
+    let reopened = est.velocity_sigma_m_s().expect("still initialised");
+    for s in reopened {
+        assert!((s - initial).abs() < 1e-12, "{reopened:?} vs {initial}");
+    }
+    let after = est.estimate_at(now).expect("an estimate on every cycle");
+    assert!(
+        (after.x_m - x).abs() < 1e-9,
+        "position kept: {} vs {x}",
+        after.x_m
+    );
+}
+
 #[test]
 fn converges_on_noiseless_fixes_at_constant_velocity() {
     let (_, track) = fly(300, |_| 0.0, true);
