@@ -7,9 +7,11 @@
 #![warn(missing_docs)]
 
 pub mod deployment;
+pub mod edit;
 mod error;
 mod gains;
 mod load;
+pub mod params;
 pub mod reel;
 mod rig;
 mod scenario;
@@ -19,7 +21,10 @@ pub mod vision;
 
 pub use error::{ConfigError, Problem};
 pub use gains::{AttitudeGains, EstimatorGains, FormationGains, Gains, PositionGains};
-pub use load::{LoadedScenario, SourceFile, load_faults, load_gains, load_rig, load_scenario};
+pub use load::{
+    LoadedScenario, SourceFile, gains_problems, load_faults, load_gains, load_rig, load_scenario,
+    rig_problems,
+};
 pub use rig::{
     AirSupply, Body, CameraFixModel, Floor, GyroLink, GyroModel, PlantModel, Rig, Safety,
     SimulatorRig, Thruster, Timing, Valves,

@@ -158,3 +158,18 @@ pub fn load_faults(
     finish(path, c)?;
     Ok(file.faults)
 }
+
+/// The problems the loader would find in these gains (none: valid), for values changed after
+/// loading, such as a live parameter set.
+pub fn gains_problems(gains: &Gains) -> Vec<Problem> {
+    let mut c = Checker::default();
+    gains.check(&mut c);
+    c.problems
+}
+
+/// The problems the loader would find in this rig (none: valid).
+pub fn rig_problems(rig: &Rig) -> Vec<Problem> {
+    let mut c = Checker::default();
+    rig.check(&mut c);
+    c.problems
+}

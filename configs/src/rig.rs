@@ -269,6 +269,14 @@ pub struct Safety {
     pub rearm_turn_rate_deg_s: f64,
     /// ... and takes at least this long, s.
     pub rearm_min_slew_s: f64,
+    /// Largest heading step a step test may command, deg.
+    pub step_heading_max_deg: f64,
+    /// Largest position step a step test may command, m (the target must also stay inside
+    /// the keep-out lines).
+    pub step_position_max_m: f64,
+    /// Largest tension step a step test may command, N (the command must also stay inside
+    /// `tension_low_n`..`tension_high_n`).
+    pub step_tension_max_n: f64,
 }
 
 /// One simulator on the rig.
@@ -477,6 +485,19 @@ impl Rig {
         c.positive("safety.rearm_speed_m_s", s.rearm_speed_m_s);
         c.positive("safety.rearm_turn_rate_deg_s", s.rearm_turn_rate_deg_s);
         c.non_negative("safety.rearm_min_slew_s", s.rearm_min_slew_s);
+        c.in_range(
+            "safety.step_heading_max_deg",
+            s.step_heading_max_deg,
+            0.0,
+            90.0,
+        );
+        c.in_range(
+            "safety.step_position_max_m",
+            s.step_position_max_m,
+            0.0,
+            1.0,
+        );
+        c.in_range("safety.step_tension_max_n", s.step_tension_max_n, 0.0, 5.0);
         if s.loop_stall_ms.is_finite() && s.loop_stall_ms <= f64::from(self.timing.control_cycle_ms)
         {
             c.fail(
