@@ -51,13 +51,16 @@
 //! `y = −y_m`, `z = 0`, `vx = vx`, `vy = −vy`, and ATTITUDE has `yaw = −heading` (wrapped to
 //! (−π, π]), `yawspeed = −rate`, roll and pitch 0.
 
+use crate::params::{
+    ParamServer, ParamSetAnswer, ParamSetRequest, param_name, param_value, pieces,
+};
 use crate::signing::{Signer, SigningRefusals, SigningSettings, Verdict};
 use crossbeam_queue::ArrayQueue;
 use mavlink::dialects::common::{
     ATTITUDE_DATA, COMMAND_ACK_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA,
     MavAutopilot, MavCmd, MavMessage, MavModeFlag, MavResult, MavSeverity, MavState,
-    MavSysStatusSensor, MavType, NAMED_VALUE_FLOAT_DATA, NAMED_VALUE_INT_DATA, STATUSTEXT_DATA,
-    SYS_STATUS_DATA,
+    MavSysStatusSensor, MavType, NAMED_VALUE_FLOAT_DATA, NAMED_VALUE_INT_DATA, PARAM_SET_DATA,
+    STATUSTEXT_DATA, SYS_STATUS_DATA,
 };
 use mavlink::{MavHeader, MavlinkReader, Message, write_v2_msg};
 use rig_api::Timestamp;
@@ -281,6 +284,73 @@ pub enum OperatorCommand {
     Hold,
     /// Abort: valves closed, reel braked, latched until the program restarts.
     Abort,
+    /// A step test: the reference (or the tension command) steps by `amplitude_micro`
+    /// millionths of the kind's unit (rad, m, N) from the next cycle on, while Running. The
+    /// on-board program bounds the amplitude by its safety limits. Sent as `MAV_CMD_USER_1`
+    /// with param1 = the kind's code and param2 = the amplitude in the kind's unit.
+    StepTest {
+        /// What steps.
+        kind: StepKind,
+        /// By how much, in millionths of rad, m or N.
+        amplitude_micro: i32,
+    },
+}
+
+/// What a step test steps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum StepKind {
+    /// The heading reference, rad.
+    Heading,
+    /// The position reference along the floor's x, m.
+    PositionX,
+    /// The position reference along the floor's y, m.
+    PositionY,
+    /// The tension command, N (formation mode).
+    Tension,
+}
+
+impl StepKind {
+    /// Every kind.
+    pub const ALL: [StepKind; 4] = [
+        StepKind::Heading,
+        StepKind::PositionX,
+        StepKind::PositionY,
+        StepKind::Tension,
+    ];
+
+    /// Its code in param1.
+    pub fn code(self) -> u8 {
+        match self {
+            StepKind::Heading => 1,
+            StepKind::PositionX => 2,
+            StepKind::PositionY => 3,
+            StepKind::Tension => 4,
+        }
+    }
+
+    /// The kind of a code.
+    pub fn from_code(code: u8) -> Option<StepKind> {
+        StepKind::ALL.into_iter().find(|k| k.code() == code)
+    }
+
+    /// Its name on the command line: heading, x, y, tension.
+    pub fn name(self) -> &'static str {
+        match self {
+            StepKind::Heading => "heading",
+            StepKind::PositionX => "x",
+            StepKind::PositionY => "y",
+            StepKind::Tension => "tension",
+        }
+    }
+
+    /// Its unit.
+    pub fn unit(self) -> &'static str {
+        match self {
+            StepKind::Heading => "rad",
+            StepKind::PositionX | StepKind::PositionY => "m",
+            StepKind::Tension => "N",
+        }
+    }
 }
 
 impl OperatorCommand {
@@ -292,6 +362,7 @@ impl OperatorCommand {
             OperatorCommand::Start { .. } => "START",
             OperatorCommand::Hold => "HOLD",
             OperatorCommand::Abort => "ABORT",
+            OperatorCommand::StepTest { .. } => "STEP_TEST",
         }
     }
 
@@ -302,6 +373,7 @@ impl OperatorCommand {
             OperatorCommand::Start { .. } => MavCmd::MAV_CMD_MISSION_START,
             OperatorCommand::Hold => MavCmd::MAV_CMD_DO_PAUSE_CONTINUE,
             OperatorCommand::Abort => MavCmd::MAV_CMD_DO_FLIGHTTERMINATION,
+            OperatorCommand::StepTest { .. } => MavCmd::MAV_CMD_USER_1,
         }
     }
 }
@@ -331,6 +403,13 @@ pub fn encode_command(
             params[1] = (ms / F32_EXACT) as f32;
             params[2] = (run_id & 0xffff) as f32;
             params[3] = (run_id >> 16) as f32;
+        }
+        OperatorCommand::StepTest {
+            kind,
+            amplitude_micro,
+        } => {
+            params[0] = f32::from(kind.code());
+            params[1] = (f64::from(amplitude_micro) * 1e-6) as f32;
         }
     }
     COMMAND_LONG_DATA {
@@ -380,9 +459,29 @@ pub fn decode_command(message: &COMMAND_LONG_DATA) -> Option<OperatorCommand> {
         MavCmd::MAV_CMD_DO_FLIGHTTERMINATION if message.param1 == 1.0 => {
             Some(OperatorCommand::Abort)
         }
+        MavCmd::MAV_CMD_USER_1 => {
+            let kind = StepKind::from_code(whole(message.param1, 256)? as u8)?;
+            let micro = f64::from(message.param2) * 1e6;
+            if !micro.is_finite() || micro.abs() > f64::from(i32::MAX) {
+                return None;
+            }
+            Some(OperatorCommand::StepTest {
+                kind,
+                amplitude_micro: micro.round() as i32,
+            })
+        }
         _ => None,
     }
 }
+
+/// The STATUSTEXT tag of the pieces naming the files a save writes ([`crate::params::pieces`]).
+pub const FILES_TAG: &str = "files";
+/// The tag of the pieces of a save's report.
+pub const SAVED_TAG: &str = "saved";
+/// The tag of the pieces of a failed save's reason.
+pub const SAVE_FAILED_TAG: &str = "save failed";
+/// A refused PARAM_SET's STATUSTEXT starts with this, then `<name>: <reason>`.
+pub const PARAM_REFUSED_PREFIX: &str = "param refused ";
 
 /// The names of the on-board program's stop reasons, by code (HEARTBEAT custom mode bits
 /// 8..24, denial STATUSTEXT): code k is `REASON_NAMES[k - 1]`, 0 is none. The program's
@@ -408,7 +507,7 @@ pub const REASON_NAMES: [&str; 17] = [
 ];
 
 /// The denial reasons past the stop reasons: an arm or start refused in a state.
-const REFUSAL_NAMES: [(u16, &str); 7] = [
+const REFUSAL_NAMES: [(u16, &str); 10] = [
     (101, "NotReady"),
     (102, "Aborted"),
     (103, "WrongState"),
@@ -416,6 +515,9 @@ const REFUSAL_NAMES: [(u16, &str); 7] = [
     (105, "PeersNotReady"),
     (106, "Unsynced"),
     (107, "TooFarAhead"),
+    (108, "StepNotRunning"),
+    (109, "StepTooLarge"),
+    (110, "StepNotInThisMode"),
 ];
 
 /// The name of a reason code: a stop reason, a refusal, or `None` for 0 and unknown codes.
@@ -907,6 +1009,14 @@ pub struct CommandLinkStats {
     pub send_errors: u64,
     /// Socket errors from `recv_from` other than the timeout.
     pub recv_errors: u64,
+    /// PARAM_VALUEs sent (lists, reads and the answers to sets).
+    pub param_values_sent: u64,
+    /// PARAM_SETs queued for the control loop.
+    pub param_sets_queued: u64,
+    /// PARAM_SETs refused (unknown name, out of range, or by the control loop).
+    pub param_sets_refused: u64,
+    /// Saves that wrote the files.
+    pub param_saves: u64,
 }
 
 impl CommandLinkStats {
@@ -983,6 +1093,8 @@ struct Shared {
     status: ArrayQueue<OnboardStatus>,
     texts: ArrayQueue<(Severity, FixedStr<50>)>,
     peers: ArrayQueue<PeerHeartbeat>,
+    param_sets: ArrayQueue<ParamSetRequest>,
+    param_answers: ArrayQueue<ParamSetAnswer>,
     answers_dropped: AtomicU64,
     texts_dropped: AtomicU64,
 }
@@ -1040,6 +1152,19 @@ impl CommandPort {
     pub fn next_peer(&mut self) -> Option<PeerHeartbeat> {
         self.shared.peers.pop()
     }
+
+    /// The oldest parameter set that passed the link's check, or `None` at once.
+    pub fn next_param_set(&mut self) -> Option<ParamSetRequest> {
+        self.shared.param_sets.pop()
+    }
+
+    /// Answer a parameter set; the link thread confirms it with a PARAM_VALUE (dropped and
+    /// counted if the queue is full, as for commands).
+    pub fn answer_param(&mut self, answer: ParamSetAnswer) {
+        if self.shared.param_answers.push(answer).is_err() {
+            self.shared.answers_dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
 }
 
 impl CommandLink {
@@ -1051,6 +1176,17 @@ impl CommandLink {
         config: CommandLinkConfig,
         signing: Option<SigningSettings>,
         epoch: Instant,
+    ) -> Result<(CommandLink, CommandPort), CommandLinkError> {
+        Self::start_with_params(config, signing, epoch, None)
+    }
+
+    /// [`CommandLink::start`], serving `params` over the parameter protocol
+    /// ([`crate::params`]); without it PARAM_* messages are ignored and a save is unsupported.
+    pub fn start_with_params(
+        config: CommandLinkConfig,
+        signing: Option<SigningSettings>,
+        epoch: Instant,
+        params: Option<Box<dyn ParamServer>>,
     ) -> Result<(CommandLink, CommandPort), CommandLinkError> {
         let periods = config.rates.periods()?;
         if config.simulator == 0 || config.simulator == 255 {
@@ -1084,6 +1220,8 @@ impl CommandLink {
             status: ArrayQueue::new(1),
             texts: ArrayQueue::new(TEXT_QUEUE_CAPACITY),
             peers: ArrayQueue::new(QUEUE_CAPACITY),
+            param_sets: ArrayQueue::new(QUEUE_CAPACITY),
+            param_answers: ArrayQueue::new(QUEUE_CAPACITY),
             answers_dropped: AtomicU64::new(0),
             texts_dropped: AtomicU64::new(0),
         });
@@ -1108,6 +1246,8 @@ impl CommandLink {
             status: None,
             due: [now; 5],
             next_identity: now,
+            params,
+            param_pending: Vec::with_capacity(MAX_PENDING),
         };
         let stop_thread = stop.clone();
         let thread = std::thread::Builder::new()
@@ -1198,6 +1338,10 @@ struct Worker {
     status: Option<OnboardStatus>,
     due: [Instant; 5],
     next_identity: Instant,
+    /// The parameters served, if any.
+    params: Option<Box<dyn ParamServer>>,
+    /// Sets queued for the control loop: token, index, who asked.
+    param_pending: Vec<(u64, u16, SocketAddr)>,
 }
 
 fn params_of(m: &COMMAND_LONG_DATA) -> [u32; 7] {
@@ -1231,6 +1375,9 @@ impl Worker {
         while !stop.load(Ordering::Relaxed) {
             while let Some(answer) = self.shared.answers.pop() {
                 self.on_answer(answer);
+            }
+            while let Some(answer) = self.shared.param_answers.pop() {
+                self.on_param_answer(answer);
             }
             if let Some(status) = self.shared.status.pop() {
                 // A change of state is told at once, to the peers above all: a formation
@@ -1438,6 +1585,12 @@ impl Worker {
             let text = identity_text(index, count, part);
             self.send_telemetry(&statustext(MavSeverity::MAV_SEVERITY_INFO, &text), false);
         }
+        // The files a save writes, so a station knows where this program's gains live.
+        if let Some(files) = self.params.as_ref().map(|p| p.files()) {
+            for piece in pieces(FILES_TAG, &files) {
+                self.send_telemetry(&statustext(MavSeverity::MAV_SEVERITY_INFO, &piece), false);
+            }
+        }
     }
 
     /// Forget answered commands past the retry window, unanswered ones past their timeout, and
@@ -1541,6 +1694,29 @@ impl Worker {
                 }
                 self.on_command(&m, from);
             }
+            MavMessage::PARAM_REQUEST_LIST(m) if from_ground => {
+                if self.for_us(m.target_system, m.target_component) {
+                    self.send_param_list(from);
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(m) if from_ground => {
+                if self.for_us(m.target_system, m.target_component) {
+                    let index = match u16::try_from(m.param_index) {
+                        Ok(i) => Some(i),
+                        // -1: by name.
+                        Err(_) => param_name(&m.param_id[..])
+                            .and_then(|n| self.params.as_ref().and_then(|p| p.index_of(n))),
+                    };
+                    if let Some(index) = index {
+                        self.send_param(index, Some(from));
+                    }
+                }
+            }
+            MavMessage::PARAM_SET(m) if from_ground => {
+                if self.for_us(m.target_system, m.target_component) {
+                    self.on_param_set(&m, from);
+                }
+            }
             MavMessage::HEARTBEAT(_) if from_ground => {
                 // Answered at once, to the sender alone: a station asking for the state need
                 // not wait for the next scheduled HEARTBEAT.
@@ -1581,7 +1757,150 @@ impl Worker {
         }
     }
 
+    fn for_us(&mut self, system: u8, component: u8) -> bool {
+        let ok = (system == 0 || system == self.config.simulator)
+            && (component == 0 || component == self.config.component_id);
+        if !ok {
+            self.stats.not_for_us += 1;
+        }
+        ok
+    }
+
+    /// Every parameter, to the asker (a list is a burst of PARAM_VALUEs, index order).
+    fn send_param_list(&mut self, to: SocketAddr) {
+        let count = self.params.as_ref().map_or(0, |p| p.count());
+        for index in 0..count {
+            self.send_param(index, Some(to));
+        }
+    }
+
+    /// One PARAM_VALUE, to `to` or to every telemetry destination.
+    fn send_param(&mut self, index: u16, to: Option<SocketAddr>) {
+        let Some(message) = self.params.as_deref().and_then(|p| param_value(p, index)) else {
+            return;
+        };
+        let sent = match to {
+            Some(to) => self.send_one(&message, to),
+            None => self.send_telemetry(&message, false),
+        };
+        if sent {
+            self.stats.param_values_sent += 1;
+        }
+    }
+
+    fn refuse_param(&mut self, name: &str, reason: &str, to: SocketAddr) {
+        self.stats.param_sets_refused += 1;
+        let text = FixedStr::<50>::new(&format!("{PARAM_REFUSED_PREFIX}{name}: {reason}"));
+        self.send_one(&statustext(MavSeverity::MAV_SEVERITY_WARNING, &text), to);
+    }
+
+    fn on_param_set(&mut self, m: &PARAM_SET_DATA, from: SocketAddr) {
+        let Some(name) = param_name(&m.param_id[..]).map(str::to_string) else {
+            self.refuse_param("?", "the id is not text", from);
+            return;
+        };
+        let Some(server) = self.params.as_mut() else {
+            self.refuse_param(&name, "this program serves no parameters", from);
+            return;
+        };
+        let Some(index) = server.index_of(&name) else {
+            self.refuse_param(&name, "unknown parameter", from);
+            return;
+        };
+        let value = match server.check(index, m.param_value) {
+            Ok(value) => value,
+            Err(reason) => {
+                self.refuse_param(&name, &reason, from);
+                // The value unchanged, as the protocol answers a set it did not take.
+                self.send_param(index, Some(from));
+                return;
+            }
+        };
+        if self.param_pending.len() >= MAX_PENDING {
+            self.refuse_param(&name, "busy, try again", from);
+            return;
+        }
+        let token = self.next_token;
+        self.next_token += 1;
+        let request = ParamSetRequest {
+            token,
+            index,
+            value,
+        };
+        if self.shared.param_sets.push(request).is_err() {
+            self.refuse_param(&name, "busy, try again", from);
+            return;
+        }
+        self.stats.param_sets_queued += 1;
+        self.param_pending.push((token, index, from));
+    }
+
+    fn on_param_answer(&mut self, answer: ParamSetAnswer) {
+        let Some(at) = self.param_pending.iter().position(|p| p.0 == answer.token) else {
+            self.stats.answers_unknown += 1;
+            return;
+        };
+        let (_, index, from) = self.param_pending.swap_remove(at);
+        match answer.result {
+            Ok(value) => {
+                if let Some(p) = self.params.as_mut() {
+                    p.applied(index, value);
+                }
+                // To every listener, so a second station sees the change too.
+                self.send_param(index, None);
+                if !self.config.telemetry_to.contains(&from)
+                    && !self.learned.iter().any(|(a, _)| *a == from)
+                {
+                    self.send_param(index, Some(from));
+                }
+            }
+            Err(refused) => {
+                let name = self
+                    .params
+                    .as_ref()
+                    .and_then(|p| p.name(index))
+                    .unwrap_or("?")
+                    .to_string();
+                self.refuse_param(&name, refused.reason, from);
+                self.send_param(index, Some(from));
+            }
+        }
+    }
+
+    /// MAV_CMD_PREFLIGHT_STORAGE: param1 = 1 writes the applied parameters to their files.
+    fn on_storage(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
+        let Some(server) = self.params.as_mut() else {
+            self.send_result(from, m.command, MavResult::MAV_RESULT_UNSUPPORTED);
+            return;
+        };
+        if m.param1 != 1.0 {
+            // Reading back from storage would change every loop at once: restart instead.
+            self.send_result(from, m.command, MavResult::MAV_RESULT_UNSUPPORTED);
+            return;
+        }
+        match server.save() {
+            Ok(saved) => {
+                self.stats.param_saves += 1;
+                for piece in pieces(SAVED_TAG, &saved) {
+                    self.send_one(&statustext(MavSeverity::MAV_SEVERITY_INFO, &piece), from);
+                }
+                self.send_result(from, m.command, MavResult::MAV_RESULT_ACCEPTED);
+            }
+            Err(reason) => {
+                for piece in pieces(SAVE_FAILED_TAG, &reason) {
+                    self.send_one(&statustext(MavSeverity::MAV_SEVERITY_ERROR, &piece), from);
+                }
+                self.send_result(from, m.command, MavResult::MAV_RESULT_FAILED);
+            }
+        }
+    }
+
     fn on_command(&mut self, m: &COMMAND_LONG_DATA, from: SocketAddr) {
+        if m.command == MavCmd::MAV_CMD_PREFLIGHT_STORAGE {
+            // On the link thread: a save writes files, which the control loop must not.
+            self.on_storage(m, from);
+            return;
+        }
         let params = params_of(m);
         let same = |p: &Pending| p.from == from && p.command == m.command && p.params == params;
         if m.confirmation == 0 {

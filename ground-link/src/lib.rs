@@ -36,6 +36,7 @@
 
 pub mod command;
 pub mod link;
+pub mod params;
 pub mod receiver;
 pub mod signing;
 pub mod station;
