@@ -170,6 +170,16 @@ impl Allocator {
         })
     }
 
+    /// Rebuild from a retuned rig (thrusts, minimum on-time), keeping the impulse carried
+    /// between cycles, so a thrust change does not drop or repeat a pulse. On an error the
+    /// allocator is left as it was.
+    pub fn retune(&mut self, rig: &Rig) -> Result<(), AllocationError> {
+        let carried = self.carried_impulse;
+        *self = Allocator::new(rig)?;
+        self.carried_impulse = carried;
+        Ok(())
+    }
+
     /// The effectiveness matrix B.
     pub fn effectiveness(&self) -> &Effectiveness {
         &self.effectiveness

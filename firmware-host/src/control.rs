@@ -67,6 +67,17 @@ impl PositionController {
         force
     }
 
+    /// New gains from the next update on. The integral carries over (clamped to the new
+    /// limit), so a change does not bump the demand: the integral is the sum of ki * e * dt,
+    /// not ki times a sum of errors.
+    pub fn set_gains(&mut self, gains: &PositionGains) {
+        self.gains = gains.clone();
+        let lim = self.gains.integral_limit_n;
+        for i in &mut self.integral_n {
+            *i = i.clamp(-lim, lim);
+        }
+    }
+
     /// Forget the integral (a re-arm starts the controller afresh).
     pub fn reset_integral(&mut self) {
         self.integral_n = [0.0; 2];
@@ -108,6 +119,14 @@ impl AttitudeController {
         let feed_forward = CYCLES_PER_KIND * self.inertia_kg_m2 * reference.alpha_rad_s2;
         (feed_forward + g.kp_nm_per_rad * error + g.kd_nm_s_per_rad * rate_error + self.integral_nm)
             .clamp(-g.max_torque_nm, g.max_torque_nm)
+    }
+
+    /// New gains from the next update on; the integral carries over, clamped to the new
+    /// limit (as for position).
+    pub fn set_gains(&mut self, gains: &AttitudeGains) {
+        self.gains = gains.clone();
+        let lim = self.gains.integral_limit_nm;
+        self.integral_nm = self.integral_nm.clamp(-lim, lim);
     }
 
     /// Forget the integral (a re-arm starts the controller afresh).

@@ -27,7 +27,7 @@ pub enum EventLevel {
 }
 
 /// What happened.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub enum EventKind {
     /// The safety state changed (docs/safety.md), with the reason for a stop.
     ModeChanged {
@@ -56,6 +56,15 @@ pub enum EventKind {
         set: u16,
         /// Bits that cleared.
         cleared: u16,
+    },
+    /// A live parameter set was applied at the start of this cycle (the detail is its name).
+    ParamSet {
+        /// Its index in the parameter table (`testbed_config::params::PARAMS`).
+        index: u16,
+        /// The value before.
+        old: f64,
+        /// The value applied.
+        new: f64,
     },
     /// Anything else the loop or the program reports, at a level.
     Message {
@@ -220,6 +229,15 @@ pub fn log_event(event: &FswEvent) {
                     "reel fault bits cleared"
                 );
             }
+        }
+        EventKind::ParamSet { index, old, new } => {
+            tracing::info!(
+                cycle,
+                index,
+                old,
+                new,
+                "parameter {detail} set: {old} -> {new}"
+            );
         }
         EventKind::Message { level } => match level {
             EventLevel::Debug => tracing::debug!(cycle, "{detail}"),

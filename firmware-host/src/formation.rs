@@ -334,6 +334,14 @@ impl FormationMode {
         }
     }
 
+    /// New laws and tether gains from the next cycle on (a live parameter set); the
+    /// tension command's rate-limit memory carries over, so the command does not jump.
+    pub fn retune(&mut self, laws: FormationLaws, tether: TetherLaw, reel_timeout_ns: u64) {
+        self.laws = laws;
+        self.tether = tether;
+        self.reel_timeout_ns = reel_timeout_ns;
+    }
+
     /// The profile being flown.
     pub fn profile(&self) -> &Profile {
         &self.profile

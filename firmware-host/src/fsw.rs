@@ -21,6 +21,7 @@ use rig_api::{
     GyroSample, PoseFix, ReelSetpoint, ReelState, THRUSTER_COUNT, Timestamp, ValveCommand,
 };
 use std::path::Path;
+use testbed_config::params::{PARAMS, ParamGroup, ParamRefusal, check_consistency};
 use testbed_config::{Gains, Rig};
 
 /// Fixes buffered between two cycles (the camera gives about two per cycle).
@@ -191,6 +192,70 @@ pub struct FlightSoftware {
     /// The stamp of events: the most recent cycle that started.
     event_time: Timestamp,
     event_cycle: u64,
+    /// The gains and rig as tuned so far: the loaded files, with every live parameter set
+    /// applied (`set_param`). Copied once at start, edited in place after.
+    tuned_gains: Gains,
+    tuned_rig: Rig,
+    /// A reel parameter changed since the owner last took the reel's gains.
+    reel_gains_changed: bool,
+    /// The step test's offsets, while Running; cleared when the run stops.
+    step: StepOffset,
+}
+
+/// What a step test steps (`FlightSoftware::step_test`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StepAxis {
+    /// The heading reference, rad.
+    Heading,
+    /// The position reference along the floor's x, m.
+    X,
+    /// The position reference along the floor's y, m.
+    Y,
+    /// The tension command, N.
+    Tension,
+}
+
+/// Why a step test was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum StepRefusal {
+    /// Step tests run while Running only.
+    #[error("step tests run while Running only")]
+    NotRunning,
+    /// Beyond `safety.step_*_max` or, for a position, past the keep-out lines.
+    #[error("the step is beyond the safety limits")]
+    TooLarge,
+    /// Not in this mode (a tension step outside formation mode, a position or heading step
+    /// in it: the profile owns those).
+    #[error("no such step in this mode")]
+    NotInThisMode,
+}
+
+impl StepRefusal {
+    /// The denial's code on the ground link (after the state refusals, 101-107).
+    pub fn code(self) -> u16 {
+        match self {
+            StepRefusal::NotRunning => 108,
+            StepRefusal::TooLarge => 109,
+            StepRefusal::NotInThisMode => 110,
+        }
+    }
+}
+
+/// The step test's offsets from the reference.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct StepOffset {
+    x_m: f64,
+    y_m: f64,
+    heading_rad: f64,
+}
+
+/// A live parameter set that was applied.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ParamApplied {
+    /// The value before.
+    pub old: f64,
+    /// The value now.
+    pub new: f64,
 }
 
 impl FlightSoftware {
@@ -251,6 +316,10 @@ impl FlightSoftware {
             events: EventRing::new(),
             event_time: Timestamp::ZERO,
             event_cycle: 0,
+            tuned_gains: gains.clone(),
+            tuned_rig: rig.clone(),
+            reel_gains_changed: false,
+            step: StepOffset::default(),
         })
     }
 
@@ -426,6 +495,7 @@ impl FlightSoftware {
     /// The run left Running or Braking: remember where, for a resume.
     fn stop_flying(&mut self) {
         self.held_profile_s = self.telemetry.profile_time_s;
+        self.step = StepOffset::default();
     }
 
     /// The run entered Running at this cycle.
@@ -603,6 +673,144 @@ impl FlightSoftware {
         self.push_event(kind, Detail::new(detail));
     }
 
+    /// Set live parameter `index` of `testbed_config::params::PARAMS` between two cycles: the
+    /// value is range-checked, checked against the values it is tied to, applied to the loop
+    /// it tunes from the next cycle on, and recorded as a `ParamSet` event with the old and new
+    /// value. Integrators, filters and the carried impulse continue. A refused set changes
+    /// nothing. Nothing allocates.
+    pub fn set_param(&mut self, index: usize, value: f64) -> Result<ParamApplied, ParamRefusal> {
+        let spec = PARAMS.get(index).ok_or(ParamRefusal::Unknown)?;
+        let old = spec.set(&mut self.tuned_gains, &mut self.tuned_rig, value)?;
+        let applied = check_consistency(&self.tuned_gains, &self.tuned_rig)
+            .and_then(|()| self.apply_tuned(spec.group));
+        if let Err(refusal) = applied {
+            // Put the old value back; it was valid, so this cannot fail.
+            let _ = spec.set(&mut self.tuned_gains, &mut self.tuned_rig, old);
+            let _ = self.apply_tuned(spec.group);
+            return Err(refusal);
+        }
+        self.record_event(
+            EventKind::ParamSet {
+                index: index as u16,
+                old,
+                new: value,
+            },
+            spec.name,
+        );
+        Ok(ParamApplied { old, new: value })
+    }
+
+    /// A step test: from the next cycle on the reference is offset by `offset` (rad or m)
+    /// from the configured one along `axis`; an offset of zero steps back. Bounded by
+    /// `safety.step_heading_max_deg` and `step_position_max_m`, and a position target must stay
+    /// inside the keep-out lines with the braking margin. The offsets clear when the run stops.
+    pub fn step_test(&mut self, axis: StepAxis, offset: f64) -> Result<(), StepRefusal> {
+        if self.safety.mode() != Mode::Running {
+            return Err(StepRefusal::NotRunning);
+        }
+        if self.formation.is_some() {
+            // The profile owns position and heading; the tension command is Eq. 39's, which
+            // a step would fight (the reel bench steps tension: docs/tuning.md).
+            return Err(StepRefusal::NotInThisMode);
+        }
+        let s = &self.tuned_rig.safety;
+        if !offset.is_finite() {
+            return Err(StepRefusal::TooLarge);
+        }
+        match axis {
+            StepAxis::Heading => {
+                if offset.abs() > s.step_heading_max_deg.to_radians() {
+                    return Err(StepRefusal::TooLarge);
+                }
+                self.step.heading_rad = offset;
+            }
+            StepAxis::X | StepAxis::Y => {
+                if offset.abs() > s.step_position_max_m {
+                    return Err(StepRefusal::TooLarge);
+                }
+                let t_s = self.telemetry.profile_time_s;
+                let reference = self.reference.sample(t_s);
+                let keep_out =
+                    self.tuned_rig.body.half_size_m + s.edge_margin_m + s.braking_margin_m;
+                let (value, length) = match axis {
+                    StepAxis::X => (reference.x_m + offset, self.tuned_rig.floor.length_x_m),
+                    _ => (reference.y_m + offset, self.tuned_rig.floor.width_y_m),
+                };
+                if value < keep_out || value > length - keep_out {
+                    return Err(StepRefusal::TooLarge);
+                }
+                match axis {
+                    StepAxis::X => self.step.x_m = offset,
+                    _ => self.step.y_m = offset,
+                }
+            }
+            StepAxis::Tension => return Err(StepRefusal::NotInThisMode),
+        }
+        Ok(())
+    }
+
+    /// The current value of live parameter `index`, `None` where these files lack its
+    /// section.
+    pub fn param(&mut self, index: usize) -> Option<f64> {
+        PARAMS
+            .get(index)?
+            .get(&mut self.tuned_gains, &mut self.tuned_rig)
+    }
+
+    /// The gains with every live set applied.
+    pub fn tuned_gains(&self) -> &Gains {
+        &self.tuned_gains
+    }
+
+    /// The rig with every live set applied.
+    pub fn tuned_rig(&self) -> &Rig {
+        &self.tuned_rig
+    }
+
+    /// The reel's gains, once after each change of a reel parameter: the owner hands them to
+    /// the reel's own loop (`ReelDriver::set_gains`).
+    pub fn take_reel_gains_change(&mut self) -> Option<testbed_config::reel::ReelGains> {
+        if !core::mem::take(&mut self.reel_gains_changed) {
+            return None;
+        }
+        // Plain numbers: the copy does not allocate.
+        self.tuned_gains.reel.clone()
+    }
+
+    /// Hand the tuned files to the loop a group of parameters tunes.
+    fn apply_tuned(&mut self, group: ParamGroup) -> Result<(), ParamRefusal> {
+        let (gains, rig) = (&self.tuned_gains, &self.tuned_rig);
+        match group {
+            ParamGroup::Position => {
+                self.position.set_gains(&gains.position);
+                self.position_max_force_n = gains.position.max_force_n;
+                // Braking plans with the force limit.
+                self.safety.set_limits(SafetyLimits::from_rig(rig, gains));
+            }
+            ParamGroup::Attitude => {
+                self.attitude.set_gains(&gains.attitude);
+                self.attitude_max_torque_nm = gains.attitude.max_torque_nm;
+            }
+            ParamGroup::Formation | ParamGroup::Tether => {
+                if let Some(f) = self.formation.as_mut() {
+                    let laws =
+                        FormationLaws::from_gains(gains).map_err(|_| ParamRefusal::Absent)?;
+                    let tether =
+                        TetherLaw::from_config(rig, gains).map_err(|_| ParamRefusal::Absent)?;
+                    let reel_timeout_ns = SafetyLimits::from_rig(rig, gains).reel_timeout_ns();
+                    f.retune(laws, tether, reel_timeout_ns);
+                }
+            }
+            ParamGroup::Reel => self.reel_gains_changed = true,
+            ParamGroup::Thrusters => self
+                .allocator
+                .retune(rig)
+                .map_err(|_| ParamRefusal::Inconsistent("a thruster set the allocation accepts"))?,
+            ParamGroup::Safety => self.safety.set_limits(SafetyLimits::from_rig(rig, gains)),
+        }
+        Ok(())
+    }
+
     /// Hand every event recorded since the last drain to `f`, oldest first.
     pub fn drain_events(&mut self, f: impl FnMut(&FswEvent)) {
         self.events.drain(f);
@@ -770,10 +978,16 @@ impl FlightSoftware {
                     formation: Some(formation),
                 }
             }
-            None => Target {
-                reference: self.reference.sample(t_s),
-                formation: None,
-            },
+            None => {
+                let mut reference = self.reference.sample(t_s);
+                reference.x_m += self.step.x_m;
+                reference.y_m += self.step.y_m;
+                reference.heading_rad += self.step.heading_rad;
+                Target {
+                    reference,
+                    formation: None,
+                }
+            }
         }
     }
 

@@ -30,7 +30,7 @@ pub use allocation::{Allocation, AllocationError, Allocator};
 pub use cycle::{CycleKind, Estimate, Wrench};
 pub use events::{Detail, EventKind, EventLevel, FswEvent, log_event};
 pub use flight_loop::{FlightLoop, NoReel};
-pub use fsw::{FlightError, FlightSoftware};
+pub use fsw::{FlightError, FlightSoftware, ParamApplied, StepAxis, StepRefusal};
 pub use logger::{LogReport, LogSender, LoggerConfig, LoggerError, OnboardLogger};
 pub use reference::{RefState, ReferenceTrajectory};
 pub use safety::{Mode, SafeReason};

@@ -432,6 +432,12 @@ impl SafetyMonitor {
         }
     }
 
+    /// New thresholds from the next check on (a live parameter set); the state, its reason
+    /// and the running timers carry over.
+    pub fn set_limits(&mut self, limits: SafetyLimits) {
+        self.limits = limits;
+    }
+
     /// The limits.
     pub fn limits(&self) -> &SafetyLimits {
         &self.limits

@@ -453,8 +453,15 @@ pub fn fly_with(
         signing.clone(),
         instant,
     )?;
-    let mut operator =
-        OperatorLink::start(&onboard, &identity, signing, ground.clock_map(), instant)?;
+    let params = super::params::ParamStore::new(&gains, &rig, &onboard.gains, &onboard.rig);
+    let mut operator = OperatorLink::start(
+        &onboard,
+        &identity,
+        signing,
+        ground.clock_map(),
+        instant,
+        params,
+    )?;
     if let Some(op) = &operator {
         op.prepare(&onboard, &mut fsw);
     }
@@ -552,6 +559,12 @@ pub fn fly_with(
         while stop().is_none() {
             if let Some(op) = operator.as_mut() {
                 op.before_cycle(flight.flight_software_mut());
+            }
+            if let Some(reel_gains) = flight.flight_software_mut().take_reel_gains_change() {
+                // The reel's own 10 ms loop takes them at its next period.
+                if let OnboardReel::Driver(driver) = flight.reel() {
+                    driver.set_gains(&reel_gains);
+                }
             }
             flight.step();
             cycles += 1;

@@ -17,6 +17,7 @@ pub mod config;
 pub mod fly;
 pub mod identity;
 pub mod operator;
+pub(crate) mod params;
 pub mod signals;
 
 pub use config::{OnboardConfig, ValveOutputs};

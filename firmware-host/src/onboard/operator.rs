@@ -8,15 +8,19 @@
 
 use super::config::OnboardConfig;
 use super::identity::Identity;
+use super::params::ParamStore;
 use crate::events::{EventKind, FswEvent};
 use crate::fsw::FlightSoftware;
+use crate::fsw::StepAxis;
 use crate::hw::clock::START_AT_MAX_AHEAD;
 use crate::safety::{Command, Mode};
 use core::fmt::Write as _;
+use ground_link::command::StepKind;
 use ground_link::command::{
     CommandLink, CommandLinkConfig, CommandOutcome, CommandPort, ConfigIdentity, OnboardStatus,
     OperatorCommand, SafetyState, Severity, TelemetryRates,
 };
+use ground_link::params::{ParamSetAnswer, ParamSetRefused};
 use ground_link::signing::SigningSettings;
 use ground_link::{ClockMap, ONBOARD_COMPUTER_COMPONENT};
 use rig_api::THRUSTER_COUNT;
@@ -46,6 +50,8 @@ pub(crate) struct OperatorLink {
     port: CommandPort,
     clock: ClockMap,
     watch_ground_heartbeat: bool,
+    /// `PARAMS` index of each served parameter index.
+    param_table: Vec<usize>,
 }
 
 /// The shared parts and calibrations in the command link's fixed-size form.
@@ -71,6 +77,7 @@ impl OperatorLink {
         signing: Option<SigningSettings>,
         clock: ClockMap,
         instant: Instant,
+        params: ParamStore,
     ) -> Result<Option<OperatorLink>, OperatorError> {
         let Some(c) = &onboard.command_link else {
             return Ok(None);
@@ -85,13 +92,16 @@ impl OperatorLink {
             rates: TelemetryRates::default(),
             identity: config_identity(identity)?,
         };
-        let (link, port) = CommandLink::start(config, signing, instant)?;
+        let param_table = params.table_indices();
+        let (link, port) =
+            CommandLink::start_with_params(config, signing, instant, Some(Box::new(params)))?;
         tracing::info!(bind = %link.local_addr(), "command link up");
         Ok(Some(OperatorLink {
             link,
             port,
             clock,
             watch_ground_heartbeat: c.watch_ground_heartbeat,
+            param_table,
         }))
     }
 
@@ -130,6 +140,27 @@ impl OperatorLink {
             self.after_cycle(fsw);
             self.port.answer(received.token, outcome);
         }
+        // Parameter sets, checked by the link thread already: applied here, between two
+        // cycles, so a loop sees a change from its next cycle on.
+        while let Some(set) = self.port.next_param_set() {
+            let result = match self.param_table.get(usize::from(set.index)) {
+                Some(&index) => fsw
+                    .set_param(index, set.value)
+                    .map(|applied| applied.new)
+                    .map_err(|r| ParamSetRefused {
+                        code: r.code(),
+                        reason: r.describe(),
+                    }),
+                None => Err(ParamSetRefused {
+                    code: 1,
+                    reason: "unknown parameter",
+                }),
+            };
+            self.port.answer_param(ParamSetAnswer {
+                token: set.token,
+                result,
+            });
+        }
     }
 
     fn apply(&self, fsw: &mut FlightSoftware, command: OperatorCommand) -> CommandOutcome {
@@ -138,6 +169,23 @@ impl OperatorLink {
             OperatorCommand::Disarm => Command::Disarm,
             OperatorCommand::Hold => Command::Hold,
             OperatorCommand::Abort => Command::Abort,
+            OperatorCommand::StepTest {
+                kind,
+                amplitude_micro,
+            } => {
+                let axis = match kind {
+                    StepKind::Heading => StepAxis::Heading,
+                    StepKind::PositionX => StepAxis::X,
+                    StepKind::PositionY => StepAxis::Y,
+                    StepKind::Tension => StepAxis::Tension,
+                };
+                return match fsw.step_test(axis, f64::from(amplitude_micro) * 1e-6) {
+                    Ok(()) => CommandOutcome::Accepted,
+                    Err(refusal) => CommandOutcome::Denied {
+                        reason: refusal.code(),
+                    },
+                };
+            }
             OperatorCommand::Start { at, run_id } => match self.clock.to_onboard(at) {
                 // Further ahead than `fly --start-at` takes: more likely clocks that disagree
                 // than a plan.
