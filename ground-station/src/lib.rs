@@ -13,6 +13,7 @@
 
 pub mod config;
 pub mod journal;
+pub mod params;
 pub mod station;
 
 pub use config::{ConfigError, SimulatorEntry, StationConfig};

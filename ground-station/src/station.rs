@@ -112,6 +112,10 @@ pub struct SimStatus {
     pub last_text: Option<String>,
     #[serde(skip)]
     last_heartbeat: Option<Instant>,
+    /// The files a save writes on the simulator (`gains=<path> rig=<path>`), once told.
+    pub files: Option<String>,
+    #[serde(skip)]
+    files_joiner: ground_link::params::PieceJoiner,
     #[serde(skip)]
     values_seen: bool,
 }
@@ -396,6 +400,24 @@ impl Station {
 
     fn address(&self, simulator: u8) -> Option<SocketAddr> {
         self.config.simulator(simulator).map(|s| s.address)
+    }
+
+    pub(crate) fn send_to_sim(&mut self, simulator: u8, message: &MavMessage) -> bool {
+        match self.address(simulator) {
+            Some(to) => {
+                self.send(to, message);
+                true
+            }
+            None => false,
+        }
+    }
+
+    pub(crate) fn receive_for(&mut self, wait: Duration) -> Vec<(u8, MavMessage)> {
+        self.receive(wait)
+    }
+
+    pub(crate) fn journal_mut(&mut self) -> &mut Journal {
+        &mut self.journal
     }
 
     fn send(&mut self, to: SocketAddr, message: &MavMessage) {
@@ -811,6 +833,12 @@ fn absorb(status: &mut SimStatus, message: &MavMessage) {
                 match status.shared.iter_mut().find(|p| p.name == part.name) {
                     Some(known) => *known = part,
                     None => status.shared.push(part),
+                }
+            } else if let Some((ground_link::command::FILES_TAG, k, n, body)) =
+                ground_link::params::parse_piece(text)
+            {
+                if let Some(files) = status.files_joiner.push(k, n, body) {
+                    status.files = Some(files);
                 }
             } else {
                 status.last_text = Some(text.to_string());
