@@ -9,11 +9,13 @@
 //!   shared configuration ([`station::check_identity`]);
 //! - [`journal::Journal`]: the station's own log, one JSON line per command sent or answered;
 //! - [`ground_now`]: the ground station's clock, this host's CLOCK_MONOTONIC (the clock the
-//!   vision service stamps its fixes on, and the one `Start { at }` is given on).
+//!   vision service stamps its fixes on, and the one `Start { at }` is given on);
+//! - [`tune`]: the terminal tuner (`groundctl tune`) over the [`tune::TuneLink`] trait.
 
 pub mod config;
 pub mod journal;
 pub mod station;
+pub mod tune;
 
 pub use config::{ConfigError, SimulatorEntry, StationConfig};
 pub use journal::Journal;
