@@ -156,6 +156,21 @@ fn a_typed_value_is_sent_on_enter_and_the_applied_value_shown() {
 }
 
 #[test]
+fn a_value_the_simulator_rounds_is_shown_as_applied_beside_the_one_asked() {
+    let (mut app, mut link) = start();
+    link.quantum = Some(0.25);
+    type_str(&mut app, &mut link, "1.4");
+    keys(&mut app, &mut link, &[Key::Enter]);
+    assert_eq!(link.value("POS_KP"), Some(1.5));
+    let screen = render_text(&app, 120, 40);
+    assert!(
+        screen.contains("POS_KP = 1.500 applied (asked 1.4)"),
+        "{screen}"
+    );
+    assert!(line_with(&screen, "POS_KP  ").contains("1.500"));
+}
+
+#[test]
 fn a_digit_starts_the_edit_and_esc_cancels_it() {
     let (mut app, mut link) = start();
     type_str(&mut app, &mut link, "3");

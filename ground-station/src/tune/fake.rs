@@ -89,6 +89,9 @@ pub struct FakeLink {
     pub has_reel: bool,
     /// Air left, fraction.
     pub air_left: f64,
+    /// When set, `set_param` applies the value rounded to a multiple of this, as a simulator
+    /// storing a fixed-point gain would.
+    pub quantum: Option<f32>,
     time_s: f64,
     step: Option<RunningStep>,
     report: Option<StepReport>,
@@ -114,6 +117,7 @@ impl FakeLink {
             bounds: [0.5, 0.3, 1.5],
             has_reel: true,
             air_left: 0.9,
+            quantum: None,
             time_s: 0.0,
             step: None,
             report: None,
@@ -247,8 +251,11 @@ impl TuneLink for FakeLink {
                 p.min, p.max
             )));
         }
-        p.value = value;
-        Ok(value)
+        p.value = match self.quantum {
+            Some(q) if q > 0.0 => (value / q).round() * q,
+            _ => value,
+        };
+        Ok(p.value)
     }
 
     fn save(&mut self) -> Result<String, TuneError> {
