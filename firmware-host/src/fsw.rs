@@ -700,11 +700,12 @@ impl FlightSoftware {
         Ok(ParamApplied { old, new: value })
     }
 
-    /// A step test: from the next cycle on the reference is offset by `offset` (rad or m)
-    /// from the configured one along `axis`; an offset of zero steps back. Bounded by
-    /// `safety.step_heading_max_deg` and `step_position_max_m`, and a position target must stay
-    /// inside the keep-out lines with the braking margin. The offsets clear when the run stops.
-    pub fn step_test(&mut self, axis: StepAxis, offset: f64) -> Result<(), StepRefusal> {
+    /// A step test: from the next cycle on the reference steps by `step` (rad or m) along
+    /// `axis`, on top of earlier steps (a step of the opposite sign steps back). The total
+    /// offset from the configured reference is bounded by `safety.step_heading_max_deg` and
+    /// `step_position_max_m`, and a position target must stay inside the keep-out lines with
+    /// the braking margin. The offsets clear when the run stops.
+    pub fn step_test(&mut self, axis: StepAxis, step: f64) -> Result<(), StepRefusal> {
         if self.safety.mode() != Mode::Running {
             return Err(StepRefusal::NotRunning);
         }
@@ -714,9 +715,16 @@ impl FlightSoftware {
             return Err(StepRefusal::NotInThisMode);
         }
         let s = &self.tuned_rig.safety;
-        if !offset.is_finite() {
+        if !step.is_finite() {
             return Err(StepRefusal::TooLarge);
         }
+        let offset = step
+            + match axis {
+                StepAxis::Heading => self.step.heading_rad,
+                StepAxis::X => self.step.x_m,
+                StepAxis::Y => self.step.y_m,
+                StepAxis::Tension => 0.0,
+            };
         match axis {
             StepAxis::Heading => {
                 if offset.abs() > s.step_heading_max_deg.to_radians() {
