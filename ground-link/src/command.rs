@@ -920,6 +920,13 @@ pub struct OnboardStatus {
     pub fix_age_s: Option<f64>,
     /// Whether the gyro reads healthy.
     pub gyro_healthy: bool,
+    /// The reference the controllers fly towards: floor x, y (m) and heading (rad); the
+    /// tuner's errors are reference minus estimate.
+    pub reference: [f64; 3],
+    /// The reel's tension set-point, N, where it has a reel in Tension mode.
+    pub tension_cmd_n: Option<f64>,
+    /// The force the valves deliver this cycle, N (magnitude in the floor plane).
+    pub thrust_n: f64,
 }
 
 impl Default for OnboardStatus {
@@ -943,6 +950,9 @@ impl Default for OnboardStatus {
             ground_link_refused: 0,
             fix_age_s: None,
             gyro_healthy: false,
+            reference: [0.0; 3],
+            tension_cmd_n: None,
+            thrust_n: 0.0,
         }
     }
 }
@@ -1547,6 +1557,11 @@ impl Worker {
             ),
             ("fix_age", status.fix_age_s),
             ("air_left", Some(status.air_left_fraction)),
+            ("ref_x", Some(status.reference[0])),
+            ("ref_y", Some(status.reference[1])),
+            ("ref_hdg", Some(status.reference[2])),
+            ("tens_cmd", status.tension_cmd_n),
+            ("thrust", Some(status.thrust_n)),
         ];
         for (name, value) in floats {
             if let Some(value) = value {

@@ -14,6 +14,10 @@ pub struct SimulatorEntry {
     pub id: u8,
     /// Its command socket (`CommandLinkConfig::bind` on board).
     pub address: SocketAddr,
+    /// `user@host` to reach its PC over ssh (`groundctl gains pull` reads the saved gains
+    /// file there); without it the file is read on this machine, as in HIL.
+    #[serde(default)]
+    pub ssh: Option<String>,
 }
 
 /// The ground station's configuration.

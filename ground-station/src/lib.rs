@@ -13,6 +13,7 @@
 //! - [`tune`]: the terminal tuner (`groundctl tune`) over the [`tune::TuneLink`] trait.
 
 pub mod config;
+pub mod gains;
 pub mod journal;
 pub mod params;
 pub mod station;

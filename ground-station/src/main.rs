@@ -33,6 +33,7 @@ Exit codes:
   4  a simulator never answered after every retry (status, arm: sent no status in time);
      takes precedence over 3
   5  arm not sent: the simulators fly different shared configuration files
+  6  gains diff: the live values differ from the file
 
 Every command is sent signed as MAVLink 2 COMMAND_LONG to each simulator's command socket,
 and every send and answer is appended to the station log (log_file in the configuration).";
@@ -80,6 +81,43 @@ enum Command {
     Hold,
     /// Abort: close the valves.
     Abort,
+    /// A simulator's live parameters: every gain and limit (docs/parameters.md), over the
+    /// signed MAVLink parameter protocol. Each prints one JSON object.
+    Gains {
+        #[command(subcommand)]
+        action: GainsAction,
+    },
+    /// A step test on a running simulator: the reference steps by AMPLITUDE (rad for
+    /// heading, m for x and y), bounded on board by rig.toml [safety] step_*_max; prints the
+    /// response's rise time, overshoot, settling time, steady-state error and air used, as JSON.
+    StepTest {
+        /// The simulator's id.
+        simulator: u8,
+        /// heading, x or y.
+        #[arg(value_parser = parse_step_kind)]
+        kind: ground_link::command::StepKind,
+        /// The step, rad or m (negative steps back).
+        #[arg(allow_hyphen_values = true)]
+        amplitude: f64,
+        /// How long to record after the step, s.
+        #[arg(long, default_value_t = 15.0)]
+        duration_s: f64,
+        /// The settling band, % of the step.
+        #[arg(long, default_value_t = 5.0)]
+        band_pct: f64,
+        /// Also print every telemetry sample used.
+        #[arg(long)]
+        samples: bool,
+    },
+    /// The terminal tuner: live traces, the loops' gains to edit, step tests from the
+    /// keyboard with their figures beside the previous step's, and save (docs/tuner.md).
+    Tune {
+        /// The simulator's id.
+        simulator: u8,
+        /// The rig file whose step bounds the tuner offers (the simulator checks its own).
+        #[arg(long, default_value = "configs/rig.toml")]
+        rig: PathBuf,
+    },
     /// One line per simulator, refreshed in place about 5 times a second until Ctrl-C.
     Watch {
         /// Print one refresh and exit.
@@ -89,6 +127,180 @@ enum Command {
         #[arg(long)]
         count: Option<u64>,
     },
+}
+
+#[derive(Debug, Subcommand)]
+enum GainsAction {
+    /// Every parameter with its value, unit, range, file and key.
+    List {
+        /// The simulator's id.
+        simulator: u8,
+    },
+    /// One parameter.
+    Get {
+        /// The simulator's id.
+        simulator: u8,
+        /// Its name, e.g. ATT_KP.
+        name: String,
+    },
+    /// Set one parameter; applied between two control cycles. Exit 3 if refused (out of
+    /// range, unknown name), with the simulator's reason.
+    Set {
+        /// The simulator's id.
+        simulator: u8,
+        /// Its name, e.g. ATT_KP.
+        name: String,
+        /// The new value.
+        #[arg(allow_hyphen_values = true)]
+        value: f32,
+    },
+    /// The live values that differ from a gains and rig file (exit 6 if any differ).
+    Diff {
+        /// The simulator's id.
+        simulator: u8,
+        /// The gains file to compare with.
+        #[arg(long, default_value = "configs/gains.toml")]
+        gains: PathBuf,
+        /// The rig file to compare with.
+        #[arg(long, default_value = "configs/rig.toml")]
+        rig: PathBuf,
+    },
+    /// Write the applied values into the files the simulator was started with (comments
+    /// and layout kept, the old values appended to <file>.history beside each).
+    Save {
+        /// The simulator's id.
+        simulator: u8,
+    },
+    /// Bring a simulator's saved gains file into the repository's: prints the diff to
+    /// review; --write applies it. Reads the file over ssh when the station's configuration
+    /// gives the simulator an `ssh` target, else on this machine (HIL).
+    Pull {
+        /// The simulator's id.
+        simulator: u8,
+        /// The repository file to update.
+        #[arg(long, default_value = "configs/gains.toml")]
+        into: PathBuf,
+        /// The rig file (for the parameter table).
+        #[arg(long, default_value = "configs/rig.toml")]
+        rig: PathBuf,
+        /// Write the result into --into.
+        #[arg(long)]
+        write: bool,
+    },
+}
+
+fn parse_step_kind(text: &str) -> Result<ground_link::command::StepKind, String> {
+    ground_link::command::StepKind::ALL
+        .into_iter()
+        .find(|k| k.name() == text)
+        .ok_or_else(|| format!("{text:?}: one of heading, x, y, tension"))
+}
+
+fn param_timeout(station: &Station) -> Duration {
+    station
+        .config()
+        .status_timeout()
+        .max(Duration::from_secs(2))
+}
+
+fn print_json(value: serde_json::Value) {
+    println!("{value}");
+}
+
+fn gains_command(station: &mut Station, action: &GainsAction) -> u8 {
+    use ground_station::gains::{self as g, exit_code};
+    let timeout = param_timeout(station);
+    let fail = |e: ground_station::params::ParamError| {
+        print_json(json!({"error": e.to_string(), "exit_code": exit_code(&e)}));
+        eprintln!("groundctl: {e}");
+        exit_code(&e)
+    };
+    match action {
+        GainsAction::List { simulator } => match station.param_list(*simulator, timeout) {
+            Ok(list) => {
+                let params: Vec<_> = list.iter().map(g::describe).collect();
+                print_json(json!({"simulator": simulator, "params": params}));
+                g::EXIT_OK
+            }
+            Err(e) => fail(e),
+        },
+        GainsAction::Get { simulator, name } => {
+            match station.param_get(*simulator, name, timeout) {
+                Ok(p) => {
+                    print_json(g::describe(&p));
+                    g::EXIT_OK
+                }
+                Err(e) => fail(e),
+            }
+        }
+        GainsAction::Set {
+            simulator,
+            name,
+            value,
+        } => {
+            let old = station.param_get(*simulator, name, timeout).ok();
+            match station.param_set(*simulator, name, *value, timeout) {
+                Ok(p) => {
+                    print_json(json!({
+                        "name": p.name,
+                        "old": old.map(|o| testbed_config::edit::f32_to_decimal(o.value)),
+                        "new": testbed_config::edit::f32_to_decimal(p.value),
+                    }));
+                    g::EXIT_OK
+                }
+                Err(e) => fail(e),
+            }
+        }
+        GainsAction::Diff {
+            simulator,
+            gains,
+            rig,
+        } => match station.param_list(*simulator, timeout) {
+            Ok(list) => match g::diff(&list, gains, rig) {
+                Ok(out) => {
+                    let differs = out["differ"].as_array().is_some_and(|d| !d.is_empty());
+                    print_json(out);
+                    if differs { g::EXIT_DIFFERS } else { g::EXIT_OK }
+                }
+                Err(e) => {
+                    eprintln!("groundctl: {e}");
+                    g::EXIT_CONFIG
+                }
+            },
+            Err(e) => fail(e),
+        },
+        GainsAction::Save { simulator } => match station.params_save(*simulator, timeout * 2) {
+            Ok(report) => {
+                print_json(json!({"simulator": simulator, "saved": report}));
+                g::EXIT_OK
+            }
+            Err(e) => fail(e),
+        },
+        GainsAction::Pull {
+            simulator,
+            into,
+            rig,
+            write,
+        } => match g::pull(station, *simulator, into, rig, timeout * 4) {
+            Ok((saved, new, diff)) => {
+                if *write {
+                    if let Err(e) = std::fs::write(into, new) {
+                        eprintln!("groundctl: {}: {e}", into.display());
+                        return g::EXIT_OTHER;
+                    }
+                }
+                eprint!("{diff}");
+                print_json(json!({"simulator": simulator, "saved_file": saved,
+                    "into": into, "written": write, "diff": diff}));
+                g::EXIT_OK
+            }
+            Err((code, why)) => {
+                eprintln!("groundctl: {why}");
+                print_json(json!({"error": why, "exit_code": code}));
+                code
+            }
+        },
+    }
 }
 
 fn main() -> ExitCode {
@@ -227,6 +439,49 @@ fn execute(cli: &Cli, station: &mut Station, targets: &[u8]) -> u8 {
         Command::Watch { once, count } => {
             let count = if *once { Some(1) } else { *count };
             watch(cli, station, targets, count)
+        }
+        Command::Gains { action } => gains_command(station, action),
+        Command::StepTest {
+            simulator,
+            kind,
+            amplitude,
+            duration_s,
+            band_pct,
+            samples,
+        } => {
+            let duration = Duration::from_secs_f64(duration_s.clamp(0.5, 600.0));
+            match station.step_test(*simulator, *kind, *amplitude, duration, *band_pct) {
+                Ok(mut report) => {
+                    if !*samples {
+                        report.samples.clear();
+                    }
+                    print_json(json!(report));
+                    EXIT_OK
+                }
+                Err(e) => {
+                    let code = ground_station::gains::exit_code(&e);
+                    print_json(json!({"error": e.to_string(), "exit_code": code}));
+                    eprintln!("groundctl: {e}");
+                    code
+                }
+            }
+        }
+        Command::Tune { simulator, rig } => {
+            let rig = match testbed_config::load_rig(rig) {
+                Ok((rig, _)) => rig,
+                Err(e) => {
+                    eprintln!("groundctl: {e}");
+                    return EXIT_CONFIG;
+                }
+            };
+            let link = ground_station::tune::StationTuneLink::new(station, *simulator, &rig);
+            match ground_station::tune::run(link, &ground_station::tune::TuneOptions::default()) {
+                Ok(()) => EXIT_OK,
+                Err(e) => {
+                    eprintln!("groundctl: {e}");
+                    EXIT_OTHER
+                }
+            }
         }
     }
 }

@@ -102,6 +102,12 @@ pub struct SimStatus {
     pub y_m: Option<f64>,
     /// Heading, rad (from ATTITUDE).
     pub heading_rad: Option<f64>,
+    /// The reference x, y (m) and heading (rad) the simulator flies towards.
+    pub reference: [Option<f64>; 3],
+    /// The reel's tension set-point, N.
+    pub tension_cmd_n: Option<f64>,
+    /// The force its valves deliver, N.
+    pub thrust_n: Option<f64>,
     /// The shared configuration parts reported, in order.
     pub shared: Vec<SharedPart>,
     /// How many parts the simulator said it has.
@@ -796,6 +802,11 @@ fn absorb(status: &mut SimStatus, message: &MavMessage) {
                 "reel_len" => status.reel_length_m = Some(value),
                 "offset_ms" => status.clock_offset_ms = Some(value),
                 "fix_age" => status.fix_age_s = Some(value),
+                "ref_x" => status.reference[0] = Some(value),
+                "ref_y" => status.reference[1] = Some(value),
+                "ref_hdg" => status.reference[2] = Some(value),
+                "tens_cmd" => status.tension_cmd_n = Some(value),
+                "thrust" => status.thrust_n = Some(value),
                 "air_left" => {
                     if status.air_left_percent.is_none() {
                         status.air_left_percent = Some((value * 100.0).round());

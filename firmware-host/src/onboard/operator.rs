@@ -243,6 +243,12 @@ impl OperatorLink {
             fix_age_s: t.fix_age_s,
             gyro_healthy: !matches!(t.safe_reason, Some(crate::SafeReason::StaleGyro))
                 && t.mode != Mode::Boot,
+            reference: [t.reference.x_m, t.reference.y_m, t.reference.heading_rad],
+            tension_cmd_n: t
+                .reel_setpoint
+                .filter(|s| s.mode == rig_api::ReelMode::Tension)
+                .map(|s| s.tension_n),
+            thrust_n: t.delivered.fx_n.hypot(t.delivered.fy_n),
         };
         self.port.publish(&status);
     }

@@ -16,10 +16,12 @@
 pub mod app;
 pub mod fake;
 pub mod link;
+pub mod station_link;
 pub mod ui;
 
 pub use app::{App, Key, Loop, Mode, StepPair, StepRecord, Tone};
 pub use link::{ParamRow, StepKind, StepReport, TraceSample, TuneError, TuneLink};
+pub use station_link::StationTuneLink;
 
 use crossterm::event::{self, Event};
 use crossterm::terminal::{
