@@ -129,7 +129,7 @@ pub enum ParamRefusal {
     #[error("not a finite number")]
     NotFinite,
     /// Below the parameter's range.
-    #[error("{value} is below the minimum {min}")]
+    #[error("{value} < min {min}")]
     BelowMin {
         /// The value asked for.
         value: f64,
@@ -137,7 +137,7 @@ pub enum ParamRefusal {
         min: f64,
     },
     /// Above the parameter's range.
-    #[error("{value} is above the maximum {max}")]
+    #[error("{value} > max {max}")]
     AboveMax {
         /// The value asked for.
         value: f64,

@@ -480,8 +480,9 @@ pub const FILES_TAG: &str = "files";
 pub const SAVED_TAG: &str = "saved";
 /// The tag of the pieces of a failed save's reason.
 pub const SAVE_FAILED_TAG: &str = "save failed";
-/// A refused PARAM_SET's STATUSTEXT starts with this, then `<name>: <reason>`.
-pub const PARAM_REFUSED_PREFIX: &str = "param refused ";
+/// A refused PARAM_SET's STATUSTEXT starts with this, then `<name>: <reason>` (short, to fit
+/// 50 bytes with a 16-character name).
+pub const PARAM_REFUSED_PREFIX: &str = "refused ";
 
 /// The names of the on-board program's stop reasons, by code (HEARTBEAT custom mode bits
 /// 8..24, denial STATUSTEXT): code k is `REASON_NAMES[k - 1]`, 0 is none. The program's

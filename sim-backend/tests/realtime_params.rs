@@ -127,7 +127,7 @@ fn parameters_are_listed_set_refused_stepped_and_saved_on_a_running_program() {
     match station.param_set(1, "ATT_KP", 1000.0, T) {
         Err(ParamError::Refused { reason, .. }) => {
             println!("out of range: {reason}");
-            assert!(reason.contains("above the maximum"), "{reason}");
+            assert_eq!(reason, "1000 > max 100");
         }
         other => panic!("an out-of-range set was not refused: {other:?}"),
     }
