@@ -363,7 +363,7 @@ fn draw_steps(frame: &mut Frame, app: &App, area: Rect) {
     };
     let unit = kind.unit();
     let block = Block::new().borders(Borders::ALL).title(format!(
-        " Step test: {kind}  (bound ±{} {unit}) ",
+        " Step test: {kind}  (bound ±{:.3} {unit}) ",
         app.bound(kind)
     ));
     let inner = block.inner(area);
@@ -384,7 +384,7 @@ fn draw_steps(frame: &mut Frame, app: &App, area: Rect) {
             format!("running: {kind} step of {} {unit}...", run.amplitude),
             Style::new().fg(Color::Yellow),
         )),
-        _ => Line::from(format!("next amplitude {} {unit}", app.amplitude(kind))),
+        _ => Line::from(format!("next amplitude {:.3} {unit}", app.amplitude(kind))),
     };
     frame.render_widget(Paragraph::new(head_line), head);
 
