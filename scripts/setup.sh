@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Installs what a fresh Debian 12 machine lacks to build and test the testbed software:
 # clang and libclang (the OpenCV bindings are generated with them), OpenCV 4.6 with contrib,
-# fontconfig and a font (plot labels), and the Rust components the checks use.
+# fontconfig and a font (plot labels), the Rust components the checks use, and pymavlink in a
+# virtual environment under target/ (a test sets parameters with it, as a third-party ground
+# station would).
 # Idempotent and quick when everything is present.
 set -euo pipefail
 
-packages=(clang libclang-dev libopencv-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core)
+packages=(clang libclang-dev libopencv-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core python3-venv)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -30,4 +32,12 @@ done
 if ! cargo nextest --version >/dev/null 2>&1; then
     echo "setup: installing cargo-nextest" >&2
     cargo install --locked cargo-nextest
+fi
+
+# pymavlink for the parameter protocol's interoperability test (sim-backend/tests/realtime_params.rs).
+venv="$(dirname "$0")/../target/pymavlink"
+if ! "$venv/bin/python3" -c "import pymavlink" >/dev/null 2>&1; then
+    echo "setup: installing pymavlink into $venv" >&2
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install -q pymavlink==2.4.50
 fi

@@ -275,3 +275,53 @@ fn parameters_are_listed_set_refused_stepped_and_saved_on_a_running_program() {
         assert!(sim["safe_mode"].is_null(), "{sim}");
     }
 }
+
+/// The Python with pymavlink that scripts/setup.sh installs under target/.
+fn pymavlink_python() -> PathBuf {
+    let python = std::env::var_os("PYMAVLINK_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join("target/pymavlink/bin/python3"));
+    assert!(
+        python.is_file(),
+        "{} is missing: run scripts/setup.sh (or set PYMAVLINK_PYTHON)",
+        python.display()
+    );
+    python
+}
+
+#[test]
+fn pymavlink_lists_sets_and_is_refused_like_any_ground_station() {
+    let python = pymavlink_python();
+    let dir = tempfile::tempdir().expect("tempdir");
+    let scenario = scenario_copy(dir.path());
+    let out = dir.path().join("run");
+    std::fs::create_dir_all(&out).expect("mkdir");
+    let run = hil(&scenario, &out, 20.0);
+    let station_file = out.join("ground-station.toml");
+    let until = Instant::now() + Duration::from_secs(20);
+    while !station_file.is_file() && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(4));
+    let result = Command::new(python)
+        .arg(repo().join("scripts/pymavlink_params.py"))
+        .arg(&station_file)
+        .args(["1", "ATT_KP", "15", "--bad", "1000"])
+        .output()
+        .expect("run the pymavlink script");
+    let stdout = String::from_utf8_lossy(&result.stdout);
+    println!("{stdout}{}", String::from_utf8_lossy(&result.stderr));
+    wait_for(run, Duration::from_secs(60));
+    let answer: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
+    assert!(result.status.success(), "{answer}");
+    assert_eq!(answer["listed"], answer["count"]);
+    assert_eq!(answer["set"], 15.0);
+    assert_eq!(answer["refusal"], "refused ATT_KP: 1000 > max 100");
+    assert_eq!(answer["after_refusal"], 15.0);
+    // And the program applied it: its log has the set from pymavlink.
+    let fly = std::fs::read_to_string(out.join("fly-sim1.log")).unwrap_or_default();
+    assert!(
+        fly.contains("parameter ATT_KP set: 10 -> 15"),
+        "not in the flight log"
+    );
+}
