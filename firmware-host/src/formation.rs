@@ -289,6 +289,9 @@ pub(crate) struct FormationMode {
     profile: Profile,
     laws: FormationLaws,
     tether: TetherLaw,
+    /// A step test's offset on the tension command, N (Eq. 39's own command, and its rate
+    /// limit's memory, go on without it); cleared when the run stops.
+    tension_step_n: f64,
     /// The set-point sent last cycle in Tension mode (the rate limit's memory).
     last_tension_n: Option<f64>,
     /// The newest reel measurement accepted.
@@ -326,6 +329,7 @@ impl FormationMode {
             profile,
             laws,
             tether,
+            tension_step_n: 0.0,
             last_tension_n: None,
             reel_state: None,
             usable_reel: None,
@@ -340,6 +344,26 @@ impl FormationMode {
         self.laws = laws;
         self.tether = tether;
         self.reel_timeout_ns = reel_timeout_ns;
+    }
+
+    /// A tension step test: the command steps by `step_n` on top of earlier steps, if the
+    /// total stays within `max_step_n` and the stepped command within `range_n`. `false` if
+    /// refused (the offset unchanged).
+    pub fn step_tension(&mut self, step_n: f64, max_step_n: f64, range_n: (f64, f64)) -> bool {
+        let total = self.tension_step_n + step_n;
+        let Some(command) = self.last_tension_n else {
+            return false;
+        };
+        let stepped = command + total;
+        if !total.is_finite()
+            || total.abs() > max_step_n
+            || stepped <= range_n.0
+            || stepped >= range_n.1
+        {
+            return false;
+        }
+        self.tension_step_n = total;
+        true
     }
 
     /// The profile being flown.
@@ -436,6 +460,7 @@ impl FormationMode {
         match mode {
             Mode::Boot | Mode::Standby | Mode::Armed => {
                 self.last_tension_n = None;
+                self.tension_step_n = 0.0;
                 reel_hold(ReelMode::LengthHold)
             }
             Mode::Running => {
@@ -448,7 +473,7 @@ impl FormationMode {
                 self.last_tension_n = Some(tension_n);
                 ReelSetpoint {
                     mode: ReelMode::Tension,
-                    tension_n,
+                    tension_n: tension_n + self.tension_step_n,
                     speed_m_s: 0.0,
                 }
             }
@@ -459,6 +484,7 @@ impl FormationMode {
     /// The run stopped: forget the rate limit's memory and brake the reel.
     pub fn on_safe(&mut self) -> ReelSetpoint {
         self.last_tension_n = None;
+        self.tension_step_n = 0.0;
         reel_hold(ReelMode::Brake)
     }
 

@@ -709,12 +709,20 @@ impl FlightSoftware {
         if self.safety.mode() != Mode::Running {
             return Err(StepRefusal::NotRunning);
         }
-        if self.formation.is_some() {
-            // The profile owns position and heading; the tension command is Eq. 39's, which
-            // a step would fight (the reel bench steps tension: docs/tuning.md).
-            return Err(StepRefusal::NotInThisMode);
-        }
         let s = &self.tuned_rig.safety;
+        if let Some(f) = self.formation.as_mut() {
+            // The profile owns position and heading; the tension command steps on top of
+            // Eq. 39's, within the safety monitor's tension limits.
+            if axis != StepAxis::Tension {
+                return Err(StepRefusal::NotInThisMode);
+            }
+            let range = (s.tension_low_n, s.tension_high_n);
+            return if f.step_tension(step, s.step_tension_max_n, range) {
+                Ok(())
+            } else {
+                Err(StepRefusal::TooLarge)
+            };
+        }
         if !step.is_finite() {
             return Err(StepRefusal::TooLarge);
         }

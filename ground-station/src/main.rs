@@ -88,15 +88,16 @@ enum Command {
         action: GainsAction,
     },
     /// A step test on a running simulator: the reference steps by AMPLITUDE (rad for
-    /// heading, m for x and y), bounded on board by rig.toml [safety] step_*_max; prints the
+    /// heading, m for x and y; in formation mode only tension, N, on the reel's command),
+    /// bounded on board by rig.toml [safety] step_*_max; prints the
     /// response's rise time, overshoot, settling time, steady-state error and air used, as JSON.
     StepTest {
         /// The simulator's id.
         simulator: u8,
-        /// heading, x or y.
+        /// heading, x, y or tension.
         #[arg(value_parser = parse_step_kind)]
         kind: ground_link::command::StepKind,
-        /// The step, rad or m (negative steps back).
+        /// The step, rad, m or N (negative steps back).
         #[arg(allow_hyphen_values = true)]
         amplitude: f64,
         /// How long to record after the step, s.
