@@ -1,0 +1,1 @@
+//! Relay identification (in progress).
