@@ -15,6 +15,7 @@
 use crate::geometry;
 use crate::pid::{OutputLimits, Pid, PidGains};
 use crate::registers::{self, ENABLE_A, ENABLE_B, Inputs, Outputs};
+use crate::relay::{RelayLoop, RelayState, RelayStatus, TensionRelay};
 use rig_api::{ReelMode, ReelSetpoint};
 use testbed_config::reel::{ReelGains, ReelRig};
 
@@ -156,6 +157,8 @@ pub struct ReelController {
     counters: ControllerCounters,
     stop: Option<Stop>,
     braked: bool,
+    /// A relay experiment on the tension loop (auto-tuning), see [`crate::relay`].
+    relay: Option<RelayState>,
 }
 
 fn tension_gains(g: &ReelGains) -> PidGains {
@@ -208,7 +211,24 @@ impl ReelController {
             counters: ControllerCounters::default(),
             stop: None,
             braked: false,
+            relay: None,
         }
+    }
+
+    /// Start a relay experiment: in tension mode motor B gets the feed-forward +- the relay
+    /// amplitude instead of the PID's output (see [`crate::relay`]).
+    pub fn start_relay(&mut self, relay: TensionRelay) {
+        self.relay = Some(RelayState::new(relay));
+    }
+
+    /// End a relay experiment (an aborted one too); the PID resumes from the feed-forward.
+    pub fn stop_relay(&mut self) {
+        self.relay = None;
+    }
+
+    /// Where the relay experiment stands.
+    pub fn relay_status(&self) -> RelayStatus {
+        self.relay.map_or(RelayStatus::Off, |r| r.status)
     }
 
     /// New gains, taking effect without a jump in the motor commands.
@@ -426,11 +446,12 @@ impl ReelController {
             None => {}
         }
 
-        if !running && stop_tension_n.is_none() {
+        let relay_aborted = self.relay.is_some_and(|r| r.aborted());
+        if (!running && stop_tension_n.is_none()) || relay_aborted {
             self.active = Loop::Off;
             self.hold_length_m = None;
             let mut outputs = Outputs::safe(watchdog_ms);
-            outputs.brake = setpoint.mode == ReelMode::Brake;
+            outputs.brake = setpoint.mode == ReelMode::Brake || relay_aborted;
             return StepResult {
                 outputs,
                 measurements,
@@ -482,17 +503,46 @@ impl ReelController {
                     }
                     self.active = Loop::Speed;
                 }
-                let u = self.speed.update(
-                    target,
-                    reel_in_speed,
-                    load_ff,
-                    dt_s,
-                    OutputLimits {
-                        min: -max_torque_b,
-                        max: max_torque_b,
-                        rate_per_s: rate_limit,
-                    },
-                );
+                let speed_relay = match self.relay.as_mut() {
+                    Some(relay) if self.reaction.is_none() && relay.spec.on == RelayLoop::Speed => {
+                        let reference = *relay.reference_n.get_or_insert(m.outer_tension_n);
+                        let e = target - reel_in_speed;
+                        let limits = (-max_torque_b, max_torque_b);
+                        Some(relay.torque(e, (reference, m.outer_tension_n), load_ff, limits))
+                    }
+                    _ => None,
+                };
+                let u = match speed_relay {
+                    Some(Some(u)) => {
+                        self.speed.preload(load_ff, load_ff, target, reel_in_speed);
+                        u
+                    }
+                    Some(None) => {
+                        // The excursion was exceeded: the reel's safe state from this step on.
+                        self.active = Loop::Off;
+                        let mut outputs = Outputs::safe(watchdog_ms);
+                        outputs.brake = true;
+                        return StepResult {
+                            outputs,
+                            measurements,
+                            tension_setpoint_n: f64::NAN,
+                            torque_nm: [0.0, 0.0],
+                            event,
+                            inputs: *inputs,
+                        };
+                    }
+                    None => self.speed.update(
+                        target,
+                        reel_in_speed,
+                        load_ff,
+                        dt_s,
+                        OutputLimits {
+                            min: -max_torque_b,
+                            max: max_torque_b,
+                            rate_per_s: rate_limit,
+                        },
+                    ),
+                };
                 self.limited_setpoint_n = f64::NAN;
                 (u, f64::NAN)
             }
@@ -536,17 +586,47 @@ impl ReelController {
                 let gov_min = load_ff + kv * (-lim.max_speed_m_s - reel_in_speed);
                 let max = gov_max.clamp(-max_torque_b, max_torque_b);
                 let min = gov_min.clamp(-max_torque_b, max_torque_b).min(max);
-                let u = self.tension.update(
-                    sp,
-                    m.outer_tension_n,
-                    ff,
-                    dt_s,
-                    OutputLimits {
-                        min,
-                        max,
-                        rate_per_s: rate_limit,
-                    },
-                );
+                let relay_torque = match self.relay.as_mut() {
+                    Some(relay)
+                        if stop_tension_n.is_none() && relay.spec.on == RelayLoop::Tension =>
+                    {
+                        let e = sp - m.outer_tension_n;
+                        relay.torque(e, (sp, m.outer_tension_n), ff, (min, max))
+                    }
+                    _ => None,
+                };
+                if self.relay.is_some_and(|r| r.aborted()) {
+                    // The excursion was exceeded: the reel's safe state from this step on.
+                    self.active = Loop::Off;
+                    let mut outputs = Outputs::safe(watchdog_ms);
+                    outputs.brake = true;
+                    return StepResult {
+                        outputs,
+                        measurements,
+                        tension_setpoint_n: f64::NAN,
+                        torque_nm: [0.0, 0.0],
+                        event,
+                        inputs: *inputs,
+                    };
+                }
+                let u = match relay_torque {
+                    Some(u) => {
+                        // The PID follows on the feed-forward, to resume without a jump.
+                        self.tension.preload(ff, ff, sp, m.outer_tension_n);
+                        u
+                    }
+                    None => self.tension.update(
+                        sp,
+                        m.outer_tension_n,
+                        ff,
+                        dt_s,
+                        OutputLimits {
+                            min,
+                            max,
+                            rate_per_s: rate_limit,
+                        },
+                    ),
+                };
                 (u, sp)
             }
         };

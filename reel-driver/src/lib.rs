@@ -21,6 +21,7 @@ pub mod link;
 pub mod outer;
 pub mod pid;
 pub mod registers;
+pub mod relay;
 
 pub use controller::{ReelController, ReelEvent, StepResult};
 pub use driver::{DriverError, LinkStats, ReelDriver, ReelMonitor};
