@@ -191,6 +191,8 @@ pub struct FlightSoftware {
     /// The stamp of events: the most recent cycle that started.
     event_time: Timestamp,
     event_cycle: u64,
+    /// Relay auto-tuning (experiment.rs): flies the attitude cycles while it runs.
+    pub(crate) experiment: Option<crate::experiment::AttitudeRelay>,
 }
 
 impl FlightSoftware {
@@ -251,6 +253,7 @@ impl FlightSoftware {
             events: EventRing::new(),
             event_time: Timestamp::ZERO,
             event_cycle: 0,
+            experiment: None,
         })
     }
 
@@ -852,6 +855,12 @@ impl FlightSoftware {
                 Wrench::force(fx_n, fy_n)
             }
             CycleKind::Attitude => {
+                // Relay auto-tuning hook (experiment.rs).
+                if let Some(t) =
+                    crate::experiment::attitude_hook(self, est, &target.reference, dt_s)
+                {
+                    return Wrench::torque(t);
+                }
                 Wrench::torque(self.attitude.update(est, &target.reference, dt_s))
             }
         }

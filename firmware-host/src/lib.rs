@@ -15,6 +15,7 @@ pub mod cycle;
 pub mod detail;
 pub mod estimator;
 pub mod events;
+pub mod experiment;
 mod flight_loop;
 pub mod formation;
 mod fsw;
