@@ -11,6 +11,7 @@
 //! - [`serve`]: real-time HIL, the simulated rig served to `firmware-host fly` processes.
 #![warn(missing_docs)]
 
+pub mod autotune;
 pub mod devices;
 pub mod gyro_wire;
 pub mod noise;

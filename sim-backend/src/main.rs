@@ -60,6 +60,53 @@ enum Command {
         #[arg(long, value_enum, default_value_t = ReelLink::InProcess)]
         reel_link: ReelLink,
     },
+    /// Relay (Astrom-Hagglund) auto-tuning of the reel's tension loop or the attitude loop,
+    /// in lockstep on the simulated rig (docs/tuning.md "Relay auto-tuning").
+    ///
+    /// `reel`: the reel twin on the bench spring (configs/scenarios/reel-bench.toml), the
+    /// tension loop held at a set-point with the given gains, then motor B's torque switched
+    /// to the feed-forward +- d by the sign of the tension error. `attitude`: one simulator
+    /// holding its pose (station-keep), the relay flown on the flight software's attitude
+    /// cycles around the closed rate loop (the gains' kd kept), through allocation, PWM and
+    /// the valves. The relay's amplitude, hysteresis, allowed excursion, timing and the
+    /// stiff-line bound on the reel's kp are in configs/autotune.toml; leaving the excursion
+    /// aborts the experiment (the reel into its safe state, the simulator into SafeHold) and
+    /// nothing is proposed.
+    ///
+    /// Prints and writes <out>/autotune.json (the ultimate gain and period, the rule, its
+    /// gains and the proposal), <out>/gains-proposed.toml (the input gains file with only the
+    /// tuned keys changed, comments and layout kept) and <out>/relay_<loop>.png. The file is a
+    /// proposal for the operator to accept or reject; `--accept` writes it over the input.
+    Autotune {
+        /// The loop to tune.
+        #[arg(value_enum)]
+        tuned_loop: AutotuneLoop,
+        /// The gains file to start from (its gains fly the hold before the relay).
+        #[arg(long)]
+        gains: PathBuf,
+        /// The tuning rule: zn (Ziegler-Nichols PID), zn-pi, tl (Tyreus-Luyben PID) or pi
+        /// (a conservative PI).
+        #[arg(long, default_value = "tl")]
+        rule: tuning::rules::Rule,
+        /// Output directory (created if missing).
+        #[arg(long, short)]
+        out: PathBuf,
+        /// The experiments' settings.
+        #[arg(long, default_value = "configs/autotune.toml")]
+        config: PathBuf,
+        /// Override the experiment scenario's seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Write the proposed gains over the input file (after the proposal loads cleanly).
+        #[arg(long)]
+        accept: bool,
+        /// Fly the proposal before accepting it: `reel` runs the reel bench
+        /// (configs/scenarios/reel-bench.toml: the 0.5 -> 2.0 N step's overshoot and
+        /// settling), `attitude` a 30 degree heading step from the hold (overshoot, 2 %
+        /// settling). The figures are printed and added to autotune.json as `check`.
+        #[arg(long)]
+        check: bool,
+    },
     /// Serve the simulated rig in real time to `firmware-host fly` processes (real-time HIL).
     ///
     /// Writes <dir>/onboard-sim<N>.toml per simulator (the gyro's pseudo-terminal, the valve
@@ -210,6 +257,14 @@ impl VisionArgs {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum AutotuneLoop {
+    /// The reel's outer tension loop.
+    Reel,
+    /// The attitude loop.
+    Attitude,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum ReelLink {
     InProcess,
     Pty,
@@ -235,6 +290,46 @@ fn main() -> ExitCode {
 
 fn execute(command: Command) -> Result<()> {
     match command {
+        Command::Autotune {
+            tuned_loop,
+            gains,
+            rule,
+            out,
+            config,
+            seed,
+            accept,
+            check,
+        } => {
+            use sim_backend::autotune::{AutotuneOptions, TunedLoop, run_autotune};
+            let output = run_autotune(&AutotuneOptions {
+                check,
+                tuned_loop: match tuned_loop {
+                    AutotuneLoop::Reel => TunedLoop::Reel,
+                    AutotuneLoop::Attitude => TunedLoop::Attitude,
+                },
+                gains: gains.clone(),
+                config,
+                rule,
+                out_dir: out,
+                seed,
+            })
+            .context("relay auto-tuning")?;
+            println!("{}", serde_json::to_string_pretty(&output.report)?);
+            for f in &output.files {
+                println!("  wrote {}", f.display());
+            }
+            if accept {
+                std::fs::copy(&output.proposed_gains, &gains)
+                    .with_context(|| format!("writing {}", gains.display()))?;
+                println!("  accepted: wrote the proposal over {}", gains.display());
+            } else {
+                println!(
+                    "  proposal only: review {} (or rerun with --accept)",
+                    output.proposed_gains.display()
+                );
+            }
+            Ok(())
+        }
         Command::Serve {
             scenario,
             dir,

@@ -77,6 +77,11 @@ impl<L: OuterLoad> LockstepReel<L> {
         self.twin.truth()
     }
 
+    /// The tension loop (a relay experiment is started on it, for auto-tuning).
+    pub fn controller_mut(&mut self) -> &mut ReelController {
+        &mut self.controller
+    }
+
     /// Slack and over-tension events so far.
     pub fn counters(&self) -> ControllerCounters {
         self.controller.counters()

@@ -15,6 +15,7 @@ pub(crate) mod formation;
 mod plots;
 mod record;
 pub mod reel_bench;
+pub mod relay;
 pub(crate) mod single;
 pub mod summary;
 
