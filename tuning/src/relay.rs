@@ -15,8 +15,10 @@
 //! [`identify`] reads the record of such an experiment (time, error), finds the upward zero
 //! crossings (interpolated between samples) about the oscillation's own mean, and averages
 //! the period and half peak-to-peak amplitude over the last `periods` full periods. It refuses
-//! a record whose oscillation has not converged: the spread (max - min over mean) of the
-//! periods or of the amplitudes over those periods must stay within `max_spread_pct`.
+//! a record whose oscillation has not converged: over those periods, the spread (standard
+//! deviation over mean) of the periods and of the amplitudes, and their drift (the mean of the
+//! later half against the earlier half's), must each stay within `max_spread_pct`. The
+//! spread catches a noisy or irregular cycle, the drift one still growing or slowing.
 //!
 //! Units: `d` is in the actuator's unit and the error in the measurement's, so `Ku` is in
 //! actuator unit per measurement unit, as the gains it leads to.
@@ -32,8 +34,8 @@ pub struct RelaySpec {
     pub hysteresis: f64,
     /// Full periods at the end of the record to average over (at least 2).
     pub periods: usize,
-    /// Largest spread of the periods, and of the amplitudes, over those periods, % of their
-    /// mean.
+    /// Largest spread (standard deviation) and drift (later half's mean less the earlier
+    /// half's) of the periods, and of the amplitudes, over those periods, % of their mean.
     pub max_spread_pct: f64,
     /// The sample time of the loop the relay acts through, s (0 if continuous). The relay
     /// switches only at its samples, so an oscillation shorter than
@@ -58,10 +60,14 @@ pub struct Identified {
     pub mean_error: f64,
     /// Full periods averaged.
     pub periods_used: usize,
-    /// Spread of those periods, % of their mean.
+    /// Spread (standard deviation) of those periods, % of their mean.
     pub period_spread_pct: f64,
-    /// Spread of their amplitudes, % of their mean.
+    /// Spread (standard deviation) of their amplitudes, % of their mean.
     pub amplitude_spread_pct: f64,
+    /// Drift of the periods: the later half's mean less the earlier half's, % of the mean.
+    pub period_drift_pct: f64,
+    /// Drift of the amplitudes, % of the mean.
+    pub amplitude_drift_pct: f64,
 }
 
 /// Why a record gave no ultimate point.
@@ -81,14 +87,19 @@ pub enum RelayError {
     },
     /// The oscillation has not converged.
     #[error(
-        "the oscillation has not converged: period spread {period_spread_pct:.1} %, amplitude \
-         spread {amplitude_spread_pct:.1} % (limit {limit_pct:.1} %)"
+        "the oscillation has not converged: period spread {period_spread_pct:.1} % and drift \
+         {period_drift_pct:.1} %, amplitude spread {amplitude_spread_pct:.1} % and drift \
+         {amplitude_drift_pct:.1} % (limit {limit_pct:.1} %)"
     )]
     NotConverged {
         /// Spread of the periods, %.
         period_spread_pct: f64,
         /// Spread of the amplitudes, %.
         amplitude_spread_pct: f64,
+        /// Drift of the periods, %.
+        period_drift_pct: f64,
+        /// Drift of the amplitudes, %.
+        amplitude_drift_pct: f64,
         /// The limit, %.
         limit_pct: f64,
     },
@@ -169,10 +180,22 @@ pub fn identify(record: &[(f64, f64)], spec: &RelaySpec) -> Result<Identified, R
     let amplitude = mean(&amplitudes);
     let period_spread_pct = spread_pct(&lengths);
     let amplitude_spread_pct = spread_pct(&amplitudes);
-    if period_spread_pct > spec.max_spread_pct || amplitude_spread_pct > spec.max_spread_pct {
+    let period_drift_pct = drift_pct(&lengths);
+    let amplitude_drift_pct = drift_pct(&amplitudes);
+    if [
+        period_spread_pct,
+        amplitude_spread_pct,
+        period_drift_pct.abs(),
+        amplitude_drift_pct.abs(),
+    ]
+    .iter()
+    .any(|&x| !(x <= spec.max_spread_pct))
+    {
         return Err(RelayError::NotConverged {
             period_spread_pct,
             amplitude_spread_pct,
+            period_drift_pct,
+            amplitude_drift_pct,
             limit_pct: spec.max_spread_pct,
         });
     }
@@ -197,6 +220,8 @@ pub fn identify(record: &[(f64, f64)], spec: &RelaySpec) -> Result<Identified, R
         periods_used: periods.len(),
         period_spread_pct,
         amplitude_spread_pct,
+        period_drift_pct,
+        amplitude_drift_pct,
     })
 }
 
@@ -281,18 +306,25 @@ fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
+/// Standard deviation over mean, %.
 fn spread_pct(v: &[f64]) -> f64 {
     let m = mean(v);
-    let (lo, hi) = v
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
-            (lo.min(x), hi.max(x))
-        });
+    let var = v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len().max(1) as f64;
     if m.abs() > 0.0 {
-        100.0 * (hi - lo) / m.abs()
+        100.0 * var.sqrt() / m.abs()
     } else {
         f64::INFINITY
     }
+}
+
+/// The later half's mean less the earlier half's, over the mean, %.
+fn drift_pct(v: &[f64]) -> f64 {
+    let m = mean(v);
+    let half = v.len() / 2;
+    if half == 0 || m == 0.0 {
+        return 0.0;
+    }
+    100.0 * (mean(&v[v.len() - half..]) - mean(&v[..half])) / m.abs()
 }
 
 #[cfg(test)]

@@ -56,6 +56,8 @@ pub struct AttitudeRelaySettings {
     pub hysteresis_rad: f64,
     /// Largest allowed |heading error|, deg.
     pub max_excursion_deg: f64,
+    /// The largest heading step the proposed gains must take, deg.
+    pub design_step_deg: f64,
     /// Attitude time held before the relay, s.
     pub settle_s: f64,
     /// Time the relay runs, s.
@@ -158,6 +160,7 @@ impl AutotuneConfig {
         let a = &self.attitude;
         positive("attitude.relay_amplitude_nm", a.relay_amplitude_nm);
         positive("attitude.max_excursion_deg", a.max_excursion_deg);
+        positive("attitude.design_step_deg", a.design_step_deg);
         positive("attitude.relay_s", a.relay_s);
         positive("attitude.max_spread_pct", a.max_spread_pct);
         for (name, v) in [

@@ -525,21 +525,40 @@ pub fn attitude_relay(
 /// The attitude proposal: the rule's kp and ki, and the damping the relay ran with plus the
 /// rule's derivative.
 pub fn attitude_proposal(
+    rig: &testbed_config::Rig,
     gains: &Gains,
+    cfg: &config::AttitudeRelaySettings,
     id: &Identified,
     rule: Rule,
 ) -> Result<(PidGains, Proposal, Vec<String>), AutotuneError> {
     let rule_gains = rule.gains(id.ultimate_gain, id.ultimate_period_s)?;
     let kd_in = gains.attitude.kd_nm_s_per_rad;
-    let notes = vec![format!(
+    let kd = kd_in + rule_gains.kd;
+    let mut notes = vec![format!(
         "identified around the closed rate loop (kd {kd_in} N m s/rad kept in the relay): kd = \
-         {kd_in} + the rule's {:.4} N m s/rad",
+         {kd_in} + the rule's {:.4} = {kd:.4} N m s/rad",
         rule_gains.kd
     )];
+    // The saturated step: the switching line must be one the torque limit can follow.
+    let alpha = gains.attitude.max_torque_nm
+        / (firmware_host::control::CYCLES_PER_KIND * rig.body.inertia_kg_m2);
+    let tau_min = (2.0 * cfg.design_step_deg.to_radians() / (3.0 * alpha)).sqrt();
+    let (kp, ki) = if kd / rule_gains.kp < tau_min {
+        let kp = kd / tau_min;
+        notes.push(format!(
+            "kp {:.3} N m/rad held to kd / {tau_min:.3} s = {kp:.3} N m/rad so that a \
+             {} deg step, saturated at {:.3} rad/s^2, follows its switching line; ki scaled \
+             with it (Ti kept)",
+            rule_gains.kp, cfg.design_step_deg, alpha
+        ));
+        (kp, rule_gains.ki * kp / rule_gains.kp)
+    } else {
+        (rule_gains.kp, rule_gains.ki)
+    };
     let proposal = Proposal::Attitude {
-        kp_nm_per_rad: round_sig(rule_gains.kp, 3),
-        ki_nm_per_rad_s: round_sig(rule_gains.ki, 3),
-        kd_nm_s_per_rad: round_sig(kd_in + rule_gains.kd, 3),
+        kp_nm_per_rad: round_sig(kp, 3),
+        ki_nm_per_rad_s: round_sig(ki, 3),
+        kd_nm_s_per_rad: round_sig(kd, 3),
     };
     Ok((rule_gains, proposal, notes))
 }
@@ -730,7 +749,7 @@ pub fn run_autotune(opts: &AutotuneOptions) -> Result<AutotuneOutput, AutotuneEr
         (TunedLoop::Reel, Some((_, _, sg))) => {
             reel_proposal(&scenario, &gains, &cfg.reel, &id, sg, opts.rule)?
         }
-        _ => attitude_proposal(&gains, &id, opts.rule)?,
+        _ => attitude_proposal(&scenario.rig, &gains, &cfg.attitude, &id, opts.rule)?,
     };
     let report = TuningReport {
         tuned_loop: opts.tuned_loop,
