@@ -14,15 +14,20 @@
 //! Everything else is the flight software's own: the torque goes through allocation, PWM and
 //! the valves on attitude cycles only (one cycle in two, 120 ms apart), position cycles keep
 //! holding position, and the safety monitor runs as always. A heading error beyond the
-//! allowed excursion trips SafeHold through [`FlightSoftware::trip`] with
-//! [`SafeReason::OperatorHold`]: the experiment is the operator's, its bound the operator's
-//! hold, and the detail names the relay.
+//! allowed excursion trips SafeHold through `FlightSoftware::trip` with
+//! `SafeReason::OperatorHold`: the experiment is the operator's, its bound the operator's
+//! hold, and the detail ([`EXCURSION_DETAIL`]) names the relay.
+//!
+//! The flight software holds the experiment (`FlightSoftware::attitude_relay_mut`: put one
+//! in to start it, take it out for its record); this module does not name the flight
+//! software, so the two do not import each other.
 
 use crate::cycle::Estimate;
-use crate::fsw::FlightSoftware;
 use crate::reference::RefState;
-use crate::safety::SafeReason;
 use rig_api::planar::wrap_angle;
+
+/// The SafeHold detail of a relay that left its allowed excursion.
+pub const EXCURSION_DETAIL: &str = "attitude relay: heading error beyond its allowed excursion";
 
 /// An attitude relay experiment's settings.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -70,8 +75,7 @@ pub struct RelaySample {
     pub torque_nm: f64,
 }
 
-/// An attitude relay experiment, flown by [`FlightSoftware`] once started with
-/// [`FlightSoftware::start_attitude_relay`].
+/// An attitude relay experiment, flown by the flight software while it holds it.
 #[derive(Clone, Debug)]
 pub struct AttitudeRelay {
     config: AttitudeRelayConfig,
@@ -82,9 +86,13 @@ pub struct AttitudeRelay {
 }
 
 /// What the relay makes of an attitude cycle.
-enum RelayCycle {
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum RelayCycle {
+    /// The attitude controller flies this cycle (before or after the relay).
     Controller,
+    /// The relay's torque, N m.
     Torque(f64),
+    /// The heading left its allowed excursion: trip SafeHold.
     Abort,
 }
 
@@ -121,7 +129,8 @@ impl AttitudeRelay {
         &self.record
     }
 
-    fn cycle(&mut self, est: &Estimate, reference: &RefState, dt_s: f64) -> RelayCycle {
+    /// One attitude cycle, `dt_s` after the previous one.
+    pub fn cycle(&mut self, est: &Estimate, reference: &RefState, dt_s: f64) -> RelayCycle {
         let c = self.config;
         self.elapsed_s += dt_s;
         let relay_s = self.elapsed_s - c.start_after_s;
@@ -158,45 +167,5 @@ impl AttitudeRelay {
             });
         }
         RelayCycle::Torque(torque)
-    }
-}
-
-impl FlightSoftware {
-    /// Start an attitude relay experiment: from its start time on it flies the attitude
-    /// cycles in place of the attitude controller (formation mode excepted).
-    pub fn start_attitude_relay(&mut self, relay: AttitudeRelay) {
-        self.experiment = Some(relay);
-    }
-
-    /// The attitude relay experiment, if one was started.
-    pub fn attitude_relay(&self) -> Option<&AttitudeRelay> {
-        self.experiment.as_ref()
-    }
-
-    /// Take the attitude relay experiment out (the controller flies every cycle again).
-    pub fn take_attitude_relay(&mut self) -> Option<AttitudeRelay> {
-        self.experiment.take()
-    }
-}
-
-/// The hook in the attitude cycle's demand: the relay's torque while it runs, None to let
-/// the attitude controller fly. Beyond the allowed excursion it trips SafeHold.
-pub(crate) fn attitude_hook(
-    fsw: &mut FlightSoftware,
-    est: &Estimate,
-    reference: &RefState,
-    dt_s: f64,
-) -> Option<f64> {
-    let relay = fsw.experiment.as_mut()?;
-    match relay.cycle(est, reference, dt_s) {
-        RelayCycle::Controller => None,
-        RelayCycle::Torque(t) => Some(t),
-        RelayCycle::Abort => {
-            fsw.trip(
-                SafeReason::OperatorHold,
-                "attitude relay: heading error beyond its allowed excursion",
-            );
-            Some(0.0)
-        }
     }
 }

@@ -192,7 +192,7 @@ pub struct FlightSoftware {
     event_time: Timestamp,
     event_cycle: u64,
     /// Relay auto-tuning (experiment.rs): flies the attitude cycles while it runs.
-    pub(crate) experiment: Option<crate::experiment::AttitudeRelay>,
+    experiment: Option<crate::experiment::AttitudeRelay>,
 }
 
 impl FlightSoftware {
@@ -658,6 +658,12 @@ impl FlightSoftware {
         self.last_cycle = Some(cycle);
     }
 
+    /// The attitude relay experiment (experiment.rs): put one in to start it, take it out
+    /// for its record.
+    pub fn attitude_relay_mut(&mut self) -> &mut Option<crate::experiment::AttitudeRelay> {
+        &mut self.experiment
+    }
+
     /// Run cycle `cycle` at time `now` (its deadline) and return its record.
     pub fn run_cycle(&mut self, cycle: u64, now: Timestamp, overrun: bool) -> &CycleTelemetry {
         let tick = Tick {
@@ -855,12 +861,21 @@ impl FlightSoftware {
                 Wrench::force(fx_n, fy_n)
             }
             CycleKind::Attitude => {
-                // Relay auto-tuning hook (experiment.rs).
-                if let Some(t) =
-                    crate::experiment::attitude_hook(self, est, &target.reference, dt_s)
+                // --- relay auto-tuning hook (experiment.rs) ---
+                use crate::experiment::{EXCURSION_DETAIL, RelayCycle};
+                match self
+                    .experiment
+                    .as_mut()
+                    .map(|r| r.cycle(est, &target.reference, dt_s))
                 {
-                    return Wrench::torque(t);
+                    Some(RelayCycle::Torque(t)) => return Wrench::torque(t),
+                    Some(RelayCycle::Abort) => {
+                        self.trip(SafeReason::OperatorHold, EXCURSION_DETAIL);
+                        return Wrench::default();
+                    }
+                    Some(RelayCycle::Controller) | None => {}
                 }
+                // --- end of the hook ---
                 Wrench::torque(self.attitude.update(est, &target.reference, dt_s))
             }
         }

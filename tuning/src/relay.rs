@@ -189,7 +189,7 @@ pub fn identify(record: &[(f64, f64)], spec: &RelaySpec) -> Result<Identified, R
         amplitude_drift_pct.abs(),
     ]
     .iter()
-    .any(|&x| !(x <= spec.max_spread_pct))
+    .any(|&x| x.is_nan() || x > spec.max_spread_pct)
     {
         return Err(RelayError::NotConverged {
             period_spread_pct,

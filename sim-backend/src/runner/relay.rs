@@ -70,7 +70,7 @@ pub fn fly_heading(
         judge,
     } = single::setup(loaded)?;
     if let (Some(relay), Some((_, fsw, _))) = (relay, crew.first_mut()) {
-        fsw.start_attitude_relay(relay);
+        *fsw.attitude_relay_mut() = Some(relay);
     }
     let setup = Setup {
         world,
@@ -92,6 +92,6 @@ pub fn fly_heading(
     Ok(HeadingFlight {
         headings,
         safe_mode: first.as_ref().and_then(|f| f.safe_reason.clone()),
-        relay: first.and_then(|f| f.flight.flight_software_mut().take_attitude_relay()),
+        relay: first.and_then(|f| f.flight.flight_software_mut().attitude_relay_mut().take()),
     })
 }
