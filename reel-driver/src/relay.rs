@@ -136,3 +136,53 @@ impl RelayState {
         Some(torque)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn relay() -> RelayState {
+        RelayState::new(TensionRelay {
+            on: RelayLoop::Tension,
+            amplitude_nm: 0.01,
+            hysteresis: 0.05,
+            max_excursion_n: 1.0,
+        })
+    }
+
+    #[test]
+    fn switches_by_the_error_with_hysteresis_about_the_feed_forward() {
+        let mut r = relay();
+        let limits = (-1.0, 1.0);
+        // Starts reeling in harder; stays so inside the hysteresis.
+        assert_eq!(r.torque(-0.04, (1.5, 1.54), 0.02, limits), Some(0.03));
+        // Past -eps (tension high): eases.
+        assert_eq!(r.torque(-0.06, (1.5, 1.56), 0.02, limits), Some(0.01));
+        assert_eq!(r.torque(0.04, (1.5, 1.46), 0.02, limits), Some(0.01));
+        assert_eq!(r.torque(0.06, (1.5, 1.44), 0.02, limits), Some(0.03));
+        assert!(matches!(
+            r.status,
+            RelayStatus::Running {
+                clipped_steps: 0,
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn clipping_is_counted_and_an_excursion_aborts() {
+        let mut r = relay();
+        assert_eq!(r.torque(0.1, (1.5, 1.4), 0.02, (-1.0, 0.025)), Some(0.025));
+        assert!(matches!(
+            r.status,
+            RelayStatus::Running {
+                clipped_steps: 1,
+                ..
+            }
+        ));
+        assert_eq!(r.torque(1.2, (1.5, 0.3), 0.02, (-1.0, 1.0)), None);
+        assert!(r.aborted());
+        // Aborted stays aborted.
+        assert_eq!(r.torque(0.0, (1.5, 1.5), 0.02, (-1.0, 1.0)), None);
+    }
+}
