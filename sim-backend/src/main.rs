@@ -64,18 +64,24 @@ enum Command {
     /// in lockstep on the simulated rig (docs/tuning.md "Relay auto-tuning").
     ///
     /// `reel`: the reel twin on the bench spring (configs/scenarios/reel-bench.toml), the
-    /// tension loop held at a set-point with the given gains, then motor B's torque switched
-    /// to the feed-forward +- d by the sign of the tension error. `attitude`: one simulator
-    /// holding its pose (station-keep), the relay flown on the flight software's attitude
-    /// cycles around the closed rate loop (the gains' kd kept), through allocation, PWM and
-    /// the valves. The relay's amplitude, hysteresis, allowed excursion, timing and the
-    /// stiff-line bound on the reel's kp are in configs/autotune.toml; leaving the excursion
-    /// aborts the experiment (the reel into its safe state, the simulator into SafeHold) and
-    /// nothing is proposed.
+    /// tension loop held at a set-point with the given gains; then a relay on the speed loop
+    /// (motor B at the measured load +- d by the sign of the speed error: `[reel.speed]` kp,
+    /// ki, which also set the tension loop's speed governor), and one on the tension loop
+    /// (motor B at the feed-forward +- d by the sign of the tension error: `[reel.tension]`
+    /// kp, ki, drum damping). The tension kp is held to `loop_gain_limit` x the drum radius
+    /// (the floor's stiff lines), the tension derivative stays off and the rule's derivative
+    /// becomes drum damping. `attitude`: one simulator holding its pose (station-keep), the
+    /// relay flown on the flight software's attitude cycles around the closed rate loop (the
+    /// gains' kd kept), through allocation, PWM and the valves: `[attitude]` kp, ki, kd, with
+    /// kp held so that a `design_step_deg` step saturating the thrusters does not overshoot.
+    /// The relays' amplitudes, hysteresis, allowed excursions, timing and the bounds are in
+    /// configs/autotune.toml; leaving an excursion aborts the experiment (the reel into its
+    /// safe state, the simulator into SafeHold) and nothing is proposed.
     ///
     /// Prints and writes <out>/autotune.json (the ultimate gain and period, the rule, its
     /// gains and the proposal), <out>/gains-proposed.toml (the input gains file with only the
-    /// tuned keys changed, comments and layout kept) and <out>/relay_<loop>.png. The file is a
+    /// tuned keys changed, comments and layout kept), <out>/relay_<loop>.png and the relays'
+    /// records (relay_record*.csv: time, error, actuator). The file is a
     /// proposal for the operator to accept or reject; `--accept` writes it over the input.
     Autotune {
         /// The loop to tune.

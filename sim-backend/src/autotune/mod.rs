@@ -370,7 +370,7 @@ pub fn reel_relay(
     reel.controller_mut().stop_relay();
     let spec = RelaySpec {
         amplitude: d_nm,
-        hysteresis: cfg.hysteresis_n,
+        hysteresis,
         periods: cfg.periods,
         max_spread_pct: cfg.max_spread_pct,
         sample_time_s: period_s,
