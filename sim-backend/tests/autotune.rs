@@ -15,7 +15,8 @@ use reel_driver::relay::RelayLoop;
 use sim_backend::autotune::config::AutotuneConfig;
 use sim_backend::autotune::{
     AutotuneError, AutotuneOptions, Proposal, TunedLoop, attitude_proposal, attitude_relay,
-    heading_step, reel_bench_figures, reel_proposal, reel_relay, run_autotune, speed_gains,
+    heading_step, proposed_gains_text, reel_bench_figures, reel_proposal, reel_relay, run_autotune,
+    speed_gains,
 };
 use sim_backend::devices::Lockstep;
 use sim_backend::runner::run_scenario_with_feeds;
@@ -229,4 +230,37 @@ fn the_command_writes_a_proposal_that_keeps_the_files_comments_and_layout() {
             .is_some_and(|k| k > 0.0)
     );
     assert!(dir.path().join("relay_attitude.png").is_file());
+}
+
+#[test]
+fn the_reel_proposal_changes_only_its_keys_and_keeps_the_comment_lines_above_them() {
+    let (proposal, _) = reel_tuned();
+    let input = configs().join("tests/gains-fifth.toml");
+    let before = std::fs::read_to_string(&input).expect("input");
+    let after = proposed_gains_text(&before, proposal, &input).expect("proposal");
+    let (b, a): (Vec<&str>, Vec<&str>) = (before.lines().collect(), after.lines().collect());
+    assert_eq!(b.len(), a.len(), "{after}");
+    let keys = [
+        "kp_nm_per_n",
+        "ki_nm_per_n_s",
+        "kd_nm_s_per_n",
+        "drum_damping_nm_s_per_m",
+        "kp_nm_s_per_m",
+        "ki_nm_per_m",
+    ];
+    for (old, new) in b.iter().zip(&a).filter(|(x, y)| x != y) {
+        let key = old.split('=').next().unwrap_or_default().trim();
+        assert!(keys.contains(&key), "{old} -> {new}");
+        assert_eq!(
+            old.split('#').nth(1),
+            new.split('#').nth(1),
+            "{old} -> {new}"
+        );
+    }
+    // [reel.inner] has the same key names as [reel.tension]: it is left alone.
+    let inner = |text: &str| {
+        let start = text.find("[reel.inner]").expect("inner table");
+        text[start..start + 120].to_string()
+    };
+    assert_eq!(inner(&before), inner(&after));
 }

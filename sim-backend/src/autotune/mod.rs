@@ -589,15 +589,18 @@ pub fn proposed_gains_text(
         let table = item
             .and_then(|i| i.as_table_like_mut())
             .ok_or_else(|| err(format!("no [{}] table", tables.join("."))))?;
-        let decor = table
-            .get(key)
-            .and_then(|i| i.as_value())
-            .map(|v| v.decor().clone());
-        let mut new_value = toml_edit::Value::from(value);
-        if let Some(decor) = decor {
-            *new_value.decor_mut() = decor;
+        // The value is replaced in place: the key keeps its own decor (the comment lines
+        // above it) and the value its trailing comment.
+        match table.get_mut(key).and_then(|i| i.as_value_mut()) {
+            Some(old) => {
+                let decor = old.decor().clone();
+                *old = toml_edit::Value::from(value);
+                *old.decor_mut() = decor;
+            }
+            None => {
+                table.insert(key, toml_edit::value(value));
+            }
         }
-        table.insert(key, toml_edit::Item::Value(new_value));
     }
     Ok(doc.to_string())
 }
