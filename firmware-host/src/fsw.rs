@@ -200,6 +200,8 @@ pub struct FlightSoftware {
     reel_gains_changed: bool,
     /// The step test's offsets, while Running; cleared when the run stops.
     step: StepOffset,
+    /// Relay auto-tuning (experiment.rs): flies the attitude cycles while it runs.
+    experiment: Option<crate::experiment::AttitudeRelay>,
 }
 
 /// What a step test steps (`FlightSoftware::step_test`).
@@ -320,6 +322,7 @@ impl FlightSoftware {
             tuned_rig: rig.clone(),
             reel_gains_changed: false,
             step: StepOffset::default(),
+            experiment: None,
         })
     }
 
@@ -879,6 +882,12 @@ impl FlightSoftware {
         self.last_cycle = Some(cycle);
     }
 
+    /// The attitude relay experiment (experiment.rs): put one in to start it, take it out
+    /// for its record.
+    pub fn attitude_relay_mut(&mut self) -> &mut Option<crate::experiment::AttitudeRelay> {
+        &mut self.experiment
+    }
+
     /// Run cycle `cycle` at time `now` (its deadline) and return its record.
     pub fn run_cycle(&mut self, cycle: u64, now: Timestamp, overrun: bool) -> &CycleTelemetry {
         let tick = Tick {
@@ -1082,6 +1091,21 @@ impl FlightSoftware {
                 Wrench::force(fx_n, fy_n)
             }
             CycleKind::Attitude => {
+                // --- relay auto-tuning hook (experiment.rs) ---
+                use crate::experiment::{EXCURSION_DETAIL, RelayCycle};
+                match self
+                    .experiment
+                    .as_mut()
+                    .map(|r| r.cycle(est, &target.reference, dt_s))
+                {
+                    Some(RelayCycle::Torque(t)) => return Wrench::torque(t),
+                    Some(RelayCycle::Abort) => {
+                        self.trip(SafeReason::TuningExcursion, EXCURSION_DETAIL);
+                        return Wrench::default();
+                    }
+                    Some(RelayCycle::Controller) | None => {}
+                }
+                // --- end of the hook ---
                 Wrench::torque(self.attitude.update(est, &target.reference, dt_s))
             }
         }

@@ -114,6 +114,8 @@ pub enum SafeReason {
     PeerStopped,
     /// Braking found no rest within `safety.braking_timeout_ms`.
     BrakingTimeout,
+    /// A relay auto-tuning experiment left its allowed excursion (configs/autotune.toml).
+    TuningExcursion,
 }
 
 impl SafeReason {
@@ -137,6 +139,7 @@ impl SafeReason {
             SafeReason::OperatorAbort => "operator abort",
             SafeReason::PeerStopped => "another simulator of the formation stopped",
             SafeReason::BrakingTimeout => "braking found no rest in time",
+            SafeReason::TuningExcursion => "a tuning experiment left its allowed excursion",
         }
     }
 
@@ -1119,6 +1122,7 @@ mod tests {
             SafeReason::OperatorAbort,
             SafeReason::PeerStopped,
             SafeReason::BrakingTimeout,
+            SafeReason::TuningExcursion,
         ];
         assert_eq!(all.len(), REASON_NAMES.len());
         for r in all {

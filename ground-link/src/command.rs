@@ -487,7 +487,7 @@ pub const PARAM_REFUSED_PREFIX: &str = "refused ";
 /// The names of the on-board program's stop reasons, by code (HEARTBEAT custom mode bits
 /// 8..24, denial STATUSTEXT): code k is `REASON_NAMES[k - 1]`, 0 is none. The program's
 /// `SafeReason` is checked against this table by a test of its own.
-pub const REASON_NAMES: [&str; 17] = [
+pub const REASON_NAMES: [&str; 18] = [
     "StaleFix",
     "StaleGyro",
     "NearFloorEdge",
@@ -505,6 +505,7 @@ pub const REASON_NAMES: [&str; 17] = [
     "OperatorAbort",
     "PeerStopped",
     "BrakingTimeout",
+    "TuningExcursion",
 ];
 
 /// The denial reasons past the stop reasons: an arm or start refused in a state.
@@ -525,7 +526,7 @@ const REFUSAL_NAMES: [(u16, &str); 10] = [
 pub fn reason_name(code: u16) -> Option<&'static str> {
     match code {
         0 => None,
-        1..=17 => REASON_NAMES.get(usize::from(code) - 1).copied(),
+        1..=18 => REASON_NAMES.get(usize::from(code) - 1).copied(),
         _ => REFUSAL_NAMES
             .iter()
             .find(|(c, _)| *c == code)
