@@ -1,7 +1,8 @@
 //! The control path does not allocate: a counting global allocator watches 1000 cycles of
 //! `FlightLoop::step` (estimation, control, allocation, safety) against allocation-free fakes,
 //! once holding a pose and once in formation mode (profile sampling, Eq. 37 / 38, the Eq. 39
-//! reel set-point and the reel seam). The count is per thread: only the loop's thread counts.
+//! reel set-point and the reel seam), with every live parameter set and tension steps between
+//! its cycles. The count is per thread: only the loop's thread counts.
 
 mod common;
 mod counting_alloc;
@@ -180,7 +181,25 @@ fn a_thousand_cycles_allocate_nothing() {
     assert_eq!(l.flight_software().mode(), Mode::Running);
     counting(true);
     let (mut pulses, mut setpoints, mut min_n, mut max_n) = (0, 0, f64::MAX, f64::MIN);
-    for _ in 0..1000 {
+    let mut sets = 0;
+    for k in 0..1000usize {
+        // Between cycles, as the command link's operator does: every parameter set in turn
+        // (to its own value, so the flight goes on unchanged, through every loop's retune),
+        // the reel's gains taken, and tension steps up and back.
+        if k % 10 == 0 {
+            let fsw = l.flight_software_mut();
+            let i = (k / 10) % testbed_config::params::PARAMS.len();
+            if let Some(v) = fsw.param(i) {
+                fsw.set_param(i, v).expect("its own value is in range");
+                sets += 1;
+            }
+            let _ = fsw.take_reel_gains_change();
+            if k % 100 == 0 {
+                let step = if (k / 100) % 2 == 0 { 0.1 } else { -0.1 };
+                let _ = fsw.step_test(firmware_host::StepAxis::Tension, step);
+            }
+            fsw.drain_events(|_| {});
+        }
         let t = l.step();
         pulses += t.valves.on_time.iter().filter(|d| !d.is_zero()).count();
         if let Some(sp) = t.reel_setpoint.filter(|s| s.mode == ReelMode::Tension) {
@@ -198,5 +217,13 @@ fn a_thousand_cycles_allocate_nothing() {
         "Eq. 39 followed the length: {min_n} .. {max_n}"
     );
     assert!(l.reel().1.is_some());
-    assert_eq!(allocations(), 0, "the formation control path allocated");
+    assert!(
+        sets >= testbed_config::params::PARAMS.len(),
+        "every parameter was set: {sets}"
+    );
+    assert_eq!(
+        allocations(),
+        0,
+        "the formation control path allocated (with {sets} parameter sets)"
+    );
 }

@@ -222,6 +222,23 @@ fn parameters_are_listed_set_refused_stepped_and_saved_on_a_running_program() {
         history.contains("attitude.kp_nm_per_rad\", old = 10.0, new = 20.0"),
         "{history}"
     );
+    // `gains pull`: the saved file's values into a repository copy, comments kept, as a diff.
+    let repo_copy = dir.path().join("repo-gains.toml");
+    std::fs::write(&repo_copy, &original).expect("write");
+    let (saved_path, pulled, diff) = ground_station::gains::pull(
+        &mut station,
+        1,
+        &repo_copy,
+        &dir.path().join("rig.toml"),
+        T * 4,
+    )
+    .expect("pull");
+    println!("pulled {saved_path}:\n{diff}");
+    assert_eq!(pulled, saved, "the pulled text is the saved file's");
+    assert!(
+        diff.contains("-kp_nm_per_rad = 10.0") && diff.contains("+kp_nm_per_rad = 20.0"),
+        "{diff}"
+    );
     let files = station.param_files(1, T).expect("the files a save writes");
     assert!(
         files.contains(
