@@ -117,8 +117,8 @@ fn an_out_of_range_or_inconsistent_set_is_refused_and_changes_nothing() {
         Err(ParamRefusal::AboveMax { .. })
     ));
     assert_eq!(fsw.param(index("ATT_KP")), Some(10.0));
-    // Below the low limit is in range, but not above the high one.
-    assert!(matches!(fsw.set_param(index("SAFE_TENS_LO_N"), 1.5), Ok(_)));
+    // A low limit of 1.5 N is in range; a high limit below it is not.
+    assert!(fsw.set_param(index("SAFE_TENS_LO_N"), 1.5).is_ok());
     fsw.set_param(index("SAFE_TENS_HI_N"), 1.0)
         .expect_err("high below low");
     assert_eq!(fsw.param(index("SAFE_TENS_HI_N")), Some(6.0));
