@@ -338,3 +338,45 @@ min_on_time_ms = 8        # repeatable impulse
         assert!(again.is_empty(), "nothing new to save");
     }
 }
+
+#[cfg(test)]
+mod shipped_file {
+    use super::*;
+
+    #[test]
+    fn every_value_of_the_shipped_gains_rewritten_changes_only_its_own_line() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("gains.toml");
+        let text = std::fs::read_to_string(&path).expect("shipped gains");
+        let (mut gains, _) = crate::load_gains(&path).expect("loads");
+        let (mut rig, _) = crate::load_rig(&path.with_file_name("rig.toml")).expect("loads");
+        // Each gains parameter doubled (or set to 1 where it is 0), one file edit for all.
+        let values: Vec<KeyValue> = values_of(ParamFile::Gains, &mut gains, &mut rig)
+            .into_iter()
+            .map(|kv| KeyValue {
+                value: if kv.value == 0.0 { 1.0 } else { kv.value * 2.0 },
+                ..kv
+            })
+            .collect();
+        let (new, changes) = edit_text(&path, &text, &values).expect("edits");
+        assert_eq!(changes.len(), values.len());
+        let (old_lines, new_lines): (Vec<&str>, Vec<&str>) =
+            (text.lines().collect(), new.lines().collect());
+        assert_eq!(old_lines.len(), new_lines.len(), "no line added or lost");
+        let changed = old_lines
+            .iter()
+            .zip(&new_lines)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert_eq!(changed, values.len(), "one line per value");
+        for (a, b) in old_lines.iter().zip(&new_lines) {
+            // Comment lines, blank lines and headers are untouched; a value's own comment too.
+            if a.trim_start().starts_with('#') || a.trim().is_empty() || a.starts_with('[') {
+                assert_eq!(a, b);
+            }
+            assert_eq!(
+                a.split_once('#').map(|c| c.1),
+                b.split_once('#').map(|c| c.1)
+            );
+        }
+    }
+}
