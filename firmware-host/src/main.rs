@@ -62,6 +62,33 @@ enum Command {
         #[arg(long, default_value_t = 2000)]
         wait_ms: u64,
     },
+    /// Validate a complete on-board set before a start: the on-board file, the rig and gains
+    /// files, the profile (with the arm check) or `[reference]`, and the signing key (64 hex
+    /// digits, owned by the user the program runs as, mode 0600 or 0400: refused if group or
+    /// others may read it). Every problem names its file, its key and the reason. With
+    /// `--devices` it also opens every device the on-board file names, as `check-onboard`
+    /// does, without opening a valve (the systemd unit runs it so, as ExecStartPre).
+    ///
+    /// Exit codes: 0 the set is valid (with --devices: and every device opened); 1 a file or
+    /// the key is invalid; 2 usage error; 3 the files are valid but a device failed. A silent
+    /// ground station and a refused real-time setting are printed as notes and do not fail
+    /// the check (`fly` starts without them).
+    CheckConfig {
+        /// The on-board file (e.g. /etc/firmware-host/onboard/sim2.toml).
+        #[arg(long)]
+        onboard: PathBuf,
+        /// Also open every device the on-board file names (valves driven low, heartbeat,
+        /// gyro, reel, ground link, log directory).
+        #[arg(long)]
+        devices: bool,
+        /// With --devices: how long to wait for the gyro, reel and ground station, ms.
+        #[arg(long, default_value_t = 2000)]
+        wait_ms: u64,
+        /// The user that must own the key file (name or uid); default: the user running
+        /// the check, as under the unit.
+        #[arg(long, value_name = "USER")]
+        key_owner: Option<String>,
+    },
     /// Validate a scenario with its rig and gains files, and print the thruster effectiveness
     /// table (each thruster's force and torque) and the opposed pairs the allocation uses.
     Check {
@@ -117,6 +144,12 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Fly { onboard, start_at } => return fly(&onboard, start_at),
         Command::CheckOnboard { onboard, wait_ms } => check_onboard(&onboard, wait_ms),
+        Command::CheckConfig {
+            onboard,
+            devices,
+            wait_ms,
+            key_owner,
+        } => return check_config(&onboard, devices, wait_ms, key_owner.as_deref()),
         Command::Check { scenario } => check(&scenario),
         Command::CheckProfile {
             profile,
@@ -181,6 +214,73 @@ fn check_onboard(onboard: &std::path::Path, wait_ms: u64) -> Result<()> {
         Ok(())
     } else {
         bail!("some devices failed (above); no valve was opened")
+    }
+}
+
+fn check_config(
+    onboard: &std::path::Path,
+    devices: bool,
+    wait_ms: u64,
+    key_owner: Option<&str>,
+) -> std::process::ExitCode {
+    use firmware_host::onboard::check_config::{self as cc, CheckConfigOptions};
+    let key_owner = match key_owner.map(resolve_user).transpose() {
+        Ok(uid) => uid,
+        Err(e) => {
+            eprintln!("error: --key-owner: {e}");
+            return std::process::ExitCode::from(2);
+        }
+    };
+    let options = CheckConfigOptions {
+        key_owner,
+        devices: devices.then(|| Duration::from_millis(wait_ms)),
+    };
+    let result = cc::check_config(onboard, &options);
+    for line in &result.passed {
+        println!("  ok    {line}");
+    }
+    if let Some(report) = &result.devices {
+        for d in &report.devices {
+            match &d.outcome {
+                Ok(what) => println!("  ok    {:<12} {what}", d.device),
+                Err(why) => println!("  FAIL  {:<12} {why}", d.device),
+            }
+        }
+    }
+    for note in &result.notes {
+        println!("  note  {note}");
+    }
+    for p in result.problems.iter().chain(&result.device_problems) {
+        eprintln!("error: {p}");
+    }
+    let code = result.exit_code();
+    match code {
+        cc::EXIT_OK => println!(
+            "{}: the on-board set is valid{}",
+            onboard.display(),
+            if devices {
+                "; every device opened, no valve was opened"
+            } else {
+                ""
+            }
+        ),
+        cc::EXIT_INVALID => eprintln!("{}: the on-board set is invalid", onboard.display()),
+        _ => eprintln!(
+            "{}: the files are valid, but a device failed; no valve was opened",
+            onboard.display()
+        ),
+    }
+    std::process::ExitCode::from(code)
+}
+
+/// A user name or uid, as a uid.
+fn resolve_user(user: &str) -> Result<u32> {
+    if let Ok(uid) = user.parse::<u32>() {
+        return Ok(uid);
+    }
+    match nix::unistd::User::from_name(user)? {
+        Some(u) => Ok(u.uid.as_raw()),
+        None => bail!("no user {user:?}"),
     }
 }
 

@@ -7,12 +7,15 @@
 //! - [`fly`]: the run itself, start to stop, with its exit codes;
 //! - [`check`]: `check-onboard`, which prints the wiring and opens every device without
 //!   opening a valve;
+//! - [`check_config`]: `check-config`, the whole on-board set validated before a start
+//!   (files, profile, key permissions; with `--devices`, [`check`]'s device checks);
 //! - [`identity`]: the hashes of the configuration parts the formation must share, which the
 //!   ground station compares before it arms;
 //! - [`operator`]: the command link on the control thread: the operator's commands applied
 //!   between cycles, the peers and the ground station watched, status and STATUSTEXT out.
 
 pub mod check;
+pub mod check_config;
 pub mod config;
 pub mod fly;
 pub mod identity;
