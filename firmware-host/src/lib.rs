@@ -26,6 +26,18 @@ pub mod reference;
 pub mod safety;
 pub mod telemetry;
 
+/// The commit this program was built from: `git rev-parse --short=7 HEAD`, `-dirty` when the
+/// tree had changes, `unknown` outside a git tree (set by build.rs).
+pub const GIT_HASH: &str = env!("TESTBED_GIT_HASH");
+/// The version and commit, e.g. `0.1.0 (abc1234)`: `--version`, the flight log's metadata
+/// and the STATUSTEXT the command link sends at start.
+pub const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (",
+    env!("TESTBED_GIT_HASH"),
+    ")"
+);
+
 pub use allocation::{Allocation, AllocationError, Allocator};
 pub use cycle::{CycleKind, Estimate, Wrench};
 pub use events::{Detail, EventKind, EventLevel, FswEvent, log_event};

@@ -20,7 +20,7 @@ use std::path::PathBuf;
 /// `check-onboard` checks a PC's wiring first. The other commands check configuration files
 /// and test the valves at rig bring-up.
 #[derive(Debug, Parser)]
-#[command(name = "firmware-host", version, about, long_about)]
+#[command(name = "firmware-host", version = firmware_host::VERSION, about, long_about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

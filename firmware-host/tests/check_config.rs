@@ -222,3 +222,28 @@ fn devices_are_opened_with_devices() {
     );
 }
 
+#[test]
+fn version_names_the_commit() {
+    let out = Command::new(env!("CARGO_BIN_EXE_firmware-host"))
+        .arg("--version")
+        .output()
+        .expect("firmware-host --version");
+    let line = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let hash = line
+        .strip_prefix(concat!("firmware-host ", env!("CARGO_PKG_VERSION"), " ("))
+        .and_then(|r| r.strip_suffix(')'))
+        .unwrap_or_else(|| panic!("{line}"));
+    assert_eq!(hash, firmware_host::GIT_HASH);
+    let commit = hash.strip_suffix("-dirty").unwrap_or(hash);
+    assert!(
+        commit == "unknown" || (commit.len() == 7 && commit.chars().all(|c| c.is_ascii_hexdigit())),
+        "{line}"
+    );
+    let git = Command::new("git")
+        .args(["rev-parse", "--short=7", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output();
+    if let Some(git) = git.ok().filter(|g| g.status.success()) {
+        assert_eq!(commit, String::from_utf8_lossy(&git.stdout).trim(), "{line}");
+    }
+}

@@ -11,6 +11,14 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+/// `0.1.0 (abc1234)`: the version and the commit it was built from (build.rs).
+const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (",
+    env!("TESTBED_GIT_HASH"),
+    ")"
+);
+
 /// Every simulator accepted (or, for `status`/`watch`, every one was heard).
 const EXIT_OK: u8 = 0;
 /// Another failure (socket, terminal).
@@ -40,7 +48,7 @@ and every send and answer is appended to the station log (log_file in the config
 
 /// The operator's tool for the simulators: status, arm, disarm, start, hold, abort, watch.
 #[derive(Debug, Parser)]
-#[command(name = "groundctl", version, after_help = AFTER_HELP)]
+#[command(name = "groundctl", version = VERSION, after_help = AFTER_HELP)]
 struct Cli {
     /// The ground station's configuration file.
     #[arg(

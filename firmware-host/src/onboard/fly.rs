@@ -442,6 +442,7 @@ pub fn fly_with(
     let mut metadata = BTreeMap::new();
     metadata.insert("simulator".to_string(), onboard.simulator.to_string());
     metadata.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
+    metadata.insert("git".to_string(), crate::GIT_HASH.to_string());
     metadata.insert(
         "realtime".to_string(),
         serde_json::to_string(&grant).unwrap_or_default(),

@@ -93,9 +93,11 @@ impl OperatorLink {
             identity: config_identity(identity)?,
         };
         let param_table = params.table_indices();
-        let (link, port) =
+        let (link, mut port) =
             CommandLink::start_with_params(config, signing, instant, Some(Box::new(params)))?;
         tracing::info!(bind = %link.local_addr(), "command link up");
+        // The build flown, once at start (e.g. `firmware-host 0.1.0 (abc1234)`).
+        port.status_text(Severity::Info, &format!("firmware-host {}", crate::VERSION));
         Ok(Some(OperatorLink {
             link,
             port,
