@@ -1,11 +1,14 @@
 #!/usr/bin/env bash
 # Installs what a fresh Debian 12 machine lacks to build and test the testbed software:
 # clang and libclang (the OpenCV bindings are generated with them), OpenCV 4.6 with contrib,
-# fontconfig and a font (plot labels), and the Rust components the checks use.
+# fontconfig and a font (plot labels), the packaging and deployment tests' tools (binutils'
+# strip, systemd-analyze, mmdebstrap for the scratch Debian root, ssh and sshd for the deploy
+# test), and the Rust components the checks use.
 # Idempotent and quick when everything is present.
 set -euo pipefail
 
-packages=(clang libclang-dev libopencv-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core)
+packages=(clang libclang-dev libopencv-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core
+    binutils systemd mmdebstrap openssh-client openssh-server)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
