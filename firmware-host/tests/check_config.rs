@@ -244,6 +244,10 @@ fn version_names_the_commit() {
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output();
     if let Some(git) = git.ok().filter(|g| g.status.success()) {
-        assert_eq!(commit, String::from_utf8_lossy(&git.stdout).trim(), "{line}");
+        assert_eq!(
+            commit,
+            String::from_utf8_lossy(&git.stdout).trim(),
+            "{line}"
+        );
     }
 }

@@ -381,7 +381,10 @@ fn the_dry_run_prints_every_step_and_does_nothing() {
     let log = text(&out);
     assert_eq!(out.status.code(), Some(0), "{log}");
     for step in 1..=8 {
-        assert!(log.contains(&format!("step {step}: ")), "no step {step}:\n{log}");
+        assert!(
+            log.contains(&format!("step {step}: ")),
+            "no step {step}:\n{log}"
+        );
     }
     for what in [
         "scripts/package.sh",

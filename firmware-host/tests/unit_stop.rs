@@ -33,7 +33,10 @@ fn the_units_stop_closes_every_valve_of_a_flying_program_within_its_stop_timeout
         .filter(|l| !l.starts_with("User=") && !l.starts_with("Group="))
         .collect::<Vec<_>>()
         .join("\n")
-        .replace("/usr/bin/firmware-host", env!("CARGO_BIN_EXE_firmware-host"))
+        .replace(
+            "/usr/bin/firmware-host",
+            env!("CARGO_BIN_EXE_firmware-host"),
+        )
         .replace(
             "/etc/firmware-host/onboard/%i.toml",
             &rig.onboard.display().to_string(),
