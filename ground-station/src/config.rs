@@ -18,6 +18,11 @@ pub struct SimulatorEntry {
     /// file there); without it the file is read on this machine, as in HIL.
     #[serde(default)]
     pub ssh: Option<String>,
+    /// The directory of its flight logs (`groundctl collect`): on its PC when `ssh` is given
+    /// (default /var/log/firmware-host), else on this machine (default `sim<N>` beside this
+    /// file, as a HIL run's).
+    #[serde(default)]
+    pub flight_logs: Option<PathBuf>,
 }
 
 /// The ground station's configuration.

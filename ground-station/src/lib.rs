@@ -7,11 +7,14 @@
 //!   each COMMAND_ACK with bounded retries, [`station::Station::start_at`] starts a run with a
 //!   fresh run id, [`station::Station::arm`] arms only if every simulator flies the same
 //!   shared configuration ([`station::check_identity`]);
+//! - [`collect`]: `groundctl collect`, a run's flight logs, the vision and station logs in one
+//!   folder with a manifest;
 //! - [`journal::Journal`]: the station's own log, one JSON line per command sent or answered;
 //! - [`ground_now`]: the ground station's clock, this host's CLOCK_MONOTONIC (the clock the
 //!   vision service stamps its fixes on, and the one `Start { at }` is given on);
 //! - [`tune`]: the terminal tuner (`groundctl tune`) over the [`tune::TuneLink`] trait.
 
+pub mod collect;
 pub mod config;
 pub mod gains;
 pub mod journal;

@@ -126,6 +126,21 @@ enum Command {
         #[arg(long, default_value = "configs/rig.toml")]
         rig: PathBuf,
     },
+    /// Gather a run's logs into one folder: each simulator's flight logs that carry the run
+    /// id (over ssh from its PC when its entry has `ssh`, else from `flight_logs` or
+    /// `sim<N>/` beside the configuration, as a HIL run leaves them), the vision service's
+    /// log and the station's own log, with manifest.json (each file, where it came from, its
+    /// size and SHA-256, and what was not found). Exit 4 if no flight log carries the run id.
+    Collect {
+        /// The run id (printed by `groundctl start`, in every flight log's cycle records).
+        run_id: u32,
+        /// The folder to fill (default: run-<id> in the current directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The vision service's log (default: vision.log beside the configuration).
+        #[arg(long)]
+        vision_log: Option<PathBuf>,
+    },
     /// One line per simulator, refreshed in place about 5 times a second until Ctrl-C.
     Watch {
         /// Print one refresh and exit.
@@ -336,6 +351,51 @@ fn run(cli: &Cli) -> u8 {
         Some(id) => vec![id],
         None => config.simulator_ids(),
     };
+    if let Command::Collect {
+        run_id,
+        out,
+        vision_log,
+    } = &cli.command
+    {
+        let out = out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("run-{run_id}")));
+        let dir = cli
+            .config
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+        return match ground_station::collect::collect(
+            &config,
+            dir,
+            *run_id,
+            &out,
+            vision_log.as_deref(),
+        ) {
+            Ok(manifest) => {
+                for f in &manifest.files {
+                    println!("  {:<40} {:>10} B  from {}", f.file, f.size, f.source);
+                }
+                for m in &manifest.missing {
+                    println!("  missing: {m}");
+                }
+                println!(
+                    "{}: {} files, manifest.json",
+                    out.display(),
+                    manifest.files.len()
+                );
+                EXIT_OK
+            }
+            Err(e @ ground_station::collect::CollectError::NoRun(_)) => {
+                eprintln!("groundctl: {e}");
+                EXIT_NO_ANSWER
+            }
+            Err(e) => {
+                eprintln!("groundctl: {e}");
+                EXIT_OTHER
+            }
+        };
+    }
     let mut station = match Station::connect(config) {
         Ok(station) => station,
         Err(e @ ground_station::StationError::Key(_)) => {
@@ -444,6 +504,8 @@ fn execute(cli: &Cli, station: &mut Station, targets: &[u8]) -> u8 {
             }
             report(cli, "START", Some((run_id, at.as_nanos())), &results)
         }
+        // Reads files only: run() does it before connecting.
+        Command::Collect { .. } => EXIT_OTHER,
         Command::Watch { once, count } => {
             let count = if *once { Some(1) } else { *count };
             watch(cli, station, targets, count)
