@@ -21,6 +21,8 @@
 #   --deb FILE         install this package instead of building one
 #   --configs DIR      the configuration set (default: configs/): rig.toml, gains.toml and
 #                      onboard/<simulator>.toml
+#   --keep-gains       leave the PC's gains.toml (saved gains) as it is; the package's
+#                      upgrade keeps it too (a conffile)
 #   --profile FILE     the profile (default: out/floor-deploy-2/profile-<simulator>.csv);
 #                      "none" for an on-board file that flies a [reference]
 #   --station FILE     the ground station's configuration for groundctl (default:
@@ -39,13 +41,14 @@
 set -uo pipefail
 cd "$(dirname "$0")/.."
 
-usage() { sed -n '2,38p' "$0"; }
+usage() { sed -n '2,40p' "$0"; }
 dry_run=0
 ssh_target=${DEPLOY_SSH:-}
 ssh_port=${DEPLOY_SSH_PORT:-22}
 identity=${DEPLOY_SSH_IDENTITY:-}
 deb=""
 configs=configs
+keep_gains=0
 profile=""
 station=${GROUNDCTL_CONFIG:-configs/ground-station.toml}
 heartbeat_s=30
@@ -58,6 +61,7 @@ while [ $# -gt 0 ]; do
         --identity) identity=$2; shift 2 ;;
         --deb) deb=$2; shift 2 ;;
         --configs) configs=$2; shift 2 ;;
+        --keep-gains) keep_gains=1; shift ;;
         --profile) profile=$2; shift 2 ;;
         --station) station=$2; shift 2 ;;
         --heartbeat-s) heartbeat_s=$2; shift 2 ;;
@@ -131,7 +135,8 @@ elif [ "$dry_run" = 1 ]; then
 else
     deb=$(scripts/package.sh | tail -n 1) || { say "FAILED: the package did not build; nothing on the PC changed"; exit 4; }
 fi
-files=("$configs/rig.toml" "$configs/gains.toml" "$configs/onboard/$sim.toml")
+files=("$configs/rig.toml" "$configs/onboard/$sim.toml")
+[ "$keep_gains" = 1 ] || files+=("$configs/gains.toml")
 [ "$profile" = none ] || files+=("$profile")
 if [ "$dry_run" = 0 ]; then
     for f in "$deb" "${files[@]}"; do
@@ -157,7 +162,8 @@ else
     trap 'rm -rf "$staging"' EXIT
     mkdir -p "$staging/onboard"
     cp "$deb" "$staging/package.deb"
-    cp "$configs/rig.toml" "$configs/gains.toml" "$staging/"
+    cp "$configs/rig.toml" "$staging/"
+    [ "$keep_gains" = 1 ] || cp "$configs/gains.toml" "$staging/"
     cp "$configs/onboard/$sim.toml" "$staging/onboard/"
     [ "$profile" = none ] || cp "$profile" "$staging/profile-$sim.csv"
     tar -C "$staging" -cf - . | "${ssh_cmd[@]}" "$ssh_target" "tar -C $state/new -xf -" \
@@ -190,7 +196,8 @@ if [ -f $state/previous/profile-$sim.csv ]; then cp -p $state/previous/profile-$
 # 4. Install.
 step 4 "install the package (dpkg -i --force-confold), then the configs and profile"
 remote "dpkg -i --force-confold $state/new/package.deb && \
-install -m 0644 $state/new/rig.toml $state/new/gains.toml /etc/firmware-host/ && \
+install -m 0644 $state/new/rig.toml /etc/firmware-host/ && \
+if [ -f $state/new/gains.toml ]; then install -m 0644 $state/new/gains.toml /etc/firmware-host/; fi && \
 install -m 0644 $state/new/onboard/$sim.toml /etc/firmware-host/onboard/ && \
 if [ -f $state/new/profile-$sim.csv ]; then install -m 0644 $state/new/profile-$sim.csv /var/lib/firmware-host/; fi" \
     || rollback 4 "the install failed"

@@ -13,6 +13,8 @@
 #   --arch ARCH      the Debian architecture (default: dpkg --print-architecture); with
 #                    --target TRIPLE, cargo cross-builds for it (docs/deploy.md, aarch64)
 #   --target TRIPLE  cargo's --target, e.g. aarch64-unknown-linux-gnu
+# Environment: STRIP, the strip for the target's binaries (default strip; for aarch64,
+# aarch64-linux-gnu-strip).
 # Prints the package's path as its last line.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -31,11 +33,12 @@ while [ $# -gt 0 ]; do
         --revision) revision=$2; shift 2 ;;
         --arch) arch=$2; shift 2 ;;
         --target) triple=$2; shift 2 ;;
-        -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+        -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
         *) echo "package.sh: unknown argument $1" >&2; exit 2 ;;
     esac
 done
-for tool in dpkg-deb strip; do
+strip=${STRIP:-strip}
+for tool in dpkg-deb "$strip"; do
     command -v "$tool" >/dev/null || { echo "package.sh: $tool is missing (apt-get install dpkg-dev binutils)" >&2; exit 1; }
 done
 [ -n "$arch" ] || arch=$(dpkg --print-architecture)
@@ -60,7 +63,7 @@ mkdir -p "$stage/DEBIAN" "$stage/usr/bin" "$stage/lib/systemd/system" "$stage/li
     "$stage/etc/firmware-host/onboard" "$stage/usr/share/doc/firmware-host"
 for bin in firmware-host groundctl; do
     [ -x "$bin_dir/$bin" ] || { echo "package.sh: no $bin in $bin_dir" >&2; exit 1; }
-    strip --strip-unneeded -o "$stage/usr/bin/$bin" "$bin_dir/$bin"
+    "$strip" --strip-unneeded -o "$stage/usr/bin/$bin" "$bin_dir/$bin"
     chmod 0755 "$stage/usr/bin/$bin"
 done
 install -m 0644 packaging/debian/firmware-host@.service "$stage/lib/systemd/system/"

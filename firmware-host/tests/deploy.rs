@@ -8,7 +8,8 @@
 //!
 //! A good deploy is seen by its HEARTBEAT; a deploy whose new set fails its check, and one
 //! whose program never sends a HEARTBEAT to the station, roll back, and the previous version
-//! then runs and sends HEARTBEATs.
+//! then runs and sends HEARTBEATs; gains saved on the PC survive a deploy with `--keep-gains`.
+//! The dry run prints every step without connecting.
 //!
 //! Needs root (chroot, mounts, dpkg in the root), mmdebstrap and sshd, like the scratch-root
 //! test; it fails without them. Real processes on the real clock: nextest's real-time group.
@@ -202,8 +203,13 @@ struct Deploy<'a> {
 
 impl Deploy<'_> {
     fn run(&self, deb: &Path, configs: &Path) -> (Output, f64) {
+        self.run_with(deb, configs, &[])
+    }
+
+    fn run_with(&self, deb: &Path, configs: &Path, extra: &[&str]) -> (Output, f64) {
         let start = Instant::now();
         let out = Command::new(repo().join("scripts/deploy.sh"))
+            .args(extra)
             .args(["--ssh", "root@127.0.0.1", "--port", &SSH_PORT.to_string()])
             .arg("--identity")
             .arg(&self.target.client_key)
@@ -363,6 +369,26 @@ fn deploy_sees_a_heartbeat_and_rolls_back_a_failed_check_and_a_silent_program() 
             && running.starts_with("firmware-host "),
         "fly runs as the service user: {running}"
     );
+
+    // 4. Gains saved on the PC survive a deploy with --keep-gains.
+    target.ok(
+        "cd /etc/firmware-host && runuser -u firmware-host -- sh -c \
+         \"sed 's/^kp_nm_per_rad = 10.0 /kp_nm_per_rad = 12.5 /' gains.toml > .g && mv .g gains.toml\"",
+    );
+    let (out, t_keep) = deploy.run_with(&second, &good, &["--keep-gains"]);
+    let log = text(&out);
+    assert_eq!(out.status.code(), Some(0), "{log}");
+    let kept = std::fs::read_to_string(target.file("/etc/firmware-host/gains.toml")).expect("read");
+    assert!(
+        kept.contains("kp_nm_per_rad = 12.5 "),
+        "the saved gains were kept"
+    );
+    assert_eq!(
+        target.ok("dpkg-query -W -f='${Version}' firmware-host"),
+        "0.1.0-2"
+    );
+    assert!(deploy.heartbeat(), "the new version sends HEARTBEATs");
+    eprintln!("deploy --keep-gains over saved gains: {t_keep:.1} s");
     eprintln!(
         "deploy: good {t_good:.1} s, failed check and rollback {t_check:.1} s, silent and \
          rollback {t_silent:.1} s; whole test {:.1} s",
