@@ -14,7 +14,7 @@
 #                    --target TRIPLE, cargo cross-builds for it (docs/deploy.md, aarch64)
 #   --target TRIPLE  cargo's --target, e.g. aarch64-unknown-linux-gnu
 # Environment: STRIP, the strip for the target's binaries (default strip; for aarch64,
-# aarch64-linux-gnu-strip).
+# aarch64-linux-gnu-strip); CARGO_BUILD_JOBS, cargo's parallel jobs (e.g. 1 on a shared machine).
 # Prints the package's path as its last line.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -45,7 +45,6 @@ done
 
 crate_version=$(sed -n '/^\[workspace.package\]/,/^\[/s/^version *= *"\(.*\)"/\1/p' Cargo.toml)
 version="$crate_version-$revision"
-git_hash=$(git rev-parse --short=7 HEAD 2>/dev/null || echo unknown)
 
 if [ -z "$bin_dir" ]; then
     if [ -n "$triple" ]; then
@@ -56,6 +55,10 @@ if [ -z "$bin_dir" ]; then
         bin_dir=$target_dir/release
     fi
 fi
+
+# The commit the binaries say they were built from (build.rs), else git's (a cross build).
+git_hash=$("$bin_dir/firmware-host" --version 2>/dev/null | sed -n 's/.*(\(.*\))$/\1/p')
+[ -n "$git_hash" ] || git_hash=$(git rev-parse --short=7 HEAD 2>/dev/null || echo unknown)
 
 stage=$out/stage/firmware-host_${version}_$arch
 rm -rf "$stage"
