@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # Installs what a fresh Debian 12 machine lacks to build and test the testbed software:
 # clang and libclang (the OpenCV bindings are generated with them), OpenCV 4.6 with contrib,
-# fontconfig and a font (plot labels), the Rust components the checks use, and pymavlink in a
-# virtual environment under target/ (a test sets parameters with it, as a third-party ground
-# station would).
+# fontconfig and a font (plot labels), the packaging and deployment tests' tools (binutils'
+# strip, systemd-analyze, mmdebstrap for the scratch Debian root, ssh and sshd for the deploy
+# test), the Rust components the checks use, and pymavlink in a virtual environment under
+# target/ (a test sets parameters with it, as a third-party ground station would).
 # Idempotent and quick when everything is present.
 set -euo pipefail
 
-packages=(clang libclang-dev libopencv-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core python3-venv)
+packages=(clang libclang-dev libopencv-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core
+    python3-venv binutils systemd mmdebstrap openssh-client openssh-server)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

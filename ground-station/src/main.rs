@@ -11,6 +11,14 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+/// `0.1.0 (abc1234)`: the version and the commit it was built from (build.rs).
+const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (",
+    env!("TESTBED_GIT_HASH"),
+    ")"
+);
+
 /// Every simulator accepted (or, for `status`/`watch`, every one was heard).
 const EXIT_OK: u8 = 0;
 /// Another failure (socket, terminal).
@@ -40,7 +48,7 @@ and every send and answer is appended to the station log (log_file in the config
 
 /// The operator's tool for the simulators: status, arm, disarm, start, hold, abort, watch.
 #[derive(Debug, Parser)]
-#[command(name = "groundctl", version, after_help = AFTER_HELP)]
+#[command(name = "groundctl", version = VERSION, after_help = AFTER_HELP)]
 struct Cli {
     /// The ground station's configuration file.
     #[arg(
@@ -118,6 +126,21 @@ enum Command {
         /// The rig file whose step bounds the tuner offers (the simulator checks its own).
         #[arg(long, default_value = "configs/rig.toml")]
         rig: PathBuf,
+    },
+    /// Gather a run's logs into one folder: each simulator's flight logs that carry the run
+    /// id (over ssh from its PC when its entry has `ssh`, else from `flight_logs` or
+    /// `sim<N>/` beside the configuration, as a HIL run leaves them), the vision service's
+    /// log and the station's own log, with manifest.json (each file, where it came from, its
+    /// size and SHA-256, and what was not found). Exit 4 if no flight log carries the run id.
+    Collect {
+        /// The run id (printed by `groundctl start`, in every flight log's cycle records).
+        run_id: u32,
+        /// The folder to fill (default: run-<id> in the current directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The vision service's log (default: vision.log beside the configuration).
+        #[arg(long)]
+        vision_log: Option<PathBuf>,
     },
     /// One line per simulator, refreshed in place about 5 times a second until Ctrl-C.
     Watch {
@@ -329,6 +352,51 @@ fn run(cli: &Cli) -> u8 {
         Some(id) => vec![id],
         None => config.simulator_ids(),
     };
+    if let Command::Collect {
+        run_id,
+        out,
+        vision_log,
+    } = &cli.command
+    {
+        let out = out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("run-{run_id}")));
+        let dir = cli
+            .config
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(std::path::Path::new("."));
+        return match ground_station::collect::collect(
+            &config,
+            dir,
+            *run_id,
+            &out,
+            vision_log.as_deref(),
+        ) {
+            Ok(manifest) => {
+                for f in &manifest.files {
+                    println!("  {:<40} {:>10} B  from {}", f.file, f.size, f.source);
+                }
+                for m in &manifest.missing {
+                    println!("  missing: {m}");
+                }
+                println!(
+                    "{}: {} files, manifest.json",
+                    out.display(),
+                    manifest.files.len()
+                );
+                EXIT_OK
+            }
+            Err(e @ ground_station::collect::CollectError::NoRun(_)) => {
+                eprintln!("groundctl: {e}");
+                EXIT_NO_ANSWER
+            }
+            Err(e) => {
+                eprintln!("groundctl: {e}");
+                EXIT_OTHER
+            }
+        };
+    }
     let mut station = match Station::connect(config) {
         Ok(station) => station,
         Err(e @ ground_station::StationError::Key(_)) => {
@@ -437,6 +505,8 @@ fn execute(cli: &Cli, station: &mut Station, targets: &[u8]) -> u8 {
             }
             report(cli, "START", Some((run_id, at.as_nanos())), &results)
         }
+        // Reads files only: run() does it before connecting.
+        Command::Collect { .. } => EXIT_OTHER,
         Command::Watch { once, count } => {
             let count = if *once { Some(1) } else { *count };
             watch(cli, station, targets, count)
