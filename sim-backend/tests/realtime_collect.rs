@@ -4,31 +4,13 @@
 //! gathered by run id into one folder, and the manifest checked against the files. Real
 //! time, real processes: in nextest's real-time group, taking every thread.
 
+mod rt_common;
+
+use rt_common::{built, repo};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-/// `target/<profile>/<name>`, next to this test's `deps` directory.
-fn built(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().expect("the test executable's path");
-    let path = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("the test executable is in target/<profile>/deps")
-        .join(name);
-    assert!(
-        path.is_file(),
-        "{} is missing: build it first (cargo build -p firmware-host -p ground-station, or \
-         nextest with --workspace)",
-        path.display()
-    );
-    path
-}
 
 fn sha256_hex(path: &Path) -> String {
     let out = Command::new("sha256sum")

@@ -10,6 +10,8 @@
 //! `firmware-host` next to this test's executable (`cargo build --profile test -p
 //! firmware-host`).
 
+mod rt_common;
+use rt_common::{firmware, repo};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -26,25 +28,6 @@ const CYCLE_S: f64 = 0.06;
 /// 2-core machine: every detection fell on the cycle grid within timeout plus one cycle,
 /// none used any of it (docs/fault-injection.md).
 const SLACK_S: f64 = 0.04;
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn firmware() -> PathBuf {
-    let exe = std::env::current_exe().expect("the test executable's path");
-    let path = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("the test executable is in target/<profile>/deps")
-        .join("firmware-host");
-    assert!(
-        path.is_file(),
-        "{} is missing: build it first (cargo build --profile test -p firmware-host)",
-        path.display()
-    );
-    path
-}
 
 fn rig() -> testbed_config::Rig {
     testbed_config::load_scenario(&repo().join("configs/scenarios/station-keep.toml"))

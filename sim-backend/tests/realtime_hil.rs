@@ -5,33 +5,14 @@
 //! `firmware-host` binary built next to this test's executable (`cargo build -p
 //! firmware-host`, or nextest with `--workspace`, which builds every workspace binary).
 
+mod rt_common;
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
+use rt_common::{firmware, repo};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-/// `target/<profile>/firmware-host`: the test executable is `target/<profile>/deps/<test>`.
-fn firmware() -> PathBuf {
-    let exe = std::env::current_exe().expect("the test executable's path");
-    let profile_dir = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("the test executable is in target/<profile>/deps");
-    let path = profile_dir.join("firmware-host");
-    assert!(
-        path.is_file(),
-        "{} is missing: build it first (cargo build -p firmware-host, or run nextest with \
-         --workspace)",
-        path.display()
-    );
-    path
-}
 
 /// `target/<profile>/vision`, the position-determination service (built by nextest with
 /// `--workspace`, or `cargo build -p vision`).

@@ -3,43 +3,14 @@
 //! when the operator holds one of its simulators; a body driven toward a wall brakes to rest
 //! short of it. Real time, real processes: in nextest's real-time group, taking every thread.
 
+mod rt_common;
 use ground_link::command::OperatorCommand;
 use ground_station::{Answer, Station, StationConfig};
+use rt_common::{PRIORITIES, firmware, repo};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-/// `target/<profile>/firmware-host`, next to this test's `deps` directory.
-fn firmware() -> PathBuf {
-    let exe = std::env::current_exe().expect("the test executable's path");
-    let path = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("the test executable is in target/<profile>/deps")
-        .join("firmware-host");
-    assert!(
-        path.is_file(),
-        "{} is missing: cargo build --profile test -p firmware-host",
-        path.display()
-    );
-    path
-}
-
-/// Two shared cores: each program's PWM and control threads above the reel loops, the plant
-/// below them (docs/realtime-hil.md).
-const PRIORITIES: [&str; 6] = [
-    "--pwm-priority",
-    "70",
-    "--control-priority",
-    "60",
-    "--plant-priority",
-    "30",
-];
 
 fn hil(scenario: &str, out: &Path, duration_s: f64, extra: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_sim-backend"))

@@ -4,35 +4,17 @@
 //! doubled attitude kp seen in a step test; the saved gains file diffed line by line and flown
 //! again. Real time, real processes: in nextest's real-time group.
 
+mod rt_common;
 use ground_link::command::{StepKind, encode_message};
 use ground_link::params::param_id;
 use ground_station::params::ParamError;
 use ground_station::{Station, StationConfig};
 use mavlink::MavHeader;
 use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_SET_DATA};
+use rt_common::{PRIORITIES, firmware, repo};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-/// `target/<profile>/firmware-host`, next to this test's `deps` directory.
-fn firmware() -> PathBuf {
-    let exe = std::env::current_exe().expect("the test executable's path");
-    let path = exe
-        .parent()
-        .and_then(Path::parent)
-        .expect("the test executable is in target/<profile>/deps")
-        .join("firmware-host");
-    assert!(
-        path.is_file(),
-        "{} is missing: cargo build --profile test -p firmware-host",
-        path.display()
-    );
-    path
-}
 
 /// The station-keep scenario with its own copies of the rig and gains files, so that a save
 /// writes into the test's directory, never the repository's.
@@ -60,14 +42,7 @@ fn hil(scenario: &Path, out: &Path, duration_s: f64) -> Child {
         .arg("--firmware")
         .arg(firmware())
         .args(["--duration-s", &duration_s.to_string()])
-        .args([
-            "--pwm-priority",
-            "70",
-            "--control-priority",
-            "60",
-            "--plant-priority",
-            "30",
-        ])
+        .args(PRIORITIES)
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(out.join("hil.log")).expect("hil log"))
         .spawn()
