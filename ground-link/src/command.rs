@@ -1605,7 +1605,10 @@ impl Worker {
         // The files a save writes, so a station knows where this program's gains live.
         if let Some(files) = self.params.as_ref().map(|p| p.files()) {
             for piece in pieces(FILES_TAG, &files) {
-                self.send_telemetry(&statustext(MavSeverity::MAV_SEVERITY_INFO, &piece), false);
+                self.send_telemetry(
+                    &statustext(MavSeverity::MAV_SEVERITY_INFO, &FixedStr::new(&piece)),
+                    false,
+                );
             }
         }
     }
@@ -1899,13 +1902,19 @@ impl Worker {
             Ok(saved) => {
                 self.stats.param_saves += 1;
                 for piece in pieces(SAVED_TAG, &saved) {
-                    self.send_one(&statustext(MavSeverity::MAV_SEVERITY_INFO, &piece), from);
+                    self.send_one(
+                        &statustext(MavSeverity::MAV_SEVERITY_INFO, &FixedStr::new(&piece)),
+                        from,
+                    );
                 }
                 self.send_result(from, m.command, MavResult::MAV_RESULT_ACCEPTED);
             }
             Err(reason) => {
                 for piece in pieces(SAVE_FAILED_TAG, &reason) {
-                    self.send_one(&statustext(MavSeverity::MAV_SEVERITY_ERROR, &piece), from);
+                    self.send_one(
+                        &statustext(MavSeverity::MAV_SEVERITY_ERROR, &FixedStr::new(&piece)),
+                        from,
+                    );
                 }
                 self.send_result(from, m.command, MavResult::MAV_RESULT_FAILED);
             }

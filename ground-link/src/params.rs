@@ -8,7 +8,6 @@
 //! PARAM_VALUE that confirms it. A refused set is answered with a STATUSTEXT giving the reason
 //! and a PARAM_VALUE with the value unchanged, which is what MAVProxy and pymavlink expect.
 
-use crate::command::FixedStr;
 use mavlink::dialects::common::{MavMessage, MavParamType, PARAM_VALUE_DATA};
 
 /// The on-board program's parameters, as the link thread serves them. Called on the link
@@ -68,7 +67,14 @@ pub struct ParamSetRefused {
 
 /// A parameter id as MAVLink carries it: 16 bytes, NUL-padded when shorter.
 pub fn param_id(name: &str) -> [u8; 16] {
-    FixedStr::<16>::new(name).padded()
+    let mut id = [0u8; 16];
+    // Cut at a character boundary, as a STATUSTEXT is.
+    let mut end = name.len().min(16);
+    while !name.is_char_boundary(end) {
+        end -= 1;
+    }
+    id[..end].copy_from_slice(&name.as_bytes()[..end]);
+    id
 }
 
 /// The name in a 16-byte parameter id (up to the first NUL).
@@ -96,9 +102,9 @@ pub fn param_value(server: &dyn ParamServer, index: u16) -> Option<MavMessage> {
     }))
 }
 
-/// The pieces of a text longer than a STATUSTEXT, each `"<tag> k/n: ..."`, to be joined by
-/// [`join_pieces`] on the ground.
-pub fn pieces(tag: &str, text: &str) -> Vec<FixedStr<50>> {
+/// The pieces of a text longer than a STATUSTEXT, each `"<tag> k/n: ..."` and at most 50
+/// bytes of ASCII, to be joined by [`join_pieces`] on the ground.
+pub fn pieces(tag: &str, text: &str) -> Vec<String> {
     let room = 50usize.saturating_sub(tag.len() + 8).max(1);
     let chars: Vec<char> = text.chars().collect();
     let chunks: Vec<String> = chars
@@ -107,12 +113,12 @@ pub fn pieces(tag: &str, text: &str) -> Vec<FixedStr<50>> {
         .collect();
     let n = chunks.len().max(1);
     if chunks.is_empty() {
-        return vec![FixedStr::new(&format!("{tag} 1/1: "))];
+        return vec![format!("{tag} 1/1: ")];
     }
     chunks
         .iter()
         .enumerate()
-        .map(|(k, c)| FixedStr::new(&format!("{tag} {}/{n}: {c}", k + 1)))
+        .map(|(k, c)| format!("{tag} {}/{n}: {c}", k + 1))
         .collect()
 }
 
@@ -174,8 +180,8 @@ mod tests {
         let path = "/tmp/hil-run-1234/configs/some/deeply/nested/directory/gains.toml";
         let texts = pieces("gains_file", path);
         assert!(texts.len() > 1);
-        assert!(texts.iter().all(|t| t.as_str().len() <= 50));
-        let joined = join_pieces(texts.iter().map(|t| t.as_str()), "gains_file");
+        assert!(texts.iter().all(|t| t.len() <= 50));
+        let joined = join_pieces(texts.iter().map(String::as_str), "gains_file");
         assert_eq!(joined.as_deref(), Some(path));
     }
 

@@ -129,6 +129,12 @@ pub fn root_tarball() -> PathBuf {
     let dir = target_dir().join("scratch-root");
     std::fs::create_dir_all(&dir).expect("mkdir scratch-root");
     let tar = dir.join(format!("bookworm-{}.tar", INCLUDE.replace(',', "+")));
+    // Two test binaries may want the root at once (nextest runs them side by side): one makes
+    // it while the other waits on the lock, then finds it made. Two mmdebstraps at once fail.
+    let lock_file = std::fs::File::create(dir.join("make.lock")).expect("the lock file");
+    // SAFETY: flock on an open file descriptor we own; it is released when the file closes.
+    let locked = unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock_file), libc::LOCK_EX) };
+    assert_eq!(locked, 0, "flock {}", dir.join("make.lock").display());
     if !tar.is_file() {
         let partial = dir.join(format!("partial-{}.tar", std::process::id()));
         let start = Instant::now();
