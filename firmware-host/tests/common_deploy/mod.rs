@@ -138,11 +138,22 @@ pub fn root_tarball() -> PathBuf {
     if !tar.is_file() {
         let partial = dir.join(format!("partial-{}.tar", std::process::id()));
         let start = Instant::now();
-        run(Command::new("mmdebstrap")
-            .args(["--variant=apt", "--mode=root", "--quiet"])
-            .arg(format!("--include={INCLUDE}"))
-            .arg("bookworm")
-            .arg(&partial));
+        let mmdebstrap = || {
+            let mut cmd = Command::new("mmdebstrap");
+            cmd.args(["--variant=apt", "--mode=root", "--quiet"])
+                .arg(format!("--include={INCLUDE}"))
+                .arg("bookworm")
+                .arg(&partial);
+            cmd
+        };
+        // On a fresh machine the first download from the mirror has failed now and then
+        // ("apt download failed"), and the same command then worked: one more try.
+        let first = mmdebstrap().output();
+        if !first.as_ref().is_ok_and(|o| o.status.success()) {
+            eprintln!("mmdebstrap failed once ({first:?}); trying again");
+            let _ = std::fs::remove_file(&partial);
+            run(&mut mmdebstrap());
+        }
         std::fs::rename(&partial, &tar).expect("rename the tarball");
         eprintln!(
             "mmdebstrap made {} in {:.1} s",
