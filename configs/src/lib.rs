@@ -11,6 +11,7 @@ pub mod edit;
 mod error;
 mod gains;
 mod load;
+pub mod orbit;
 pub mod params;
 pub mod reel;
 mod rig;

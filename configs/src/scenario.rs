@@ -33,6 +33,10 @@ pub struct Scenario {
     /// A formation deployment, where present.
     #[serde(default)]
     pub deployment: Option<crate::deployment::Deployment>,
+    /// The orbit case's model file (`orbit-sim`: tether, orbit, actuators, gains),
+    /// relative to this file, where the scenario is flown in orbit.
+    #[serde(default)]
+    pub orbit: Option<PathBuf>,
     /// Faults injected into the simulated rig, to show how the flight software reacts.
     #[serde(default)]
     pub faults: Vec<Fault>,
