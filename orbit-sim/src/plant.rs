@@ -434,8 +434,9 @@ impl Plant {
         }
         self.derivative(t + dt_s, &tmp, &mut k[3], cmd);
         let h = dt_s / 6.0;
-        for i in 0..n {
-            self.y[i] += h * (k[0][i] + 2.0 * k[1][i] + 2.0 * k[2][i] + k[3][i]);
+        let [k0, k1, k2, k3] = &k;
+        for ((((y, a), b), c), d) in self.y.iter_mut().zip(k0).zip(k1).zip(k2).zip(k3) {
+            *y += h * (a + 2.0 * b + 2.0 * c + d);
         }
         self.k = k;
         self.tmp = tmp;

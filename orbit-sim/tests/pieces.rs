@@ -194,8 +194,10 @@ fn paying_out_releases_masses_and_keeps_momentum() {
     plant.y[o] = -1.0;
     plant.y[o + 1] = 1.5;
     let (p0, h0) = (plant.linear_momentum(), plant.angular_momentum());
-    let mut cmd = Commands::default();
-    cmd.tension_n = [0.5, 0.0, 0.0];
+    let cmd = Commands {
+        tension_n: [0.5, 0.0, 0.0],
+        ..Default::default()
+    };
     for _ in 0..20_000 {
         plant.step(1e-3, &cmd);
     }
@@ -300,4 +302,49 @@ fn wheel_torque_turns_the_body_toward_its_heading() {
         "body {spin:?}, wheel {:?}",
         b.wheel_nms
     );
+}
+
+/// Eq. 37 on a body exactly on its desired point: the thrust is the feed-forward along the
+/// spin (the structure's torque less the bodies' own spin change, over 3 d) plus the
+/// out-of-plane loop; off the plane it pushes back.
+#[test]
+fn thrust_feeds_the_torque_forward_and_holds_the_plane() {
+    let limits = Actuators {
+        thrust_max_per_axis_n: 1.0,
+        wheel_torque_max_nm: 0.1,
+        wheel_momentum_max_nms: 2.0,
+    };
+    let d = 2.0;
+    let w = 0.1;
+    let desired = guidance::desired::DesiredMotion {
+        position_m: [d, 0.0],
+        velocity_m_s: [0.0, w * d],
+        heading_rad: 0.0,
+        rate_rad_s: w,
+        tether_length_m: 3f64.sqrt() * d,
+        tether_rate_m_s: 0.0,
+    };
+    let vs = control::StructureInput {
+        torque_nm: 1.2,
+        body_inertia_kg_m2: 2.0,
+        spin_accel_rad_s2: 0.01,
+        radius_m: d,
+    };
+    let mut m = control::Measured {
+        position_m: V3::new(d, 0.0, 0.1),
+        velocity_m_s: V3::new(0.0, w * d, -0.01),
+        attitude: [1.0, 0.0, 0.0, 0.0],
+        rate_rad_s: V3::new(0.0, 0.0, w),
+        wheel_nms: V3::zeros(),
+    };
+    let (f, along) = control::thrust(&gains(), &limits, &m, &desired, &vs);
+    let ff = (1.2 - 3.0 * 2.0 * 0.01) / (3.0 * d);
+    assert!((along - ff).abs() < 1e-12, "along {along}, feed-forward {ff}");
+    assert!((f.y - ff).abs() < 1e-12 && f.x.abs() < 1e-12);
+    // -K_r z - K_r' z' = -5 x 0.1 + 30 x 0.01.
+    assert!((f.z - (-0.5 + 0.3)).abs() < 1e-12, "out of plane {}", f.z);
+    m.position_m.z = 0.0;
+    m.velocity_m_s.z = 0.0;
+    let (f, _) = control::thrust(&gains(), &limits, &m, &desired, &vs);
+    assert_eq!(f.z, 0.0);
 }
