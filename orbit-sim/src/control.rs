@@ -36,7 +36,8 @@ pub struct StructureInput {
 }
 
 /// Thrust, S frame, N (Eq. 37): the tangential loop plus the share of the structure's torque,
-/// and the out-of-plane loop. Returns the vector and its signed tangential component.
+/// and the out-of-plane loop, each axis within the thrusters' limit. Returns the vector and
+/// its signed component along the spin.
 ///
 /// The structure's torque H_vs' includes the bodies' own spin change 3 I_jvs w'; the wheels
 /// give that (`wheel_torque` feeds I w' forward), so each body's thrusters feed forward
@@ -66,8 +67,8 @@ pub fn thrust(
     let normal = -gains.out_of_plane_stiffness_n_per_m * m.position_m.z
         - gains.out_of_plane_damping_n_s_per_m * m.velocity_m_s.z;
     let lim = limits.thrust_max_per_axis_n;
-    let f = tangent * along + V3::new(0.0, 0.0, normal);
-    (f.map(|c| c.clamp(-lim, lim)), along)
+    let f = (tangent * along + V3::new(0.0, 0.0, normal)).map(|c| c.clamp(-lim, lim));
+    (f, f.dot(&tangent))
 }
 
 /// The desired attitude of a body with heading `heading_rad` about the spin axis.

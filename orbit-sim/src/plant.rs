@@ -467,7 +467,12 @@ impl Plant {
         let d = p - x;
         let l = d.norm();
         let stretched = tp.element_length_m * (1.0 + tension_n.max(0.0) / tp.axial_stiffness_n);
-        if l >= stretched + tp.release_margin_m && self.masses[j] < tp.max_masses {
+        // Line leaves the spool only while it is needed to span the reel exit to the tie
+        // point: with the line out already longer than that chord the line is slack, and a
+        // slack line is not pulled off the spool however far its nearest mass drifts.
+        let (_, (tie, _)) = self.tether_ends(j);
+        let needed = (self.masses[j] as f64) * tp.element_length_m < (tie - p).norm();
+        if needed && l >= stretched + tp.release_margin_m && self.masses[j] < tp.max_masses {
             let e = d / l;
             // The new mass sits a stretched element from the last one, so that element
             // carries the reel tension at once; it moves with the reel exit plus the rate

@@ -5,6 +5,7 @@ use crate::flight::{Flight, Summary};
 use plot_kit::{Chart, Figure, Line, colours};
 use std::fmt::Write as _;
 use std::path::Path;
+use testbed_config::deployment::DeploymentKind;
 
 fn write(path: &Path, text: &str) -> Result<(), OrbitError> {
     std::fs::write(path, text).map_err(|source| OrbitError::Write {
@@ -73,44 +74,37 @@ fn seconds(f: &Flight, values: &[f64]) -> (Vec<f64>, Vec<f64>) {
     (t, means)
 }
 
-fn tension_chart(caption: &str, flights: &[(&str, &Flight)], profile: bool) -> Chart {
+fn tension_chart(caption: &str, flights: &[(&str, &Flight)]) -> Chart {
     let mut c = Chart::new(caption)
         .x_label("time (s)")
-        .y_label("tension of tether 1 (N)")
-        .include_zero();
+        .y_label("tension of tether 1 (N)");
+    let mut fit = Vec::new();
     for (i, (label, f)) in flights.iter().enumerate() {
+        let colour = colours::SERIES[i % 6];
         let (t, v) = seconds(f, &f.samples.tension_n[0]);
-        c = c.line(Line::time_series(
-            *label,
-            colours::SERIES[i % 6],
-            &t,
-            &v,
-            1.0,
-        ));
-        if profile {
+        if tracked(f) {
+            fit.extend_from_slice(&v);
+        }
+        c = c.line(Line::time_series(*label, colour, &t, &v, 1.0));
+        if f.run.kind == DeploymentKind::TensionProfile {
             let (t, v) = seconds(f, &f.samples.profile_tension_n);
-            c = c.line(
-                Line::time_series(
-                    format!("{label} Eq. 54"),
-                    colours::SERIES[i % 6],
-                    &t,
-                    &v,
-                    1.0,
-                )
-                .dashed(),
-            );
+            let name = format!("{label}: Eq. 54 command");
+            c = c.line(Line::time_series(name, colour, &t, &v, 1.0).dashed());
         }
     }
-    c
+    c.y_fit(fit).include_zero()
 }
 
 fn thrust_chart(caption: &str, flights: &[(&str, &Flight)]) -> Chart {
     let mut c = Chart::new(caption)
         .x_label("time (s)")
-        .y_label("tangential thrust of spacecraft 1 (N)")
-        .include_zero();
+        .y_label("thrust of spacecraft 1 along the spin (N)");
+    let mut fit = Vec::new();
     for (i, (label, f)) in flights.iter().enumerate() {
         let (t, v) = seconds(f, &f.samples.thrust_tangential_n[0]);
+        if tracked(f) {
+            fit.extend_from_slice(&v);
+        }
         c = c.line(Line::time_series(
             *label,
             colours::SERIES[i % 6],
@@ -119,7 +113,13 @@ fn thrust_chart(caption: &str, flights: &[(&str, &Flight)]) -> Chart {
             1.0,
         ));
     }
-    c
+    c.y_fit(fit).include_zero()
+}
+
+/// Runs that kept the formation (position error within 5 cm during deployment) set the y
+/// range; a run that lost it runs off the chart instead of flattening the others.
+fn tracked(f: &Flight) -> bool {
+    f.summary.position_error_max_m <= 0.05
 }
 
 /// The ten runs of the paper's set, in order: I at X = 0, 0.5, 1, 1.5, 2 (gamma 0.8); I at
@@ -144,14 +144,13 @@ pub fn figures(flights: &[Flight], dir: &Path) -> Result<(), OrbitError> {
         ("Deployment I", &flights[2]),
         ("Deployment II", &flights[9]),
     ];
-    let size = (900, 420);
+    let size = (760, 360);
     let figs: [(&str, Chart); 8] = [
         (
             "fig19-tension-each-x.png",
             tension_chart(
                 "Fig. 19: Deployment I, tension for each X (gamma 0.8)",
                 &by_x,
-                false,
             ),
         ),
         (
@@ -166,7 +165,6 @@ pub fn figures(flights: &[Flight], dir: &Path) -> Result<(), OrbitError> {
             tension_chart(
                 "Fig. 21: Deployment I, tension for each gamma (X = 1)",
                 &i_gamma,
-                false,
             ),
         ),
         (
@@ -178,11 +176,7 @@ pub fn figures(flights: &[Flight], dir: &Path) -> Result<(), OrbitError> {
         ),
         (
             "fig23-tension-each-gamma-II.png",
-            tension_chart(
-                "Fig. 23: Deployment II, tension for each gamma",
-                &ii_gamma,
-                true,
-            ),
+            tension_chart("Fig. 23: Deployment II, tension for each gamma", &ii_gamma),
         ),
         (
             "fig24-thrust-each-gamma-II.png",
@@ -193,7 +187,6 @@ pub fn figures(flights: &[Flight], dir: &Path) -> Result<(), OrbitError> {
             tension_chart(
                 "Fig. 25: tension, Deployment I (X = 1) and II (gamma 0.8)",
                 &both,
-                true,
             ),
         ),
         (

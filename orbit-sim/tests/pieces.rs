@@ -339,7 +339,10 @@ fn thrust_feeds_the_torque_forward_and_holds_the_plane() {
     };
     let (f, along) = control::thrust(&gains(), &limits, &m, &desired, &vs);
     let ff = (1.2 - 3.0 * 2.0 * 0.01) / (3.0 * d);
-    assert!((along - ff).abs() < 1e-12, "along {along}, feed-forward {ff}");
+    assert!(
+        (along - ff).abs() < 1e-12,
+        "along {along}, feed-forward {ff}"
+    );
     assert!((f.y - ff).abs() < 1e-12 && f.x.abs() < 1e-12);
     // -K_r z - K_r' z' = -5 x 0.1 + 30 x 0.01.
     assert!((f.z - (-0.5 + 0.3)).abs() < 1e-12, "out of plane {}", f.z);
