@@ -77,10 +77,28 @@ pub struct Deployment {
     /// rig's simulators.
     #[serde(default)]
     pub body: Option<DeploymentBody>,
+    /// Largest distance of a simulator's initial position from its planned start slot that
+    /// the runner accepts, m (default 0.01: rounding in the file). Within it, each line is
+    /// laid at the distance its attachment points actually start at; beyond it the run is
+    /// refused.
+    #[serde(default = "default_start_pose_tolerance_m")]
+    pub start_pose_tolerance_m: f64,
+    /// Largest heading error of a simulator's initial pose from its planned start that the
+    /// runner accepts, deg (default 1).
+    #[serde(default = "default_start_pose_tolerance_deg")]
+    pub start_pose_tolerance_deg: f64,
     /// The event times of Fig. 11.
     pub schedule: DeploymentSchedule,
     /// Gains of the virtual-structure dynamics (Eq. 34-35).
     pub vs_gains: VirtualStructureGains,
+}
+
+fn default_start_pose_tolerance_m() -> f64 {
+    0.01
+}
+
+fn default_start_pose_tolerance_deg() -> f64 {
+    1.0
 }
 
 /// Mass and inertia of each body of the structure.
@@ -149,6 +167,20 @@ pub struct VirtualStructureGains {
 impl Deployment {
     pub(crate) fn check(&self, c: &mut Checker) {
         let key = |f: &str| format!("deployment.{f}");
+        // A start pose further off than a tenth of a metre or 10 deg is not a start-pose
+        // error but another formation.
+        c.in_range(
+            &key("start_pose_tolerance_m"),
+            self.start_pose_tolerance_m,
+            0.0,
+            0.1,
+        );
+        c.in_range(
+            &key("start_pose_tolerance_deg"),
+            self.start_pose_tolerance_deg,
+            0.0,
+            10.0,
+        );
         for (i, id) in self.simulator_ids.iter().enumerate() {
             if self.simulator_ids[..i].contains(id) {
                 c.fail(

@@ -6,6 +6,7 @@
 //! first.
 #![warn(missing_docs)]
 
+pub mod campaign;
 pub mod deployment;
 pub mod edit;
 mod error;
@@ -22,8 +23,8 @@ pub mod vision;
 pub use error::{ConfigError, Problem};
 pub use gains::{AttitudeGains, EstimatorGains, FormationGains, Gains, PositionGains};
 pub use load::{
-    LoadedScenario, SourceFile, gains_problems, load_faults, load_gains, load_rig, load_scenario,
-    rig_problems,
+    Document, Editor, LoadedScenario, SourceFile, gains_problems, load_faults, load_gains, load_rig,
+    load_scenario, load_scenario_edited, rig_problems,
 };
 pub use rig::{
     AirSupply, Body, CameraFixModel, Floor, GyroLink, GyroModel, PlantModel, Rig, Safety,

@@ -87,17 +87,79 @@ pub fn load_gains(path: &Path) -> Result<(Gains, SourceFile), ConfigError> {
     Ok((gains, src))
 }
 
+/// Which of a scenario's three files a key belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Document {
+    /// The scenario file.
+    Scenario,
+    /// The rig file it names.
+    Rig,
+    /// The gains file it names.
+    Gains,
+}
+
+/// Changes a file's TOML table before it is read strictly (a campaign's variations). Returns
+/// whether it changed anything, or why it could not be applied.
+pub type Editor<'a> = &'a mut dyn FnMut(Document, &mut toml::Table) -> Result<bool, Problem>;
+
 /// Load a scenario, then the rig and gains it names, and check them against each other.
 pub fn load_scenario(path: &Path) -> Result<LoadedScenario, ConfigError> {
+    load_scenario_edited(path, &mut |_, _| Ok(false))
+}
+
+/// Read a file and apply `edit` to its table; an edited file's text is the edited table,
+/// so the log carries the inputs as flown.
+fn read_edited(path: &Path, doc: Document, edit: Editor<'_>) -> Result<SourceFile, ConfigError> {
     let src = read(path)?;
+    let parse_error = |problem: Problem| ConfigError::Parse {
+        file: path.to_path_buf(),
+        problem,
+    };
+    let mut table: toml::Table = src.text.parse().map_err(|e: toml::de::Error| {
+        parse_error(Problem {
+            key: String::new(),
+            reason: e.to_string().trim_end().to_string(),
+        })
+    })?;
+    if !edit(doc, &mut table).map_err(parse_error)? {
+        return Ok(src);
+    }
+    let text = toml::to_string(&table).map_err(|e| {
+        parse_error(Problem {
+            key: String::new(),
+            reason: e.to_string(),
+        })
+    })?;
+    Ok(SourceFile {
+        path: src.path,
+        text,
+    })
+}
+
+/// [`load_scenario`] with `edit` applied to each file's TOML table before it is read and
+/// validated, so an edited value goes through the same strict reader and checks as a
+/// written one.
+pub fn load_scenario_edited(
+    path: &Path,
+    edit: Editor<'_>,
+) -> Result<LoadedScenario, ConfigError> {
+    let src = read_edited(path, Document::Scenario, edit)?;
     let scenario: Scenario = parse(&src)?;
     let mut c = Checker::default();
     scenario.check(&mut c);
     finish(path, c)?;
 
     let dir = path.parent().unwrap_or(Path::new("."));
-    let (rig, rig_src) = load_rig(&dir.join(&scenario.rig))?;
-    let (gains, gains_src) = load_gains(&dir.join(&scenario.gains))?;
+    let rig_src = read_edited(&dir.join(&scenario.rig), Document::Rig, edit)?;
+    let rig: Rig = parse(&rig_src)?;
+    let mut c = Checker::default();
+    rig.check(&mut c);
+    finish(&rig_src.path, c)?;
+    let gains_src = read_edited(&dir.join(&scenario.gains), Document::Gains, edit)?;
+    let gains: Gains = parse(&gains_src)?;
+    let mut c = Checker::default();
+    gains.check(&mut c);
+    finish(&gains_src.path, c)?;
 
     let mut c = Checker::default();
     for (i, s) in scenario.simulators.iter().enumerate() {

@@ -12,6 +12,7 @@
 #![warn(missing_docs)]
 
 pub mod autotune;
+pub mod campaign;
 pub mod devices;
 pub mod gyro_wire;
 pub mod noise;

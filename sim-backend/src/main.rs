@@ -1,5 +1,7 @@
 //! `sim-backend`: the simulated rig on the command line.
 
+mod campaign_cli;
+
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -30,6 +32,13 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Campaigns: many lockstep runs of a scenario with varied rig, scenario and gains values
+    /// (Monte Carlo, grids, gain sweeps), on this machine's cores or as a Slurm array job,
+    /// with the same run table either way (docs/campaigns.md).
+    Campaign {
+        #[command(subcommand)]
+        action: campaign_cli::CampaignCommand,
+    },
     /// Run a scenario in lockstep with the flight software in-process.
     ///
     /// Writes into the output directory: summary.json (the figures the run is judged by),
@@ -296,6 +305,7 @@ fn main() -> ExitCode {
 
 fn execute(command: Command) -> Result<()> {
     match command {
+        Command::Campaign { action } => campaign_cli::execute(action),
         Command::Autotune {
             tuned_loop,
             gains,

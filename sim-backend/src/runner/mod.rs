@@ -126,6 +126,30 @@ pub fn run_scenario_with_feeds(
     run(loaded, out_dir, progress, make_feed, false)
 }
 
+/// Fly a scenario in lockstep as [`run_scenario`] does, on the statistical camera-fix model,
+/// and return its figures without writing anything: no log, no plots, no `summary.json`
+/// (a campaign's runs). A deployment flies the comparison flight too if `compare`. The
+/// figures are those [`run_scenario`] writes for the same inputs.
+pub fn summarise_scenario(loaded: &LoadedScenario, compare: bool) -> Result<Summary, RunError> {
+    let scenario = &loaded.scenario;
+    if scenario.reel_bench.is_some() {
+        return Err(RunError::Unsupported(format!(
+            "scenario `{}` is a reel bench: a campaign flies lockstep scenarios only",
+            scenario.name
+        )));
+    }
+    faults::check_lockstep(loaded)?;
+    let mut statistical = statistical_feeds;
+    let mut progress = |_: f64| {};
+    if scenario.deployment.is_some() {
+        formation::summarise(loaded, &mut statistical, compare, &mut progress)
+    } else {
+        let setup = single::setup(loaded)?;
+        let flown = fly(loaded, setup, &mut statistical, None, &mut progress)?;
+        Ok(flown.summary(loaded, None, None))
+    }
+}
+
 fn statistical_feeds(id: u8, lockstep: &Lockstep) -> Result<Box<dyn PositionFeed>, String> {
     Ok(Box::new(lockstep.feed(id)))
 }

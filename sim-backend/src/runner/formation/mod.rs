@@ -71,10 +71,13 @@ pub enum FormationError {
     /// A simulator of the deployment is not in the scenario.
     #[error("simulator {0} is not in the scenario")]
     NotInScenario(u8),
-    /// A simulator's initial pose is not its slot's start.
+    /// A simulator's initial pose is further from its slot's start than the scenario's
+    /// start-pose bound.
     #[error(
         "simulator {id} starts {off_m:.3} m and {turn_deg:.1} deg from its slot at \
-         ({x_m:.4}, {y_m:.4}) m, {heading_deg:.2} deg: set its initial pose to the plan's start"
+         ({x_m:.4}, {y_m:.4}) m, {heading_deg:.2} deg, beyond the start-pose bound of \
+         {tolerance_m} m and {tolerance_deg} deg ([deployment] start_pose_tolerance_m, \
+         start_pose_tolerance_deg): set its initial pose closer to the plan's start"
     )]
     OffSlot {
         /// Simulator id.
@@ -89,6 +92,23 @@ pub enum FormationError {
         y_m: f64,
         /// The slot's start heading, deg.
         heading_deg: f64,
+        /// The scenario's start-pose bound, m.
+        tolerance_m: f64,
+        /// The scenario's start-pose bound, deg.
+        tolerance_deg: f64,
+    },
+    /// A line's starting span is more than the reel holds (or not positive).
+    #[error(
+        "tether {tether} would start {span_m:.3} m long, outside the reel's 0 .. {total_m} m \
+         (rig.toml [reel] tether_total_length_m)"
+    )]
+    LineOffReel {
+        /// Tether index (from slot `tether`).
+        tether: usize,
+        /// The span it would be laid at, m.
+        span_m: f64,
+        /// The reel's whole line, m.
+        total_m: f64,
     },
     /// The profile's start motion could not be given to the body.
     #[error("simulator {0}: the profile's start motion is not usable")]
@@ -130,6 +150,23 @@ pub(crate) struct SlotTrace {
 }
 
 /// Deployed (unstretched) length that spans `span_m` at `tension_n`.
+/// Distance from the out attachment of the body at `reel` (position m, heading rad) to the in
+/// attachment of the body at `far`, m.
+fn attach_span_m(
+    reel: ([f64; 2], f64),
+    far: ([f64; 2], f64),
+    out_attach_m: [f64; 2],
+    in_attach_m: [f64; 2],
+) -> f64 {
+    let point = |(p, h): ([f64; 2], f64), a: [f64; 2]| {
+        let (s, c) = h.sin_cos();
+        [p[0] + c * a[0] - s * a[1], p[1] + s * a[0] + c * a[1]]
+    };
+    let a = point(reel, out_attach_m);
+    let b = point(far, in_attach_m);
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
 fn unstretched_length_m(span_m: f64, tension_n: f64, axial_stiffness_n: f64) -> f64 {
     span_m / (1.0 + tension_n.max(0.0) / axial_stiffness_n)
 }
@@ -193,7 +230,10 @@ pub(crate) fn prepare_deployment(
 
     let mut world = SimWorld::new(loaded)?;
     let ea = model.youngs_modulus_n_per_mm2 * model.cross_section_mm2;
-    let mut lengths = [0.0; 3];
+    let tolerance_m = deployment.start_pose_tolerance_m;
+    let tolerance_rad = deployment.start_pose_tolerance_deg.to_radians();
+    let mut starts: Vec<ProfileSample> = Vec::with_capacity(3);
+    let mut actual = [([0.0; 2], 0.0); 3];
     for (j, (id, profile)) in slots.iter().zip(&profiles).enumerate() {
         let start: ProfileSample = profile.sample_at(0.0);
         let truth = world
@@ -202,9 +242,9 @@ pub(crate) fn prepare_deployment(
             .ok_or(FormationError::NotInScenario(*id))?;
         let off = (truth.x_m - start.position_m[0]).hypot(truth.y_m - start.position_m[1]);
         let turn = wrap_angle(truth.heading_rad - start.heading_rad).abs();
-        // The scenario's initial poses are the slots the plan starts on; 1 cm and 1 deg of
-        // rounding in the file are tolerated.
-        if off > 0.01 || turn > 1f64.to_radians() {
+        // The scenario's initial poses are the slots the plan starts on, within the
+        // scenario's start-pose bound ([deployment] start_pose_tolerance_m and _deg).
+        if off > tolerance_m || turn > tolerance_rad {
             return Err(FormationError::OffSlot {
                 id: *id,
                 off_m: off,
@@ -212,21 +252,56 @@ pub(crate) fn prepare_deployment(
                 x_m: start.position_m[0],
                 y_m: start.position_m[1],
                 heading_deg: start.heading_rad.to_degrees(),
+                tolerance_m,
+                tolerance_deg: deployment.start_pose_tolerance_deg,
             }
             .into());
         }
+        actual[j] = ([truth.x_m, truth.y_m], truth.heading_rad);
+        // A body off its slot moves with the structure as if it were fixed to it: the slot's
+        // velocity plus the spin's about the offset, so the lines between the bodies neither
+        // stretch nor go slack at the start (they are stiff: micrometres of stretch at the
+        // laid tension).
+        let (dx, dy) = (
+            truth.x_m - start.position_m[0],
+            truth.y_m - start.position_m[1],
+        );
         if !world.plant_mut().set_body_motion(
             *id,
-            start.velocity_m_s[0],
-            start.velocity_m_s[1],
+            start.velocity_m_s[0] - start.rate_rad_s * dy,
+            start.velocity_m_s[1] + start.rate_rad_s * dx,
             start.rate_rad_s,
         ) {
             return Err(FormationError::StartMotion(*id).into());
         }
+        starts.push(start);
+    }
+    let mut lengths = [0.0; 3];
+    for (j, start) in starts.iter().enumerate() {
+        // Tether j runs from slot j's out attachment to slot j+1's in attachment. Laid at
+        // the distance the bodies actually start at: the plan's length, corrected by how much
+        // further apart the attachment points are than on the plan.
+        let k = (j + 1) % 3;
+        let planned = attach_span_m(
+            (starts[j].position_m, starts[j].heading_rad),
+            (starts[k].position_m, starts[k].heading_rad),
+            model.out_attach_m,
+            model.in_attach_m,
+        );
+        let real = attach_span_m(actual[j], actual[k], model.out_attach_m, model.in_attach_m);
+        let span_m = start.tether_length_m + (real - planned);
+        if !(span_m > 0.0 && span_m <= reel_rig.tether_total_length_m) {
+            return Err(FormationError::LineOffReel {
+                tether: j,
+                span_m,
+                total_m: reel_rig.tether_total_length_m,
+            }
+            .into());
+        }
         // At the tension the reel will first hold: the profile's, never below the reel's
         // minimum set-point.
         let laid_tension_n = start.tension_n.max(reel_rig.limits.tension_min_n);
-        lengths[j] = unstretched_length_m(start.tether_length_m, laid_tension_n, ea);
+        lengths[j] = unstretched_length_m(span_m, laid_tension_n, ea);
     }
     world
         .attach_tethers(
@@ -520,6 +595,32 @@ fn fly_kind(
     };
     let traces = flown.judge.traces.clone();
     Ok((FormationFlight { figures, traces }, flown))
+}
+
+/// The run's figures as [`run`] makes them, flown without a recorder or plots.
+pub(crate) fn summarise(
+    loaded: &LoadedScenario,
+    make_feed: FeedFactory<'_>,
+    compare: bool,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Summary, RunError> {
+    let deployment = loaded
+        .scenario
+        .deployment
+        .as_ref()
+        .ok_or(FormationError::NoDeployment)?;
+    let own = deployment.kind;
+    let other = match own {
+        DeploymentKind::MomentumProfile => DeploymentKind::TensionProfile,
+        DeploymentKind::TensionProfile => DeploymentKind::MomentumProfile,
+    };
+    let (main, flown) = fly_kind(loaded, own, make_feed, None, progress)?;
+    let comparison = if compare {
+        Some(fly_kind(loaded, other, make_feed, None, progress)?.0)
+    } else {
+        None
+    };
+    Ok(flown.summary(loaded, Some(main.figures), comparison.map(|c| c.figures)))
 }
 
 /// Fly the scenario's own deployment kind (recorded into `recorder`, judged in the summary)
