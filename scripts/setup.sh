@@ -3,13 +3,14 @@
 # clang and libclang (the OpenCV bindings are generated with them), OpenCV 4.6 with contrib,
 # fontconfig and a font (plot labels), the packaging and deployment tests' tools (binutils'
 # strip, systemd-analyze, mmdebstrap for the scratch Debian root, ssh and sshd for the deploy
-# test), the Rust components the checks use, and pymavlink in a virtual environment under
+# test), Slurm and munge for the single-node cluster of the campaign test, the Rust components
+# the checks use, and pymavlink in a virtual environment under
 # target/ (a test sets parameters with it, as a third-party ground station would).
 # Idempotent and quick when everything is present.
 set -euo pipefail
 
 packages=(clang libclang-dev libopencv-dev pkg-config libfontconfig1-dev libfreetype-dev fonts-dejavu-core
-    python3-venv binutils systemd mmdebstrap openssh-client openssh-server)
+    python3-venv binutils systemd mmdebstrap openssh-client openssh-server slurm-wlm munge)
 missing=()
 for p in "${packages[@]}"; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -33,6 +33,12 @@ pub struct Campaign {
     /// `sim-backend run` does; it doubles a deployment run's cost.
     #[serde(default)]
     pub comparison_flight: bool,
+    /// End a run as soon as every simulator has stopped (SafeHold or Abort) instead of
+    /// flying on to the scenario's end: a failed run then costs little (slack lines are the
+    /// slowest thing to simulate). Its `sim_time_s` is then short; bound it with a figure
+    /// (`path = "sim_time_s"`, `min` = the duration) so such a run fails.
+    #[serde(default = "default_true")]
+    pub end_when_stopped: bool,
     /// How many of the worst runs the report lists with their repro commands.
     #[serde(default = "default_worst")]
     pub report_worst: u32,
@@ -44,6 +50,10 @@ pub struct Campaign {
     /// A gain sweep over the same runs.
     #[serde(default)]
     pub sweep: Option<Sweep>,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_worst() -> u32 {
@@ -395,7 +405,9 @@ pub fn apply(
         let array = descend(table, parent)?
             .as_array_mut()
             .ok_or("not an array")?;
-        let slot = array.get_mut(*i).ok_or_else(|| format!("no element [{i}]"))?;
+        let slot = array
+            .get_mut(*i)
+            .ok_or_else(|| format!("no element [{i}]"))?;
         return set(slot, apply, value);
     };
     let t = if parent.is_empty() {
@@ -520,7 +532,10 @@ impl Campaign {
         for (i, f) in self.figures.iter().enumerate() {
             let k = |n: &str| format!("figures[{i}].{n}");
             if f.name.is_empty() || f.name.contains([',', '"', ' ']) {
-                c.fail(k("name"), "must be a plain column name (no spaces, commas or quotes)");
+                c.fail(
+                    k("name"),
+                    "must be a plain column name (no spaces, commas or quotes)",
+                );
             }
             if self.figures[..i].iter().any(|g| g.name == f.name) {
                 c.fail(k("name"), format!("`{}` is named twice", f.name));
@@ -637,13 +652,26 @@ mod tests {
         for p in &all {
             apply(&mut t, p, Apply::Scale, 2.0).unwrap_or_else(|e| panic!("{e}"));
         }
-        apply(&mut t, &parse_path("a[1]").unwrap_or_default(), Apply::Offset, 0.5)
-            .unwrap_or_else(|e| panic!("{e}"));
+        apply(
+            &mut t,
+            &parse_path("a[1]").unwrap_or_default(),
+            Apply::Offset,
+            0.5,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
         let text = toml::to_string(&t).unwrap_or_default();
         assert!(text.contains("x = 6.0"), "{text}");
         assert!(text.contains("x = 8"), "{text}");
         assert!(text.contains("2.5"), "{text}");
         assert!(parse_key("floor.tilt").is_err());
-        assert!(apply(&mut t, &parse_path("b").unwrap_or_default(), Apply::Scale, 1.0).is_err());
+        assert!(
+            apply(
+                &mut t,
+                &parse_path("b").unwrap_or_default(),
+                Apply::Scale,
+                1.0
+            )
+            .is_err()
+        );
     }
 }

@@ -23,8 +23,8 @@ pub mod vision;
 pub use error::{ConfigError, Problem};
 pub use gains::{AttitudeGains, EstimatorGains, FormationGains, Gains, PositionGains};
 pub use load::{
-    Document, Editor, LoadedScenario, SourceFile, gains_problems, load_faults, load_gains, load_rig,
-    load_scenario, load_scenario_edited, rig_problems,
+    Document, Editor, LoadedScenario, SourceFile, gains_problems, load_faults, load_gains,
+    load_rig, load_scenario, load_scenario_edited, rig_problems,
 };
 pub use rig::{
     AirSupply, Body, CameraFixModel, Floor, GyroLink, GyroModel, PlantModel, Rig, Safety,

@@ -139,10 +139,7 @@ fn read_edited(path: &Path, doc: Document, edit: Editor<'_>) -> Result<SourceFil
 /// [`load_scenario`] with `edit` applied to each file's TOML table before it is read and
 /// validated, so an edited value goes through the same strict reader and checks as a
 /// written one.
-pub fn load_scenario_edited(
-    path: &Path,
-    edit: Editor<'_>,
-) -> Result<LoadedScenario, ConfigError> {
+pub fn load_scenario_edited(path: &Path, edit: Editor<'_>) -> Result<LoadedScenario, ConfigError> {
     let src = read_edited(path, Document::Scenario, edit)?;
     let scenario: Scenario = parse(&src)?;
     let mut c = Checker::default();

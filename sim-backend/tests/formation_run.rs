@@ -87,3 +87,37 @@ fn a_simulator_off_its_slot_is_refused_before_anything_flies() {
         other => panic!("expected a refusal, got {other:?}"),
     }
 }
+
+#[test]
+fn a_start_pose_error_within_the_bound_flies_with_its_lines_laid_at_the_actual_span() {
+    let mut loaded = floor_deploy_2();
+    // The first 4 s of the spin-up: long enough for a line laid at the wrong length to go
+    // slack or pull the reel out of its tension band.
+    loaded.scenario.duration_s = 4.0;
+    loaded
+        .scenario
+        .deployment
+        .as_mut()
+        .expect("deployment")
+        .start_pose_tolerance_m = 0.03;
+    loaded.scenario.simulators[1].initial.x_m += 0.015;
+    loaded.scenario.simulators[1].initial.y_m -= 0.015;
+    loaded.scenario.simulators[2].initial.y_m += 0.01;
+    let summary = sim_backend::runner::summarise_scenario(&loaded, false, false)
+        .expect("a 2 cm start-pose error inside a 3 cm bound flies");
+    let f = summary.formation.clone().expect("formation figures");
+    assert_eq!(f.slack_events, 0, "a line started slack: {f:?}");
+    assert!(f.tension_err_rms_n < 0.05, "{f:?}");
+    for s in &summary.simulators {
+        assert_eq!(s.safe_mode, None, "simulator {} went safe", s.id);
+    }
+    // Beyond the bound: refused, naming the bound.
+    loaded.scenario.simulators[1].initial.x_m += 0.02;
+    match sim_backend::runner::summarise_scenario(&loaded, false, false) {
+        Err(RunError::Formation(e @ FormationError::OffSlot { tolerance_m, .. })) => {
+            assert_eq!(tolerance_m, 0.03);
+            assert!(e.to_string().contains("start_pose_tolerance_m"), "{e}");
+        }
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+}

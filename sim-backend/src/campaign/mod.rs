@@ -18,7 +18,6 @@ pub mod slurm;
 pub mod sweep;
 
 use crate::runner::{RunError, summarise_scenario};
-use testbed_config::campaign::{Apply, Dist, LoadedCampaign, Reduce, Step};
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -26,6 +25,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, mpsc};
 use std::time::Instant;
 use testbed_config as configs;
+use testbed_config::campaign::{Apply, Dist, LoadedCampaign, Reduce, Step};
 use testbed_config::{ConfigError, Document, LoadedScenario};
 
 /// Why a campaign could not go on.
@@ -65,7 +65,9 @@ pub enum CampaignError {
         dir: PathBuf,
     },
     /// Not every run has a row yet.
-    #[error("{missing} of {runs} runs have no row yet (first missing: run {first}); run them first")]
+    #[error(
+        "{missing} of {runs} runs have no row yet (first missing: run {first}); run them first"
+    )]
     Incomplete {
         /// Runs without a row.
         missing: u64,
@@ -280,7 +282,10 @@ impl Plan {
             if v.dist == Dist::Grid {
                 let values = v.values.as_deref().unwrap_or(&[]);
                 let n = values.len().max(1) as u64;
-                grid_pick.insert(i, values.get((grid_rest % n) as usize).copied().unwrap_or(0.0));
+                grid_pick.insert(
+                    i,
+                    values.get((grid_rest % n) as usize).copied().unwrap_or(0.0),
+                );
                 grid_rest /= n;
             }
         }
@@ -346,10 +351,7 @@ impl Plan {
             let mut changed = false;
             for s in spec.settings.iter().chain(extra).filter(|s| s.doc == doc) {
                 configs::campaign::apply(table, &s.steps, s.apply, s.value).map_err(|reason| {
-                    configs::campaign::key_problem(
-                        &configs::campaign::show_path(&s.steps),
-                        reason,
-                    )
+                    configs::campaign::key_problem(&configs::campaign::show_path(&s.steps), reason)
                 })?;
                 changed = true;
             }
@@ -378,8 +380,12 @@ impl Plan {
             .scenario(spec, extra)
             .map_err(|e| e.to_string())
             .and_then(|loaded| {
-                summarise_scenario(&loaded, self.campaign().comparison_flight)
-                    .map_err(|e: RunError| e.to_string())
+                summarise_scenario(
+                    &loaded,
+                    self.campaign().comparison_flight,
+                    self.campaign().end_when_stopped,
+                )
+                .map_err(|e: RunError| e.to_string())
             })
             .and_then(|summary| serde_json::to_value(&summary).map_err(|e| e.to_string()));
         let (figures, error) = match result {
@@ -421,7 +427,11 @@ impl Plan {
     pub fn line(&self, row: &Row) -> String {
         let mut cells = vec![row.index.to_string(), row.scenario_seed.to_string()];
         cells.extend(row.values.iter().map(|v| number(*v)));
-        cells.extend(row.figures.iter().map(|v| v.map(number).unwrap_or_default()));
+        cells.extend(
+            row.figures
+                .iter()
+                .map(|v| v.map(number).unwrap_or_default()),
+        );
         cells.push(if self.passes(&row.figures, &row.error) {
             "true".into()
         } else {
@@ -527,7 +537,8 @@ impl OutDir {
         let rows = dir.join("rows");
         std::fs::create_dir_all(&rows).map_err(io_error(&rows))?;
         let copy = dir.join("campaign.toml");
-        let text = std::fs::read_to_string(&plan.loaded.path).map_err(io_error(&plan.loaded.path))?;
+        let text =
+            std::fs::read_to_string(&plan.loaded.path).map_err(io_error(&plan.loaded.path))?;
         match std::fs::read_to_string(&copy) {
             Ok(old) if old != text => {
                 return Err(CampaignError::OtherCampaign {
@@ -577,8 +588,7 @@ impl OutDir {
                 let Some((row, wall)) = line.rsplit_once(',') else {
                     continue;
                 };
-                let Some(index) = row.split(',').next().and_then(|s| s.parse::<u64>().ok())
-                else {
+                let Some(index) = row.split(',').next().and_then(|s| s.parse::<u64>().ok()) else {
                     continue;
                 };
                 let Ok(wall) = wall.parse::<f64>() else {

@@ -202,7 +202,11 @@ pub fn write(plan: &Plan, dir: &Path, text: &str) -> Result<Report, CampaignErro
     for v in &c.variations {
         let d = match v.dist {
             testbed_config::campaign::Dist::Uniform => {
-                format!("uniform {} .. {}", v.low.unwrap_or(0.0), v.high.unwrap_or(0.0))
+                format!(
+                    "uniform {} .. {}",
+                    v.low.unwrap_or(0.0),
+                    v.high.unwrap_or(0.0)
+                )
             }
             testbed_config::campaign::Dist::Normal => format!(
                 "normal mean {} sd {}",
@@ -282,7 +286,10 @@ pub fn write(plan: &Plan, dir: &Path, text: &str) -> Result<Report, CampaignErro
                     corners,
                 })
                 .x_range(lo, hi.max(f.max.unwrap_or(hi)))
-                .y_range(0.0, f64::from(counts.iter().copied().max().unwrap_or(1)) * 1.1);
+                .y_range(
+                    0.0,
+                    f64::from(counts.iter().copied().max().unwrap_or(1)) * 1.1,
+                );
             if let Some(m) = f.max {
                 chart = chart.vline(m, colours::SERIES[1]);
             }

@@ -119,6 +119,15 @@ pub fn nelder_mead(
     (x, v)
 }
 
+/// `x` to 4 significant digits: gains as a person would write them.
+fn round4(x: f64) -> f64 {
+    if x == 0.0 || !x.is_finite() {
+        return x;
+    }
+    let e = 10f64.powi(3 - x.abs().log10().floor() as i32);
+    (x * e).round() / e
+}
+
 /// One evaluated candidate.
 #[derive(Clone, Debug)]
 pub struct Candidate {
@@ -174,11 +183,13 @@ pub fn objective(plan: &Plan, rows: &[Row]) -> (f64, Vec<Option<f64>>) {
     for r in rows {
         for (f, v) in c.figures.iter().zip(&r.figures) {
             if let Some(v) = v {
+                // Relative to the bound; a zero bound (a count) by the count itself.
+                let scale = |m: f64| if m == 0.0 { 1.0 } else { m.abs() };
                 if let Some(m) = f.max {
-                    excess += ((v - m) / m.abs().max(1e-12)).max(0.0);
+                    excess += ((v - m) / scale(m)).max(0.0);
                 }
                 if let Some(m) = f.min {
-                    excess += ((m - v) / m.abs().max(1e-12)).max(0.0);
+                    excess += ((m - v) / scale(m)).max(0.0);
                 }
             }
         }
@@ -354,7 +365,7 @@ pub fn run_sweep(
                 let gains: Vec<f64> = x
                     .iter()
                     .zip(lows.iter().zip(&highs))
-                    .map(|(xi, (lo, hi))| xi.exp().clamp(*lo, *hi))
+                    .map(|(xi, (lo, hi))| round4(xi.exp()).clamp(*lo, *hi))
                     .collect();
                 score(&gains, &mut candidates)
             };
@@ -412,7 +423,15 @@ pub fn run_sweep(
         for part in table.split('.').filter(|s| !s.is_empty()) {
             item = &mut item[part];
         }
-        item[key] = toml_edit::value(*g);
+        // The value replaced, its comment kept.
+        match item[key].as_value_mut() {
+            Some(v) => {
+                let decor = v.decor().clone();
+                *v = toml_edit::Value::from(*g);
+                *v.decor_mut() = decor;
+            }
+            None => item[key] = toml_edit::value(*g),
+        }
         let _ = writeln!(fragment, "# [{table}] {key} = {}", super::number(*g));
     }
     let gains_path = out.join("gains.toml");
@@ -447,7 +466,10 @@ pub fn run_sweep(
         tuning.len(),
         fresh.len()
     );
-    let _ = writeln!(md, "| gain | start | bounds | gains file | best |\n|---|---|---|---|---|");
+    let _ = writeln!(
+        md,
+        "| gain | start | bounds | gains file | best |\n|---|---|---|---|---|"
+    );
     for (i, p) in sweep.parameters.iter().enumerate() {
         let _ = writeln!(
             md,
@@ -504,7 +526,10 @@ mod tests {
         let mut f = |x: &[f64]| (x[0] - 1.5).powi(2) + 3.0 * (x[1] + 0.5).powi(2);
         let (x, v) = nelder_mead(&mut f, &[0.0, 0.0], &[0.5, 0.5], 400, 1e-12);
         assert!(v < 1e-8, "{v}");
-        assert!((x[0] - 1.5).abs() < 1e-3 && (x[1] + 0.5).abs() < 1e-3, "{x:?}");
+        assert!(
+            (x[0] - 1.5).abs() < 1e-3 && (x[1] + 0.5).abs() < 1e-3,
+            "{x:?}"
+        );
     }
 
     #[test]

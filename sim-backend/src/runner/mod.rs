@@ -129,8 +129,14 @@ pub fn run_scenario_with_feeds(
 /// Fly a scenario in lockstep as [`run_scenario`] does, on the statistical camera-fix model,
 /// and return its figures without writing anything: no log, no plots, no `summary.json`
 /// (a campaign's runs). A deployment flies the comparison flight too if `compare`. The
-/// figures are those [`run_scenario`] writes for the same inputs.
-pub fn summarise_scenario(loaded: &LoadedScenario, compare: bool) -> Result<Summary, RunError> {
+/// figures are those [`run_scenario`] writes for the same inputs, unless `end_when_stopped`:
+/// then the run ends as soon as every simulator has stopped (SafeHold or Abort), and
+/// `sim_time_s` and the figures cover the run up to there.
+pub fn summarise_scenario(
+    loaded: &LoadedScenario,
+    compare: bool,
+    end_when_stopped: bool,
+) -> Result<Summary, RunError> {
     let scenario = &loaded.scenario;
     if scenario.reel_bench.is_some() {
         return Err(RunError::Unsupported(format!(
@@ -142,10 +148,23 @@ pub fn summarise_scenario(loaded: &LoadedScenario, compare: bool) -> Result<Summ
     let mut statistical = statistical_feeds;
     let mut progress = |_: f64| {};
     if scenario.deployment.is_some() {
-        formation::summarise(loaded, &mut statistical, compare, &mut progress)
+        formation::summarise(
+            loaded,
+            &mut statistical,
+            compare,
+            end_when_stopped,
+            &mut progress,
+        )
     } else {
         let setup = single::setup(loaded)?;
-        let flown = fly(loaded, setup, &mut statistical, None, &mut progress)?;
+        let flown = fly_until(
+            loaded,
+            setup,
+            &mut statistical,
+            None,
+            &mut progress,
+            end_when_stopped,
+        )?;
         Ok(flown.summary(loaded, None, None))
     }
 }
@@ -358,8 +377,21 @@ pub(crate) fn fly<J: Judge>(
     loaded: &LoadedScenario,
     setup: Setup<J>,
     make_feed: FeedFactory<'_>,
+    recorder: Option<&mut Recorder>,
+    progress: &mut dyn FnMut(f64),
+) -> Result<Flown<J>, RunError> {
+    fly_until(loaded, setup, make_feed, recorder, progress, false)
+}
+
+/// [`fly`], ending early once every simulator has stopped (SafeHold or Abort) if
+/// `end_when_stopped`: the figures then cover the run up to that cycle.
+pub(crate) fn fly_until<J: Judge>(
+    loaded: &LoadedScenario,
+    setup: Setup<J>,
+    make_feed: FeedFactory<'_>,
     mut recorder: Option<&mut Recorder>,
     progress: &mut dyn FnMut(f64),
+    end_when_stopped: bool,
 ) -> Result<Flown<J>, RunError> {
     let scenario = &loaded.scenario;
     let rig = &loaded.rig;
@@ -409,15 +441,20 @@ pub(crate) fn fly<J: Judge>(
     }
 
     let cycle_s = rig.cycle_s();
-    let cycles = (scenario.duration_s / cycle_s).round() as u64;
-    let progress_every = (cycles / 200).max(1);
+    let planned_cycles = (scenario.duration_s / cycle_s).round() as u64;
+    let mut cycles = planned_cycles;
+    let progress_every = (planned_cycles / 200).max(1);
     let mut overruns = 0u64;
     // Drives the plant while every flight loop is stalled by an injected fault.
     let mut idle_clock = lockstep.clock();
     let cycle = std::time::Duration::from_millis(u64::from(rig.timing.control_cycle_ms));
 
     let started = Instant::now();
-    for k in 0..cycles {
+    for k in 0..planned_cycles {
+        if end_when_stopped && flights.iter().all(|f| f.safe_at_s.is_some()) {
+            cycles = k;
+            break;
+        }
         let before = lockstep.world()?.now();
         if formation_run && k > 0 {
             relay_peer_states(&mut flights, before);
@@ -480,7 +517,7 @@ pub(crate) fn fly<J: Judge>(
             }
         }
         if k % progress_every == 0 {
-            progress(k as f64 / cycles as f64);
+            progress(k as f64 / planned_cycles as f64);
         }
     }
     for f in &mut flights {

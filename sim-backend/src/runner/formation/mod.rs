@@ -17,7 +17,7 @@ use super::record::Recorder;
 use super::summary::{
     ErrorStats, FormationFigures, SimulatorSummary, Summary, THRUST_WINDOW_CYCLES,
 };
-use super::{FeedFactory, FlownCycle, Judge, RunError, Setup, Tracking, fly};
+use super::{FeedFactory, FlownCycle, Judge, RunError, Setup, Tracking};
 use crate::plant::BodyTruth;
 use crate::tether::TetherReadout;
 use crate::world::ReelHosting;
@@ -586,8 +586,16 @@ fn fly_kind(
     make_feed: FeedFactory<'_>,
     recorder: Option<&mut Recorder>,
     progress: &mut dyn FnMut(f64),
+    end_when_stopped: bool,
 ) -> Result<(FormationFlight, super::Flown<DeploymentJudge>), RunError> {
-    let flown = fly(loaded, setup(loaded, kind)?, make_feed, recorder, progress)?;
+    let flown = super::fly_until(
+        loaded,
+        setup(loaded, kind)?,
+        make_feed,
+        recorder,
+        progress,
+        end_when_stopped,
+    )?;
     let simulators = flown.simulators(loaded);
     let figures = {
         let world = flown.lockstep.world()?;
@@ -602,6 +610,7 @@ pub(crate) fn summarise(
     loaded: &LoadedScenario,
     make_feed: FeedFactory<'_>,
     compare: bool,
+    end_when_stopped: bool,
     progress: &mut dyn FnMut(f64),
 ) -> Result<Summary, RunError> {
     let deployment = loaded
@@ -614,9 +623,9 @@ pub(crate) fn summarise(
         DeploymentKind::MomentumProfile => DeploymentKind::TensionProfile,
         DeploymentKind::TensionProfile => DeploymentKind::MomentumProfile,
     };
-    let (main, flown) = fly_kind(loaded, own, make_feed, None, progress)?;
+    let (main, flown) = fly_kind(loaded, own, make_feed, None, progress, end_when_stopped)?;
     let comparison = if compare {
-        Some(fly_kind(loaded, other, make_feed, None, progress)?.0)
+        Some(fly_kind(loaded, other, make_feed, None, progress, end_when_stopped)?.0)
     } else {
         None
     };
@@ -645,13 +654,23 @@ pub(crate) fn run(
         DeploymentKind::TensionProfile => DeploymentKind::MomentumProfile,
     };
     let share = if compare { 0.5 } else { 1.0 };
-    let (main, flown) = fly_kind(loaded, own, make_feed, Some(recorder), &mut |f| {
-        progress(share * f)
-    })?;
+    let (main, flown) = fly_kind(
+        loaded,
+        own,
+        make_feed,
+        Some(recorder),
+        &mut |f| progress(share * f),
+        false,
+    )?;
     let comparison = if compare {
-        let (flight, _) = fly_kind(loaded, other, make_feed, None, &mut |f| {
-            progress(0.5 + 0.5 * f)
-        })?;
+        let (flight, _) = fly_kind(
+            loaded,
+            other,
+            make_feed,
+            None,
+            &mut |f| progress(0.5 + 0.5 * f),
+            false,
+        )?;
         Some(flight)
     } else {
         None
