@@ -99,17 +99,17 @@ pub fn nelder_mead(
             } else {
                 // Shrink towards the best.
                 let best = simplex[0].0.clone();
-                for k in 1..=n {
+                for vertex in simplex.iter_mut().skip(1) {
                     if evals >= max_evals {
                         break;
                     }
                     let x: Vec<f64> = best
                         .iter()
-                        .zip(&simplex[k].0)
+                        .zip(&vertex.0)
                         .map(|(b, xi)| b + sigma * (xi - b))
                         .collect();
                     let v = eval(&x, &mut evals);
-                    simplex[k] = (x, v);
+                    *vertex = (x, v);
                 }
             }
         }
