@@ -103,7 +103,7 @@ fn the_20_run_robustness_campaign_runs_and_writes_its_report() {
     ] {
         assert!(r.out.join("plots").join(png).is_file(), "{png}");
     }
-    // The varied values are in the table as drawn: each thrust within 15 % of 2.22 N.
+    // The varied values are in the table as drawn: each thrust's factor within 15 % of 1.
     let header: Vec<&str> = lines[0].split(',').collect();
     let col = header
         .iter()
@@ -123,7 +123,7 @@ fn the_20_run_robustness_campaign_runs_and_writes_its_report() {
         );
         spread = (spread.0.min(v), spread.1.max(v));
     }
-    assert!(spread.1 - spread.0 > 0.1, "thrust not varied: {spread:?}");
+    assert!(spread.1 - spread.0 > 0.05, "thrust not varied: {spread:?}");
 }
 
 #[test]
