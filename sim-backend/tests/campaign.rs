@@ -117,10 +117,7 @@ fn the_20_run_robustness_campaign_runs_and_writes_its_report() {
             .expect("cell")
             .parse()
             .expect("number");
-        assert!(
-            (0.85 * 2.22 - 1e-9..=1.15 * 2.22 + 1e-9).contains(&v),
-            "{v}"
-        );
+        assert!((0.85..=1.15).contains(&v), "{v}");
         spread = (spread.0.min(v), spread.1.max(v));
     }
     assert!(spread.1 - spread.0 > 0.05, "thrust not varied: {spread:?}");
