@@ -146,12 +146,20 @@ pub fn root_tarball() -> PathBuf {
                 .arg(&partial);
             cmd
         };
-        // On a fresh machine the first download from the mirror has failed now and then
-        // ("apt download failed"), and the same command then worked: one more try.
-        let first = mmdebstrap().output();
-        if !first.as_ref().is_ok_and(|o| o.status.success()) {
-            eprintln!("mmdebstrap failed once ({first:?}); trying again");
+        // On a fresh machine the downloads from the mirror have failed now and then ("apt
+        // download failed"), twice in a row once, and the same command then worked: up to
+        // four tries, waiting a little longer before each.
+        const TRIES: u32 = 4;
+        for attempt in 1..TRIES {
+            let out = mmdebstrap().output();
+            if out.as_ref().is_ok_and(|o| o.status.success()) {
+                break;
+            }
+            eprintln!("mmdebstrap failed (try {attempt} of {TRIES}: {out:?}); trying again");
             let _ = std::fs::remove_file(&partial);
+            std::thread::sleep(std::time::Duration::from_secs(10 * u64::from(attempt)));
+        }
+        if !partial.is_file() {
             run(&mut mmdebstrap());
         }
         std::fs::rename(&partial, &tar).expect("rename the tarball");
