@@ -613,16 +613,7 @@ pub(crate) fn summarise(
     end_when_stopped: bool,
     progress: &mut dyn FnMut(f64),
 ) -> Result<Summary, RunError> {
-    let deployment = loaded
-        .scenario
-        .deployment
-        .as_ref()
-        .ok_or(FormationError::NoDeployment)?;
-    let own = deployment.kind;
-    let other = match own {
-        DeploymentKind::MomentumProfile => DeploymentKind::TensionProfile,
-        DeploymentKind::TensionProfile => DeploymentKind::MomentumProfile,
-    };
+    let (own, other) = own_and_other_kind(loaded)?;
     let (main, flown) = fly_kind(loaded, own, make_feed, None, progress, end_when_stopped)?;
     let comparison = if compare {
         Some(fly_kind(loaded, other, make_feed, None, progress, end_when_stopped)?.0)
@@ -630,6 +621,22 @@ pub(crate) fn summarise(
         None
     };
     Ok(flown.summary(loaded, Some(main.figures), comparison.map(|c| c.figures)))
+}
+
+/// The scenario's deployment kind and the other one, flown for the comparison.
+fn own_and_other_kind(
+    loaded: &LoadedScenario,
+) -> Result<(DeploymentKind, DeploymentKind), FormationError> {
+    let deployment = loaded
+        .scenario
+        .deployment
+        .as_ref()
+        .ok_or(FormationError::NoDeployment)?;
+    let other = match deployment.kind {
+        DeploymentKind::MomentumProfile => DeploymentKind::TensionProfile,
+        DeploymentKind::TensionProfile => DeploymentKind::MomentumProfile,
+    };
+    Ok((deployment.kind, other))
 }
 
 /// Fly the scenario's own deployment kind (recorded into `recorder`, judged in the summary)
@@ -643,16 +650,7 @@ pub(crate) fn run(
     compare: bool,
     progress: &mut dyn FnMut(f64),
 ) -> Result<(Summary, Vec<PathBuf>), RunError> {
-    let deployment = loaded
-        .scenario
-        .deployment
-        .as_ref()
-        .ok_or(FormationError::NoDeployment)?;
-    let own = deployment.kind;
-    let other = match own {
-        DeploymentKind::MomentumProfile => DeploymentKind::TensionProfile,
-        DeploymentKind::TensionProfile => DeploymentKind::MomentumProfile,
-    };
+    let (own, other) = own_and_other_kind(loaded)?;
     let share = if compare { 0.5 } else { 1.0 };
     let (main, flown) = fly_kind(
         loaded,
