@@ -158,6 +158,12 @@ enum Command {
         /// for `fly --start-at`); without it the plant starts at once.
         #[arg(long)]
         start_in_s: Option<f64>,
+        /// Scale every served thruster's true thrust by this (e.g. 0.9: thrusts 10 % weak), a
+        /// plant deviation the flight software does not know: its on-board files, rig, gains
+        /// and profiles are the scenario's. Above 0, at most 2; recorded in summary.json's
+        /// `realtime.plant_thrust_scale`.
+        #[arg(long)]
+        plant_thrust_scale: Option<f64>,
         /// A faults file (`[[faults]]` tables, the schema of a scenario's own; see
         /// docs/fault-injection.md), injected in addition to the scenario's `[[faults]]`.
         #[arg(long)]
@@ -214,6 +220,12 @@ enum Command {
         /// SCHED_FIFO priority of serve's plant loop (0: normal scheduler).
         #[arg(long, default_value_t = 0)]
         plant_priority: u8,
+        /// Scale every served thruster's true thrust by this (e.g. 0.9: thrusts 10 % weak), a
+        /// plant deviation the flight software does not know: its on-board files, rig, gains
+        /// and profiles are the scenario's. Above 0, at most 2; recorded in summary.json's
+        /// `realtime.plant_thrust_scale`.
+        #[arg(long)]
+        plant_thrust_scale: Option<f64>,
         /// A faults file (`[[faults]]` tables, the schema of a scenario's own; see
         /// docs/fault-injection.md), injected in addition to the scenario's `[[faults]]`.
         #[arg(long)]
@@ -355,6 +367,7 @@ fn execute(command: Command) -> Result<()> {
             reel_priority,
             plant_priority,
             start_in_s,
+            plant_thrust_scale,
             faults,
             vision,
         } => {
@@ -379,6 +392,7 @@ fn execute(command: Command) -> Result<()> {
                     signed: !vision.unsigned,
                     operator: false,
                     vision: vision.in_loop(&loaded),
+                    plant_thrust_scale,
                 },
             )?;
             if let Some(v) = serve.vision_launch() {
@@ -431,6 +445,7 @@ fn execute(command: Command) -> Result<()> {
             pwm_priority,
             reel_priority,
             plant_priority,
+            plant_thrust_scale,
             faults,
             vision,
             vision_program,
@@ -484,6 +499,7 @@ fn execute(command: Command) -> Result<()> {
                     signed: !vision.unsigned,
                     operator: operator.is_some(),
                     vision: vision_in_loop,
+                    plant_thrust_scale,
                 },
                 &hil::HilPrograms {
                     firmware,

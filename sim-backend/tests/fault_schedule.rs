@@ -31,6 +31,7 @@ fn options(dir: &Path) -> ServeOptions {
         reel_priority: None,
         plant_priority: 0,
         vision: None,
+        plant_thrust_scale: None,
         signed: false,
         operator: false,
         start_at: None,

@@ -56,6 +56,7 @@ fn serve_writes_an_onboard_file_fly_loads_with_the_scenario_hold() {
             reel_priority: None,
             plant_priority: 0,
             vision: None,
+            plant_thrust_scale: None,
             signed: false,
             operator: false,
             start_at: None,
@@ -93,6 +94,7 @@ fn options(dir: &Path) -> ServeOptions {
         reel_priority: None,
         plant_priority: 0,
         vision: None,
+        plant_thrust_scale: None,
         signed: false,
         operator: false,
         start_at: None,
@@ -171,4 +173,62 @@ fn a_signed_run_writes_a_private_key_every_onboard_file_names() {
     link_ids.sort_unstable();
     link_ids.dedup();
     assert_eq!(link_ids.len(), 3, "each program its own signing link id");
+}
+
+#[test]
+fn a_plant_thrust_scale_changes_the_served_plant_only() {
+    let loaded = testbed_config::load_scenario(&configs().join("scenarios/floor-deploy-2.toml"))
+        .expect("floor-deploy-2 loads");
+    for bad in [0.0, -0.9, f64::NAN, f64::INFINITY, 2.5] {
+        let err = sim_backend::serve::with_plant_thrust_scale(&loaded, bad).expect_err("refused");
+        assert!(err.to_string().contains("plant deviation"), "{bad}: {err}");
+    }
+    let weak = sim_backend::serve::with_plant_thrust_scale(&loaded, 0.9).expect("0.9 is usable");
+    for sim in &weak.scenario.simulators {
+        assert_eq!(
+            sim.true_thrust_scale,
+            Some(vec![0.9; 8]),
+            "simulator {}",
+            sim.id
+        );
+    }
+    assert_eq!(weak.rig, loaded.rig, "the rig itself is not changed");
+    assert_eq!(weak.sources, loaded.sources, "nor the files as read");
+
+    // What the programs are given is the same with and without it.
+    let plain = tempfile::tempdir().expect("tempdir");
+    let deviated = tempfile::tempdir().expect("tempdir");
+    let _a = Serve::prepare(&loaded, options(plain.path())).expect("serve sets up");
+    let _b = Serve::prepare(
+        &loaded,
+        ServeOptions {
+            plant_thrust_scale: Some(0.9),
+            ..options(deviated.path())
+        },
+    )
+    .expect("serve sets up with the deviation");
+    for id in 1..=3 {
+        let read = |d: &Path, f: String| std::fs::read_to_string(d.join(f)).expect("written");
+        let profile = format!("profile-sim{id}.csv");
+        assert_eq!(
+            read(plain.path(), profile.clone()),
+            read(deviated.path(), profile),
+            "simulator {id}'s profile"
+        );
+        let onboard = |d: &Path| {
+            let path = d.join(format!("onboard-sim{id}.toml"));
+            OnboardConfig::load(&path).expect("loads")
+        };
+        let (a, b) = (onboard(plain.path()), onboard(deviated.path()));
+        assert_eq!(a.rig, b.rig, "simulator {id}'s rig file");
+        assert_eq!(a.gains, b.gains, "simulator {id}'s gains file");
+        assert_eq!(
+            a.rig.canonicalize().ok(),
+            configs().join("rig.toml").canonicalize().ok(),
+            "simulator {id} flies the shipped rig file"
+        );
+    }
+    // A factor on top of the scenario's own: each product is bounded too.
+    let strong = sim_backend::serve::with_plant_thrust_scale(&loaded, 2.0).expect("2.0");
+    assert!(sim_backend::serve::with_plant_thrust_scale(&strong, 1.5).is_err());
 }

@@ -131,6 +131,48 @@ pub enum ServeError {
     /// The camera for the vision service could not be set up.
     #[error("camera: {0}")]
     Camera(#[from] camera::CameraError),
+    /// The plant deviation is not usable.
+    #[error("plant deviation: {0}")]
+    PlantDeviation(String),
+}
+
+/// Largest plant thrust scale (`--plant-thrust-scale`), as the scenario's own
+/// `true_thrust_scale` is bounded.
+pub const MAX_PLANT_THRUST_SCALE: f64 = 2.0;
+
+/// The scenario with every served thruster's true thrust scaled by `scale` (on top of any
+/// `simulators[].true_thrust_scale`): a deviation of the plant alone. The on-board files and
+/// profiles serve writes name the unmodified rig, gains and plan, so the flight software
+/// never sees it. `scale` must be finite, above 0 and at most [`MAX_PLANT_THRUST_SCALE`],
+/// and so must each scaled thruster's factor.
+pub fn with_plant_thrust_scale(
+    loaded: &LoadedScenario,
+    scale: f64,
+) -> Result<LoadedScenario, ServeError> {
+    if !(scale.is_finite() && scale > 0.0 && scale <= MAX_PLANT_THRUST_SCALE) {
+        return Err(ServeError::PlantDeviation(format!(
+            "--plant-thrust-scale {scale} is outside (0, {MAX_PLANT_THRUST_SCALE}]"
+        )));
+    }
+    let mut l = loaded.clone();
+    for sim in &mut l.scenario.simulators {
+        let mut v = sim
+            .true_thrust_scale
+            .clone()
+            .unwrap_or_else(|| vec![1.0; rig_api::THRUSTER_COUNT]);
+        for x in &mut v {
+            *x *= scale;
+            if *x > MAX_PLANT_THRUST_SCALE {
+                return Err(ServeError::PlantDeviation(format!(
+                    "simulator {}'s true_thrust_scale times {scale} is {x}, above \
+                     {MAX_PLANT_THRUST_SCALE}",
+                    sim.id
+                )));
+            }
+        }
+        sim.true_thrust_scale = Some(v);
+    }
+    Ok(l)
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> ServeError {
@@ -170,6 +212,10 @@ pub struct ServeOptions {
     /// `vision run --stream` process, which sends the simulators their ODOMETRY and answers
     /// their TIMESYNC; None: serve's own ground station sends the camera-fix model's fixes.
     pub vision: Option<VisionInLoop>,
+    /// Scale every served thruster's true thrust by this (`--plant-thrust-scale`): a plant
+    /// deviation the flight software and its files do not know
+    /// ([`with_plant_thrust_scale`]); recorded in `realtime.plant_thrust_scale`.
+    pub plant_thrust_scale: Option<f64>,
 }
 
 /// The vision service in the loop.
@@ -248,6 +294,9 @@ pub struct WatchdogCut {
 /// Serve's own figures and per-link counts: the `realtime` object of `summary.json`.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct RealtimeFigures {
+    /// The plant deviation served (`--plant-thrust-scale`): every thruster's true thrust
+    /// times this; null when the plant is the scenario's.
+    pub plant_thrust_scale: Option<f64>,
     /// The run's start instant on serve's clock, s: plant time zero, and on-board time zero
     /// of every program given the same start instant.
     pub start_s: f64,
@@ -578,6 +627,14 @@ impl Serve {
         options: ServeOptions,
         pids: Option<faults::FlyPids>,
     ) -> Result<Serve, ServeError> {
+        let deviated;
+        let loaded = match options.plant_thrust_scale {
+            Some(scale) => {
+                deviated = with_plant_thrust_scale(loaded, scale)?;
+                &deviated
+            }
+            None => loaded,
+        };
         let scenario = &loaded.scenario;
         check_faults(loaded, &options, pids.is_some())?;
         let dir = absolute(&options.dir);
@@ -957,6 +1014,7 @@ impl Serve {
             .collect();
         let wire = GyroWire::new(30);
         let mut figures = RealtimeFigures {
+            plant_thrust_scale: self.options.plant_thrust_scale,
             watchdog_timeout_ms: rig.valves.watchdog_timeout_ms,
             start_s: origin_ns as f64 * 1e-9,
             ..RealtimeFigures::default()
