@@ -13,6 +13,7 @@
 
 pub mod autotune;
 pub mod campaign;
+pub mod compare;
 pub mod devices;
 pub mod gyro_wire;
 pub mod noise;

@@ -236,6 +236,47 @@ enum Command {
         #[arg(long)]
         vision_program: Option<PathBuf>,
     },
+    /// Compare a floor run's on-board flight logs with the same scenario flown in lockstep
+    /// from the logged initial state (docs/compare.md).
+    ///
+    /// Takes the logs of a formation run (a HIL run directory with sim1..3, directories of
+    /// logs, or the flight-*.mcap files themselves: on the rig there is nothing else), checks
+    /// they are one run's and have what the simulation needs (every simulator's log, cycle
+    /// records, the rig, gains, on-board file and profile attachments), and finds the
+    /// scenario the profiles were planned from unless --scenario is given. The bodies start
+    /// at each log's first Running estimate (pose); the rest (the spin, the lines, the
+    /// reels) is the scenario's, as the programs' profiles say. The simulation flies as
+    /// long as the shortest log, at the scenario's seed, then at each --spread-seeds seed.
+    ///
+    /// Compared, as each program saw it (a floor run has no truth): the estimate's position,
+    /// theta (against the profile, Eq. 37), heading, the reel's measured tension and the
+    /// delivered thrust (mean over 20 cycles). Each difference's RMS and max, pooled over the
+    /// simulators, is set beside the spread: the largest of the same figures over every pair
+    /// of the spread seeds' runs, and flagged when above it.
+    ///
+    /// Writes into --out: compare.md, compare.csv, compare.json (the table, the initial
+    /// state, every spread pair), summary.json (the simulation's figures, as `run` writes
+    /// them), compare_trajectory.png, compare_theta.png, compare_tension.png,
+    /// compare_thrust.png, simulation/ (its log.mcap and plots) and spread/seed-<N>/.
+    Compare {
+        /// The flight logs: a HIL run directory, directories of logs, or .mcap files.
+        #[arg(required = true)]
+        logs: Vec<PathBuf>,
+        /// The scenario the run flew (default: the one its profiles name, looked for as
+        /// <rig dir>/scenarios/<name>.toml and configs/scenarios/<name>.toml).
+        #[arg(long)]
+        scenario: Option<PathBuf>,
+        /// Output directory (default: <first input>/compare, or ./compare for files).
+        #[arg(long, short)]
+        out: Option<PathBuf>,
+        /// The seeds of the lockstep runs whose pairwise differences make the spread: a range
+        /// `21-24` or a list `21,22,23`.
+        #[arg(long, default_value = "21-24")]
+        spread_seeds: String,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
     /// Validate a scenario with its rig and gains files and say what it would run.
     Check {
         /// The scenario file.
@@ -512,6 +553,45 @@ fn execute(command: Command) -> Result<()> {
             print_realtime(&served);
             println!("  wrote {}", out.join("summary.json").display());
             kept_up(&served)
+        }
+        Command::Compare {
+            logs,
+            scenario,
+            out,
+            spread_seeds,
+            quiet,
+        } => {
+            use sim_backend::compare::{CompareOptions, compare, markdown, parse_seeds};
+            let out = out.unwrap_or_else(|| match logs.first() {
+                Some(d) if d.is_dir() => d.join("compare"),
+                _ => PathBuf::from("compare"),
+            });
+            let options = CompareOptions {
+                inputs: logs,
+                scenario,
+                out,
+                spread_seeds: parse_seeds(&spread_seeds)?,
+            };
+            let bar = if quiet {
+                ProgressBar::hidden()
+            } else {
+                ProgressBar::new(1000)
+            };
+            bar.set_style(
+                ProgressStyle::with_template("{msg} [{bar:40}] {percent:>3}%, {elapsed} elapsed")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar())
+                    .progress_chars("=> "),
+            );
+            let output = compare(&options, &mut |stage, f| {
+                bar.set_message(stage.to_string());
+                bar.set_position((f * 1000.0) as u64);
+            })?;
+            bar.finish_and_clear();
+            print!("{}", markdown(&output.comparison));
+            for f in &output.files {
+                println!("  wrote {}", f.display());
+            }
+            Ok(())
         }
         Command::Check { scenario } => {
             let loaded = testbed_config::load_scenario(&scenario)?;

@@ -70,6 +70,35 @@ pub struct FlownLog {
     /// Each cycle's mode, safe reason and valve schedule, for the fault judge
     /// ([`super::faults::detect`]).
     pub modes: Vec<CycleMode>,
+    /// Each cycle's on-board view (estimate, reference, measured tension, delivered force),
+    /// for `sim-backend compare` ([`crate::compare`]).
+    pub samples: Vec<OnboardSample>,
+}
+
+/// What one `/onboard/cycle` record says the program saw and did: the on-board view a flight
+/// is compared with its simulation by (a floor run has no truth).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct OnboardSample {
+    /// The cycle's on-board time, s.
+    pub time_s: f64,
+    /// The estimate's position, floor frame, m.
+    pub x_m: f64,
+    /// The estimate's position, floor frame, m.
+    pub y_m: f64,
+    /// The estimate's heading, rad.
+    pub heading_rad: f64,
+    /// The reference's position, floor frame, m.
+    pub ref_x_m: f64,
+    /// The reference's position, floor frame, m.
+    pub ref_y_m: f64,
+    /// The reference's heading, rad (not wrapped).
+    pub ref_heading_rad: f64,
+    /// The reel's measured outer tension, N (None: no reel state this cycle).
+    pub tension_n: Option<f64>,
+    /// The force the cycle's valve schedule delivers, body frame (fx, fy), N.
+    pub delivered_force_n: [f64; 2],
+    /// Whether the cycle flew (mode Running).
+    pub running: bool,
 }
 
 impl FlownLog {
@@ -79,6 +108,22 @@ impl FlownLog {
             return;
         };
         self.modes.extend(CycleMode::from_record(v));
+        let num = |x: &Value| x.as_f64().unwrap_or(f64::NAN);
+        self.samples.push(OnboardSample {
+            time_s: t,
+            x_m: num(&v["estimate"]["x_m"]),
+            y_m: num(&v["estimate"]["y_m"]),
+            heading_rad: num(&v["estimate"]["heading_rad"]),
+            ref_x_m: num(&v["reference"]["x_m"]),
+            ref_y_m: num(&v["reference"]["y_m"]),
+            ref_heading_rad: num(&v["reference"]["heading_rad"]),
+            tension_n: v["reel_state"]["outer_tension_n"].as_f64(),
+            delivered_force_n: [
+                v["delivered"]["fx_n"].as_f64().unwrap_or(0.0),
+                v["delivered"]["fy_n"].as_f64().unwrap_or(0.0),
+            ],
+            running: v["mode"].as_str() == Some("Running"),
+        });
         let setpoint = &v["reel_setpoint"];
         let tension_setpoint_n = (setpoint["mode"].as_str() == Some("Tension"))
             .then(|| setpoint["tension_n"].as_f64())
