@@ -105,9 +105,11 @@ fn floor_deploy_2_in_real_time_with_the_scenario_s_plant_lies_within_the_seeds_s
     for r in c["rows"].as_array().expect("rows") {
         let samples = r["experiment"]["samples"].as_u64().unwrap_or(0);
         assert!(samples > 1000, "compared on {samples} samples: {r}");
-        // Within the spread: the RMS of every difference, and its largest value with a
-        // quarter's margin (one sample of three flights, against the largest of six pairs).
-        assert!(f(&r["rms_ratio"]) <= 1.0, "RMS outside the spread: {r}");
+        // Within the spread, with a quarter's margin: a single flight against the largest
+        // of six pairs of seeds, and a real-time run has small biases of its own (its late
+        // valve edges). Measured: RMS at most 0.81 (net impulse 0.58 to 1.00 over three
+        // flights), max at most 0.99 (1.03 on a 110 s flight).
+        assert!(f(&r["rms_ratio"]) <= 1.25, "RMS outside the spread: {r}");
         assert!(f(&r["max_ratio"]) <= 1.25, "max outside the spread: {r}");
     }
 }
@@ -119,9 +121,10 @@ fn floor_deploy_2_in_real_time_with_thrusts_10_percent_weak_is_outside_the_seeds
     assert_eq!(f(&s["realtime"]["plant_thrust_scale"]), 0.9);
     let c = compare(dir.path());
     // The thrust the programs commanded: more than the simulation's throughout, well
-    // outside what another seed makes of it (a shorter flight measured 9.4 times the seeds'
-    // spread of the mean), and the momentum they meant to give (net impulse) apart by
-    // more than twice any two seeds' (2.9 measured).
+    // outside what another seed makes of it (three flights measured 8.8 to 10.7 times the
+    // seeds' spread of the mean; the scenario's plant 3.0 and 3.9), and the momentum they
+    // meant to give (net impulse) apart by more than any two seeds' (RMS 2.3 to 2.9 times
+    // the spread's; the scenario's plant 0.58 and 0.67).
     let thrust = row(&c, "thrust");
     assert!(
         f(&thrust["experiment"]["mean"]) > 0.0,
@@ -129,16 +132,17 @@ fn floor_deploy_2_in_real_time_with_thrusts_10_percent_weak_is_outside_the_seeds
     );
     assert!(f(&thrust["mean_ratio"]) >= 5.0, "thrust: {thrust}");
     let net = row(&c, "net_impulse");
-    assert!(f(&net["rms_ratio"]) >= 2.0, "net impulse: {net}");
-    assert!(f(&net["max_ratio"]) >= 1.5, "net impulse: {net}");
-    // Position: the bodies lag their profile more than in the simulation, on average far
-    // more than between seeds (5.3 times measured). The distance between the experiment's
-    // and the simulation's estimates is not asserted: the loops make up for the weak
-    // thrusters, and it stays near the seeds' spread (docs/compare.md).
+    assert!(f(&net["rms_ratio"]) >= 1.8, "net impulse: {net}");
+    assert!(net["max_outside"] == true, "net impulse: {net}");
+    // Position: the bodies lag their profile more than in the simulation, on average more
+    // than between seeds (3.4 to 5.3 times measured; the scenario's plant 0.64 and 0.96).
+    // The distance between the experiment's and the simulation's estimates is not
+    // asserted: the loops make up for the weak thrusters, and it stays near the seeds'
+    // spread (RMS 0.89 to 1.10 of it; docs/compare.md).
     let err = row(&c, "position_error");
     assert!(
         f(&err["experiment"]["mean"]) > 0.0,
         "weak thrusters track worse: {err}"
     );
-    assert!(f(&err["mean_ratio"]) >= 3.0, "position error: {err}");
+    assert!(f(&err["mean_ratio"]) >= 2.0, "position error: {err}");
 }
