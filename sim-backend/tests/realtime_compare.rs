@@ -38,7 +38,17 @@ fn fly_hil(out: &Path, extra: &[&str]) -> Value {
     let log = std::fs::read_to_string(out.join("hil.log")).unwrap_or_default();
     assert!(status.success(), "hil failed ({status}):\n{log}");
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("summary.json is JSON")
+    let s: Value = serde_json::from_str(&text).expect("summary.json is JSON");
+    // How the real-time run went, for reading a comparison that failed.
+    let rt = &s["realtime"];
+    eprintln!(
+        "hil {extra:?}: {} late plant steps (max {} ms), {} late valve edges, formation {}",
+        rt["late_steps"],
+        rt["max_step_lateness_ms"],
+        rt["links"]["valve_edges_late"],
+        s["formation"]
+    );
+    s
 }
 
 /// `sim-backend compare <run dir>` (the scenario found from the logs), its compare.json.
