@@ -243,16 +243,19 @@ enum Command {
     /// logs, or the flight-*.mcap files themselves: on the rig there is nothing else), checks
     /// they are one run's and have what the simulation needs (every simulator's log, cycle
     /// records, the rig, gains, on-board file and profile attachments), and finds the
-    /// scenario the profiles were planned from unless --scenario is given. The bodies start
-    /// at each log's first Running estimate (pose); the rest (the spin, the lines, the
-    /// reels) is the scenario's, as the programs' profiles say. The simulation flies as
-    /// long as the shortest log, at the scenario's seed, then at each --spread-seeds seed.
+    /// scenario the profiles were planned from unless --scenario is given. Each body starts
+    /// off its slot as its first Running estimate was off its reference (carried back to
+    /// the profile's start); the rest (the spin, the lines, the reels, the noise) is the
+    /// scenario's, as the programs' profiles say. The simulation flies as long as the
+    /// shortest log, at the scenario's seed, then at each --spread-seeds seed.
     ///
-    /// Compared, as each program saw it (a floor run has no truth): the estimate's position,
-    /// theta (against the profile, Eq. 37), heading, the reel's measured tension and the
-    /// delivered thrust (mean over 20 cycles). Each difference's RMS and max, pooled over the
-    /// simulators, is set beside the spread: the largest of the same figures over every pair
-    /// of the spread seeds' runs, and flagged when above it.
+    /// Compared, as each program saw it (a floor run has no truth), at every Running cycle:
+    /// the estimates' position, theta (against the profile, Eq. 37), heading, the reel's
+    /// measured tension, the delivered thrust (mean over 20 cycles), its impulse and net
+    /// impulse (floor frame) since the start, and the tracking error against the profile.
+    /// Each difference's RMS, max and mean, pooled over the simulators, is set beside the
+    /// spread (the largest of the same figures over every pair of the spread seeds' runs)
+    /// and flagged where it is above it.
     ///
     /// Writes into --out: compare.md, compare.csv, compare.json (the table, the initial
     /// state, every spread pair), summary.json (the simulation's figures, as `run` writes

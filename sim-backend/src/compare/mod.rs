@@ -357,13 +357,15 @@ impl Track {
         let mut window: std::collections::VecDeque<[f64; 2]> =
             std::collections::VecDeque::with_capacity(THRUST_WINDOW_CYCLES + 1);
         for s in samples {
+            // Before the first fix the program is not Running and its estimate is not one.
+            let flying = |v: f64| if s.running { v } else { f64::NAN };
             t.t_s.push(s.time_s);
-            t.x_m.push(s.x_m);
-            t.y_m.push(s.y_m);
-            t.heading_rad.push(s.heading_rad);
-            t.theta_rad.push(wrap_angle(
+            t.x_m.push(flying(s.x_m));
+            t.y_m.push(flying(s.y_m));
+            t.heading_rad.push(flying(s.heading_rad));
+            t.theta_rad.push(flying(wrap_angle(
                 angle(s.ref_x_m, s.ref_y_m) - angle(s.x_m, s.y_m),
-            ));
+            )));
             t.tension_n.push(s.tension_n.unwrap_or(f64::NAN));
             window.push_back(s.delivered_force_n);
             if window.len() > THRUST_WINDOW_CYCLES {
@@ -396,7 +398,7 @@ impl Track {
             t.impulse_n_s.push(impulse);
             t.net_impulse_n_s.push(net);
             t.pos_err_m
-                .push((s.x_m - s.ref_x_m).hypot(s.y_m - s.ref_y_m));
+                .push(flying((s.x_m - s.ref_x_m).hypot(s.y_m - s.ref_y_m)));
             t.running.push(s.running);
         }
         t
