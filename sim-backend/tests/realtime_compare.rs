@@ -108,6 +108,10 @@ fn floor_deploy_2_in_real_time_with_the_scenario_s_plant_lies_within_the_seeds_s
         &std::fs::read_to_string(dir.path().join("compare/summary.json")).expect("summary"),
     )
     .expect("summary is JSON");
+    assert_eq!(
+        summary["seed"], 21,
+        "the simulation flies the scenario's seed"
+    );
     assert!(
         summary["formation"]["pos_err_rms_m"].as_f64().is_some(),
         "the simulation's summary.json has the formation's figures: {summary}"
