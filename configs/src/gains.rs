@@ -93,6 +93,11 @@ pub struct EstimatorGains {
     pub initial_velocity_sigma_m_s: f64,
     /// One-sigma gyro bias uncertainty when the heading filter starts, rad/s.
     pub initial_gyro_bias_sigma_rad_s: f64,
+    /// Random walk of the floor's acceleration (the slope's pull, a state of the position
+    /// filter), m/s^2 per sqrt(s); 0 with a zero initial sigma: no such state.
+    pub floor_accel_walk_m_s2_per_sqrt_s: f64,
+    /// One-sigma floor acceleration uncertainty when the position filter starts, m/s^2.
+    pub initial_floor_accel_sigma_m_s2: f64,
 }
 
 impl Gains {
@@ -132,6 +137,14 @@ impl Gains {
         c.positive(
             "estimator.initial_gyro_bias_sigma_rad_s",
             e.initial_gyro_bias_sigma_rad_s,
+        );
+        c.non_negative(
+            "estimator.floor_accel_walk_m_s2_per_sqrt_s",
+            e.floor_accel_walk_m_s2_per_sqrt_s,
+        );
+        c.non_negative(
+            "estimator.initial_floor_accel_sigma_m_s2",
+            e.initial_floor_accel_sigma_m_s2,
         );
         if let Some(r) = &self.reel {
             r.check(c);

@@ -50,6 +50,10 @@ pub struct Allocation {
     pub delivered: Wrench,
     /// True if the demand exceeded what the valves can give and was scaled down.
     pub saturated: bool,
+    /// The wrench the body gets from those on-times after the valves' delays (each pulse
+    /// gives thrust for its on-time plus close delay less open delay): what the estimator
+    /// predicts with (docs/formation.md, "Floor tilt").
+    pub effective: Wrench,
 }
 
 /// The thruster allocator of one simulator.
@@ -63,6 +67,8 @@ pub struct Allocator {
     cycle_ns: u64,
     resolution_ns: u64,
     min_on_ns: u64,
+    /// Per valve, open delay less close delay, ns: what a pulse loses to the valve.
+    pulse_loss_ns: [f64; THRUSTER_COUNT],
     carried_impulse: [Vector3<f64>; 2],
 }
 
@@ -104,7 +110,12 @@ impl Allocator {
         let cycle_ns = u64::from(rig.timing.control_cycle_ms) * 1_000_000;
         let resolution_ns = u64::from(rig.timing.pwm_resolution_ms) * 1_000_000;
         let min_on_ns = u64::from(rig.valves.min_on_time_ms) * 1_000_000;
-        Self::from_parts(effectiveness, cycle_ns, resolution_ns, min_on_ns)
+        let mut allocator = Self::from_parts(effectiveness, cycle_ns, resolution_ns, min_on_ns)?;
+        for (loss, t) in allocator.pulse_loss_ns.iter_mut().zip(&rig.thrusters) {
+            let ns = (t.open_delay_ms - t.close_delay_ms) * 1e6;
+            *loss = if ns.is_finite() { ns } else { 0.0 };
+        }
+        Ok(allocator)
     }
 
     /// Build from an effectiveness matrix and timing in nanoseconds.
@@ -166,6 +177,7 @@ impl Allocator {
             cycle_ns,
             resolution_ns,
             min_on_ns,
+            pulse_loss_ns: [0.0; THRUSTER_COUNT],
             carried_impulse: [Vector3::zeros(); 2],
         })
     }
@@ -251,6 +263,7 @@ impl Allocator {
         let mut on_time = [Duration::ZERO; THRUSTER_COUNT];
         let mut delivered_duty = SMatrix::<f64, THRUSTER_COUNT, 1>::zeros();
         let mut solved_duty = SMatrix::<f64, THRUSTER_COUNT, 1>::zeros();
+        let mut effective_duty = SMatrix::<f64, THRUSTER_COUNT, 1>::zeros();
         for i in 0..THRUSTER_COUNT {
             solved_duty[i] = duty[i];
             let steps = (duty[i] * self.cycle_ns as f64 / self.resolution_ns as f64).round();
@@ -258,6 +271,11 @@ impl Allocator {
             let on_ns = if on_ns < self.min_on_ns { 0 } else { on_ns };
             on_time[i] = Duration::from_nanos(on_ns);
             delivered_duty[i] = on_ns as f64 / self.cycle_ns as f64;
+            if on_ns > 0 {
+                let thrusting_ns = (on_ns as f64 - self.pulse_loss_ns[i])
+                    .clamp(0.0, self.cycle_ns as f64);
+                effective_duty[i] = thrusting_ns / self.cycle_ns as f64;
+            }
         }
         let delivered = self.effectiveness * delivered_duty;
         let achievable = self.effectiveness * solved_duty;
@@ -268,6 +286,7 @@ impl Allocator {
             requested: to_wrench(&requested),
             delivered: to_wrench(&delivered),
             saturated,
+            effective: to_wrench(&(self.effectiveness * effective_duty)),
         }
     }
 

@@ -91,6 +91,9 @@ pub struct Estimate {
     pub rate_rad_s: f64,
     /// Estimated gyro bias, rad/s.
     pub gyro_bias_rad_s: f64,
+    /// Estimated acceleration besides thrust and tether pull, floor frame (the floor's slope
+    /// times g), m/s^2.
+    pub floor_accel_m_s2: [f64; 2],
     /// One-sigma position uncertainty (the larger axis), m.
     pub pos_sigma_m: f64,
 }
@@ -106,6 +109,8 @@ impl Estimate {
             self.heading_rad,
             self.rate_rad_s,
             self.gyro_bias_rad_s,
+            self.floor_accel_m_s2[0],
+            self.floor_accel_m_s2[1],
             self.pos_sigma_m,
         ]
         .iter()

@@ -7,9 +7,14 @@
 //! to give in between), and the estimate the controllers fly on is that state predicted to
 //! the cycle time. A short, fixed-size history of the commanded acceleration per cycle makes
 //! this possible without allocation.
+//!
+//! Each floor axis also carries a constant-acceleration state: what acts on the body besides
+//! the thrust and tether pull it was told of (docs/formation.md, "Floor tilt"). On the air
+//! bearings that is the floor's slope, a force fixed in the floor frame; the position filter
+//! estimates it as a slow random walk, and the laws feed it forward.
 
 use crate::cycle::Estimate;
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use rig_api::planar::wrap_angle;
 use rig_api::{PoseFix, Timestamp};
 use testbed_config::EstimatorGains;
@@ -71,22 +76,50 @@ pub enum FixRejection {
     BadSigma,
 }
 
-/// Constant-velocity filter on one floor axis: [position, velocity].
+/// Filter on one floor axis: [position, velocity, unmodelled acceleration]. The
+/// acceleration the body was told of is known input; the third state is what acts besides
+/// (the floor's slope), a random walk.
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct AxisFilter {
-    state: Vector2<f64>,
-    covariance: Matrix2<f64>,
+    state: Vector3<f64>,
+    covariance: Matrix3<f64>,
 }
 
 impl AxisFilter {
-    fn step(&mut self, dt: f64, accel: f64, accel_psd: f64) {
-        let f = Matrix2::new(1.0, dt, 0.0, 1.0);
-        self.state = Vector2::new(
-            self.state[0] + self.state[1] * dt + 0.5 * accel * dt * dt,
-            self.state[1] + accel * dt,
+    fn step(&mut self, dt: f64, accel: f64, accel_psd: f64, floor_psd: f64) {
+        let f = Matrix3::new(1.0, dt, 0.5 * dt * dt, 0.0, 1.0, dt, 0.0, 0.0, 1.0);
+        let a = accel + self.state[2];
+        self.state = Vector3::new(
+            self.state[0] + self.state[1] * dt + 0.5 * a * dt * dt,
+            self.state[1] + a * dt,
+            self.state[2],
         );
-        let q = Matrix2::new(dt * dt * dt / 3.0, dt * dt / 2.0, dt * dt / 2.0, dt) * accel_psd;
-        self.covariance = f * self.covariance * f.transpose() + q;
+        let (d2, d3) = (dt * dt, dt * dt * dt);
+        let (d4, d5) = (d2 * d2, d3 * d2);
+        // White acceleration noise on the velocity, white jerk on the floor's acceleration.
+        let q_accel = Matrix3::new(
+            d3 / 3.0,
+            d2 / 2.0,
+            0.0,
+            d2 / 2.0,
+            dt,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        ) * accel_psd;
+        let q_floor = Matrix3::new(
+            d5 / 20.0,
+            d4 / 8.0,
+            d3 / 6.0,
+            d4 / 8.0,
+            d3 / 3.0,
+            d2 / 2.0,
+            d3 / 6.0,
+            d2 / 2.0,
+            dt,
+        ) * floor_psd;
+        self.covariance = f * self.covariance * f.transpose() + q_accel + q_floor;
     }
 }
 
@@ -143,10 +176,12 @@ pub struct Estimator {
     heading: Option<HeadingState>,
     accel: Ring<AccelSegment, HISTORY_CYCLES>,
     accel_psd: f64,
+    floor_psd: f64,
     rate_psd: f64,
     bias_psd: f64,
     gate_sigma: f64,
     initial_velocity_var: f64,
+    initial_floor_var: f64,
     initial_bias_var: f64,
 }
 
@@ -162,10 +197,12 @@ impl Estimator {
                 accel_m_s2: [0.0; 2],
             }),
             accel_psd: gains.accel_noise_m_s2_per_sqrt_hz.powi(2),
+            floor_psd: gains.floor_accel_walk_m_s2_per_sqrt_s.powi(2),
             rate_psd: gains.gyro_rate_noise_rad_s_per_sqrt_hz.powi(2),
             bias_psd: gains.gyro_bias_walk_rad_s_per_sqrt_s.powi(2),
             gate_sigma: gains.innovation_gate_sigma,
             initial_velocity_var: gains.initial_velocity_sigma_m_s.powi(2),
+            initial_floor_var: gains.initial_floor_accel_sigma_m_s2.powi(2),
             initial_bias_var: gains.initial_gyro_bias_sigma_rad_s.powi(2),
         }
     }
@@ -173,14 +210,17 @@ impl Estimator {
     /// Restart the integrated parts for a re-arm: the velocity's uncertainty goes back to
     /// its initial value (so the next fixes, not the coast through a hold, set it) and the
     /// history of commanded accelerations from before the hold is forgotten. Position and
-    /// heading are kept, so there is an estimate on every cycle; so is the gyro bias, a
-    /// property of the sensor rather than of the flight.
+    /// heading are kept, so there is an estimate on every cycle; so are the gyro bias, a
+    /// property of the sensor rather than of the flight, and the floor's acceleration, a
+    /// property of the floor.
     pub fn restart_integrators(&mut self) {
         let var = self.initial_velocity_var;
         if let Some(p) = self.position.as_mut() {
             for axis in &mut p.axes {
-                axis.covariance[(0, 1)] = 0.0;
-                axis.covariance[(1, 0)] = 0.0;
+                for k in [0, 2] {
+                    axis.covariance[(k, 1)] = 0.0;
+                    axis.covariance[(1, k)] = 0.0;
+                }
                 axis.covariance[(1, 1)] = axis.covariance[(1, 1)].max(var);
             }
         }
@@ -213,7 +253,7 @@ impl Estimator {
                 let dt = until.secs_since(from);
                 if dt > 0.0 {
                     for (axis, filter) in state.axes.iter_mut().enumerate() {
-                        filter.step(dt, a[axis], self.accel_psd);
+                        filter.step(dt, a[axis], self.accel_psd, self.floor_psd);
                     }
                 }
             };
@@ -294,9 +334,19 @@ impl Estimator {
         for (axis, filter) in predicted.axes.iter_mut().enumerate() {
             let p = filter.covariance;
             let s = p[(0, 0)] + pos_var;
-            let gain = Vector2::new(p[(0, 0)], p[(1, 0)]) / s;
+            let gain = Vector3::new(p[(0, 0)], p[(1, 0)], p[(2, 0)]) / s;
             filter.state += gain * (measured[axis] - filter.state[0]);
-            let i_kh = Matrix2::new(1.0 - gain[0], 0.0, -gain[1], 1.0);
+            let i_kh = Matrix3::new(
+                1.0 - gain[0],
+                0.0,
+                0.0,
+                -gain[1],
+                1.0,
+                0.0,
+                -gain[2],
+                0.0,
+                1.0,
+            );
             filter.covariance = i_kh * p;
         }
         self.position = Some(predicted);
@@ -320,8 +370,12 @@ impl Estimator {
 
     fn start(&mut self, fix: &PoseFix) {
         let axis = |p: f64| AxisFilter {
-            state: Vector2::new(p, 0.0),
-            covariance: Matrix2::new(fix.sigma_pos_m.powi(2), 0.0, 0.0, self.initial_velocity_var),
+            state: Vector3::new(p, 0.0, 0.0),
+            covariance: Matrix3::from_diagonal(&Vector3::new(
+                fix.sigma_pos_m.powi(2),
+                self.initial_velocity_var,
+                self.initial_floor_var,
+            )),
         };
         self.position = Some(PositionState {
             time: fix.capture_time,
@@ -350,6 +404,12 @@ impl Estimator {
             .map(|p| p.axes.map(|a| a.covariance[(1, 1)].max(0.0).sqrt()))
     }
 
+    /// One-sigma uncertainty of the floor's acceleration per floor axis, m/s^2.
+    pub fn floor_accel_sigma_m_s2(&self) -> Option<[f64; 2]> {
+        self.position
+            .map(|p| p.axes.map(|a| a.covariance[(2, 2)].max(0.0).sqrt()))
+    }
+
     /// Capture time of the newest accepted fix.
     pub fn last_fix_time(&self) -> Option<Timestamp> {
         self.position.map(|p| p.time)
@@ -368,6 +428,7 @@ impl Estimator {
             heading_rad: wrap_angle(heading.heading_at(now)),
             rate_rad_s: heading.last_rate_rad_s - heading.bias_rad_s,
             gyro_bias_rad_s: heading.bias_rad_s,
+            floor_accel_m_s2: [x.state[2], y.state[2]],
             pos_sigma_m: x.covariance[(0, 0)].max(y.covariance[(0, 0)]).sqrt(),
         })
     }

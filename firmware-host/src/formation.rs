@@ -93,11 +93,16 @@ pub struct TangentialDemand {
 /// the profile's feed-forward (doubled because position cycles get every other cycle, as the
 /// position controller's feed-forward is). `None` when the simulator or its slot sits on the
 /// centre, where no angle is defined.
+///
+/// `floor_ff_n` is a floor-frame force added whole (the floor's slope cancelled, already
+/// doubled): its radial part too, since the lines are internal to the formation and cannot
+/// hold its centre against a slope; the three bodies' radial parts add up to half of it.
 pub fn tangential_demand(
     laws: &FormationLaws,
     sample: &ProfileSample,
     position_m: [f64; 2],
     velocity_m_s: [f64; 2],
+    floor_ff_n: [f64; 2],
 ) -> Option<TangentialDemand> {
     let e = tangential_error(
         sample.centre_m,
@@ -115,8 +120,21 @@ pub fn tangential_demand(
         theta_rad: e.theta_rad,
         theta_rate_rad_s: e.theta_rate_rad_s,
         tangential_n,
-        force_floor_n: [tangential_n * e.tangent[0], tangential_n * e.tangent[1]],
+        force_floor_n: [
+            tangential_n * e.tangent[0] + floor_ff_n[0],
+            tangential_n * e.tangent[1] + floor_ff_n[1],
+        ],
     })
+}
+
+/// The force that cancels the floor's estimated acceleration over a cycle pair, floor frame,
+/// N: `-2 M a_floor` on a position cycle (position cycles get every other cycle).
+pub fn floor_feed_forward_n(estimate: &Estimate, mass_kg: f64) -> [f64; 2] {
+    let a = estimate.floor_accel_m_s2;
+    [
+        -CYCLES_PER_KIND * mass_kg * a[0],
+        -CYCLES_PER_KIND * mass_kg * a[1],
+    ]
 }
 
 /// Eq. 38 on the floor: `-K_e e - K_w (w - w_d)`, e the heading error wrapped to (-pi, pi],
@@ -303,6 +321,8 @@ pub(crate) struct FormationMode {
     fresh_reel: Option<ReelState>,
     /// `safety.reel_timeout_ms`, ns.
     reel_timeout_ns: u64,
+    /// The body's mass, kg (the floor's estimated acceleration fed forward as a force).
+    mass_kg: f64,
 }
 
 /// The reel's fault bits changed with a new measurement.
@@ -324,8 +344,10 @@ impl FormationMode {
         laws: FormationLaws,
         tether: TetherLaw,
         reel_timeout_ns: u64,
+        mass_kg: f64,
     ) -> Self {
         FormationMode {
+            mass_kg,
             profile,
             laws,
             tether,
@@ -428,6 +450,7 @@ impl FormationMode {
             &sample,
             [est.x_m, est.y_m],
             [est.vx_m_s, est.vy_m_s],
+            floor_feed_forward_n(est, self.mass_kg),
         );
         if let Some(d) = &tangential {
             seen.theta_rad = d.theta_rad;
@@ -488,19 +511,25 @@ impl FormationMode {
         reel_hold(ReelMode::Brake)
     }
 
-    /// The tethers' pull on the body in the floor frame, N, toward the profile's centre
-    /// (Eq. 40 for a symmetric triangle), from the newest measurement or else `setpoint`;
+    /// The tethers' pull on the body in the floor frame, N, along the slot's inward radial
+    /// line (Eq. 40 for a symmetric triangle), from the newest measurement or else `setpoint`;
     /// `None` on the centre or when the pull is not finite.
+    ///
+    /// The direction is the slot's, not the body's bearing from the profile's centre: the lines
+    /// run to the neighbours, so a formation displaced as a whole (the floor's slope pushes it
+    /// downhill) keeps its lines' directions. Taken from the body's own bearing, such a
+    /// displacement dc read as a pull error of M a = P dc / 2r fixed in the floor frame
+    /// (P the pull, r the radius), which the floor-acceleration state took for slope: 20 %
+    /// too much on floor-deploy-2.
     pub fn tether_force_floor_n(
         &self,
-        estimate: &Estimate,
         sample: &ProfileSample,
         setpoint: Option<&ReelSetpoint>,
     ) -> Option<[f64; 2]> {
         let pull = tether_pull_n(self.usable_reel.as_ref(), setpoint);
         let r = [
-            estimate.x_m - sample.centre_m[0],
-            estimate.y_m - sample.centre_m[1],
+            sample.position_m[0] - sample.centre_m[0],
+            sample.position_m[1] - sample.centre_m[1],
         ];
         let dist = r[0].hypot(r[1]);
         (dist > 0.0 && pull.is_finite()).then(|| [-(pull * r[0] / dist), -(pull * r[1] / dist)])
@@ -558,7 +587,7 @@ mod tests {
         let slot = slot(std::f64::consts::FRAC_PI_2, w);
         let behind = std::f64::consts::FRAC_PI_2 - 0.05;
         let (s, c) = behind.sin_cos();
-        let d = tangential_demand(&laws(), &slot, [2.5 + c, 1.5 + s], [-w * s, w * c])
+        let d = tangential_demand(&laws(), &slot, [2.5 + c, 1.5 + s], [-w * s, w * c], [0.0; 2])
             .expect("defined");
         assert!((d.theta_rad - 0.05).abs() < 1e-12, "{d:?}");
         assert!(d.theta_rate_rad_s.abs() < 1e-12);
@@ -577,7 +606,7 @@ mod tests {
         // Ahead of the slot: pushed back, clockwise.
         let ahead = std::f64::consts::FRAC_PI_2 + 0.05;
         let (s, c) = ahead.sin_cos();
-        let d = tangential_demand(&laws(), &slot, [2.5 + c, 1.5 + s], [-w * s, w * c])
+        let d = tangential_demand(&laws(), &slot, [2.5 + c, 1.5 + s], [-w * s, w * c], [0.0; 2])
             .expect("defined");
         assert!(d.theta_rad < 0.0 && d.tangential_n < 0.0, "{d:?}");
     }
@@ -586,7 +615,7 @@ mod tests {
     fn radial_offset_gets_no_thrust_and_slow_spin_gets_rate_feedback() {
         let slot = slot(0.0, 0.3);
         // Same angle, 0.2 m further out, at rest: theta = 0, theta' = w_slot - 0.
-        let d = tangential_demand(&laws(), &slot, [3.7, 1.5], [0.0, 0.0]).expect("defined");
+        let d = tangential_demand(&laws(), &slot, [3.7, 1.5], [0.0, 0.0], [0.0; 2]).expect("defined");
         assert!(d.theta_rad.abs() < 1e-12);
         assert!((d.theta_rate_rad_s - 0.3).abs() < 1e-12);
         // 80 * 0.3 = 24 N, clamped.
@@ -598,7 +627,7 @@ mod tests {
     fn feed_forward_is_doubled_along_the_ccw_tangent_and_undefined_at_the_centre() {
         let mut on_slot = slot(0.0, 0.3);
         on_slot.ff_tangential_n = 0.11;
-        let d = tangential_demand(&laws(), &on_slot, on_slot.position_m, on_slot.velocity_m_s)
+        let d = tangential_demand(&laws(), &on_slot, on_slot.position_m, on_slot.velocity_m_s, [0.0; 2])
             .expect("defined");
         assert!(d.theta_rad.abs() < 1e-12 && d.theta_rate_rad_s.abs() < 1e-12);
         assert!((d.tangential_n - 2.0 * 0.11).abs() < 1e-12, "{d:?}");
@@ -606,10 +635,10 @@ mod tests {
         assert!((d.force_floor_n[1] - 0.22).abs() < 1e-12);
         // Spin-down feed-forward pushes clockwise.
         on_slot.ff_tangential_n = -0.05;
-        let d = tangential_demand(&laws(), &on_slot, on_slot.position_m, on_slot.velocity_m_s)
+        let d = tangential_demand(&laws(), &on_slot, on_slot.position_m, on_slot.velocity_m_s, [0.0; 2])
             .expect("defined");
         assert!((d.force_floor_n[1] + 0.1).abs() < 1e-12);
-        assert!(tangential_demand(&laws(), &on_slot, [2.5, 1.5], [0.0, 0.0]).is_none());
+        assert!(tangential_demand(&laws(), &on_slot, [2.5, 1.5], [0.0, 0.0], [0.0; 2]).is_none());
     }
 
     #[test]

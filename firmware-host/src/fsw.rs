@@ -140,6 +140,8 @@ struct Thrust {
     demand: Wrench,
     valves: ValveCommand,
     delivered: Wrench,
+    /// What the body gets of it after the valves' delays (the estimator's model).
+    effective: Wrench,
     saturated: bool,
 }
 
@@ -345,7 +347,13 @@ impl FlightSoftware {
             ReferenceTrajectory::hold(start.position_m[0], start.position_m[1], start.heading_rad);
         let reel_timeout_ns = SafetyLimits::from_rig(rig, gains).reel_timeout_ns();
         let mut fsw = Self::new(rig, gains, simulator_id, reference)?;
-        fsw.formation = Some(FormationMode::new(profile, laws, tether, reel_timeout_ns));
+        fsw.formation = Some(FormationMode::new(
+            profile,
+            laws,
+            tether,
+            reel_timeout_ns,
+            rig.body.mass_kg,
+        ));
         Ok(fsw)
     }
 
@@ -1023,6 +1031,7 @@ impl FlightSoftware {
             demand: Wrench::default(),
             valves: ValveCommand::all_closed(tick.cycle, tick.now),
             delivered: Wrench::default(),
+            effective: Wrench::default(),
             saturated: false,
         };
         let mode = self.safety.mode();
@@ -1036,6 +1045,7 @@ impl FlightSoftware {
                 let allocation = self.allocator.allocate(tick.kind, &thrust.demand);
                 thrust.valves.on_time = allocation.on_time;
                 thrust.delivered = allocation.delivered;
+                thrust.effective = allocation.effective;
                 thrust.saturated = allocation.saturated;
             } else {
                 self.safety
@@ -1046,6 +1056,7 @@ impl FlightSoftware {
         if !self.safety.mode().flies() {
             thrust.valves = ValveCommand::all_closed(tick.cycle, tick.now);
             thrust.delivered = Wrench::default();
+            thrust.effective = Wrench::default();
             self.allocator.reset_carry();
         }
         thrust
@@ -1133,11 +1144,13 @@ impl FlightSoftware {
         target: &Target,
         reel_setpoint: Option<&ReelSetpoint>,
     ) {
-        let delivered = &thrust.delivered;
+        // What the valves give after their delays, so that the floor-acceleration state
+        // sees the slope and not the pulses' shortfall (25 % of an 8 ms pulse).
+        let given = &thrust.effective;
         let heading = estimate.map_or(0.0, |e| e.heading_rad);
-        let [mut fx, mut fy] = body_to_floor([delivered.fx_n, delivered.fy_n], heading);
-        if let (Some(f), Some(est), Some(c)) = (&self.formation, estimate, &target.formation) {
-            if let Some(pull) = f.tether_force_floor_n(est, &c.sample, reel_setpoint) {
+        let [mut fx, mut fy] = body_to_floor([given.fx_n, given.fy_n], heading);
+        if let (Some(f), Some(_), Some(c)) = (&self.formation, estimate, &target.formation) {
+            if let Some(pull) = f.tether_force_floor_n(&c.sample, reel_setpoint) {
                 fx += pull[0];
                 fy += pull[1];
             }

@@ -237,6 +237,15 @@ pub(crate) struct Tracking {
     pub target_reached_s: Option<f64>,
 }
 
+/// The rig as the flight software is given it: the plant's truth that no on-board file
+/// holds, the floor's slope (`plant.floor_tilt_mrad`), is zeroed, so the slope the software
+/// flies against is only what its estimator made of the bodies' motion.
+pub(crate) fn flight_rig(rig: &testbed_config::Rig) -> testbed_config::Rig {
+    let mut rig = rig.clone();
+    rig.plant.floor_tilt_mrad = [0.0; 2];
+    rig
+}
+
 /// What the on-board program reported of itself, for one simulator's summary.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct OnboardCounts {
@@ -300,6 +309,9 @@ pub struct FlownCycle {
     pub delivered_force_n: [f64; 2],
     /// The reel's tension set-point, when the reel holds tension, N.
     pub tension_setpoint_n: Option<f64>,
+    /// The on-board estimate of the floor's acceleration (its slope's pull), floor frame,
+    /// m/s^2.
+    pub floor_accel_m_s2: [f64; 2],
 }
 
 impl FlownCycle {
@@ -311,6 +323,7 @@ impl FlownCycle {
                 .reel_setpoint
                 .filter(|s| s.mode == rig_api::ReelMode::Tension)
                 .map(|s| s.tension_n),
+            floor_accel_m_s2: tm.estimate.floor_accel_m_s2,
         }
     }
 }

@@ -134,6 +134,18 @@ pub struct FormationFigures {
     pub tether_elements_min: usize,
     /// Most lumped elements one tether had at a control cycle (masses + 1).
     pub tether_elements_max: usize,
+    /// The plant's floor slope (its truth, which the flight software never reads), floor
+    /// x and y, mrad.
+    pub floor_tilt_true_mrad: [f64; 2],
+    /// The on-board estimate of the slope, mean of the three simulators' estimates from the
+    /// start of the deployment (t_sd) to the end of the run, mrad.
+    pub floor_tilt_est_mrad: [f64; 2],
+    /// Each simulator's own estimate over the same time, in slot order, mrad.
+    pub floor_tilt_est_per_sim_mrad: Vec<[f64; 2]>,
+    /// |estimated - true| / |true| for the mean estimate (None on a level floor).
+    pub floor_tilt_est_err_fraction: Option<f64>,
+    /// |estimated - true| for the mean estimate, mrad.
+    pub floor_tilt_est_err_mrad: f64,
 }
 
 /// Control cycles in the window over which `max_thrust_per_sim_N` averages the delivered

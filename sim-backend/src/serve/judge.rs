@@ -91,6 +91,10 @@ impl FlownLog {
                     v["delivered"]["fy_n"].as_f64().unwrap_or(0.0),
                 ],
                 tension_setpoint_n,
+                floor_accel_m_s2: [
+                    v["estimate"]["floor_accel_m_s2"][0].as_f64().unwrap_or(0.0),
+                    v["estimate"]["floor_accel_m_s2"][1].as_f64().unwrap_or(0.0),
+                ],
             },
         ));
     }

@@ -147,6 +147,9 @@ pub(crate) struct SlotTrace {
     pub thrust_n: Vec<f64>,
     /// Distance from the centre, m.
     pub radius_m: Vec<f64>,
+    /// The simulator's estimate of the floor's slope, floor x and y, mrad.
+    pub tilt_est_x_mrad: Vec<f64>,
+    pub tilt_est_y_mrad: Vec<f64>,
 }
 
 /// Deployed (unstretched) length that spans `span_m` at `tension_n`.
@@ -335,8 +338,9 @@ fn setup(
     } = prepare_deployment(loaded, kind, ReelHosting::InProcess)?;
 
     let mut crew = Vec::with_capacity(3);
+    let flight_rig = super::flight_rig(rig);
     for (j, (id, profile)) in slots.iter().zip(&profiles).enumerate() {
-        let fsw = FlightSoftware::formation(rig, &loaded.gains, *id, profile.clone())
+        let fsw = FlightSoftware::formation(&flight_rig, &loaded.gains, *id, profile.clone())
             .map_err(|source| RunError::Flight { id: *id, source })?;
         // Simulator slots[j] reels out tether j.
         crew.push((*id, fsw, Some(j)));
@@ -372,6 +376,15 @@ pub(crate) struct DeploymentJudge {
     elements_min: usize,
     elements_max: usize,
     max_radius_m: f64,
+    /// The plant's slope, mrad (truth, for the figures only).
+    tilt_true_mrad: [f64; 2],
+    /// Per slot: the sum of the tilt estimates from t_sd on, and their count.
+    tilt_sums: [([f64; 2], u64); 3],
+}
+
+/// A floor-frame acceleration as the slope that gives it, mrad.
+fn accel_to_mrad(a_m_s2: f64) -> f64 {
+    a_m_s2 / crate::plant::STANDARD_GRAVITY_M_S2 * 1e3
 }
 
 impl DeploymentJudge {
@@ -419,7 +432,27 @@ impl DeploymentJudge {
             elements_min: usize::MAX,
             elements_max: 0,
             max_radius_m: 0.0,
+            tilt_true_mrad: rig.plant.floor_tilt_mrad,
+            tilt_sums: [([0.0; 2], 0); 3],
         }
+    }
+
+    /// Each slot's mean tilt estimate from t_sd on, and the mean of the three, mrad.
+    fn tilt_estimates(&self) -> (Vec<[f64; 2]>, [f64; 2]) {
+        let per: Vec<[f64; 2]> = self
+            .tilt_sums
+            .iter()
+            .map(|(sum, n)| {
+                let n = (*n).max(1) as f64;
+                [accel_to_mrad(sum[0] / n), accel_to_mrad(sum[1] / n)]
+            })
+            .collect();
+        let k = per.len().max(1) as f64;
+        let mean = [
+            per.iter().map(|p| p[0]).sum::<f64>() / k,
+            per.iter().map(|p| p[1]).sum::<f64>() / k,
+        ];
+        (per, mean)
     }
 
     /// Smallest distance from a footprint (its rotating corners) to a floor edge, m.
@@ -462,7 +495,16 @@ impl DeploymentJudge {
             .map(|t| t.radius_m.last().copied().unwrap_or(0.0))
             .sum::<f64>()
             / 3.0;
+        let (tilt_per_sim, tilt_est) = self.tilt_estimates();
+        let truth = self.tilt_true_mrad;
+        let tilt_err = (tilt_est[0] - truth[0]).hypot(tilt_est[1] - truth[1]);
+        let truth_norm = truth[0].hypot(truth[1]);
         FormationFigures {
+            floor_tilt_true_mrad: truth,
+            floor_tilt_est_mrad: tilt_est,
+            floor_tilt_est_per_sim_mrad: tilt_per_sim,
+            floor_tilt_est_err_fraction: (truth_norm > 0.0).then(|| tilt_err / truth_norm),
+            floor_tilt_est_err_mrad: tilt_err,
             deployment: self.kind.label().to_string(),
             theta_err_rms_rad: self.theta.rms(),
             pos_err_rms_m: self.pos_deploying.rms(),
@@ -530,6 +572,14 @@ impl Judge for DeploymentJudge {
         if (self.deploying_s.0..=self.deploying_s.1).contains(&t_s) {
             self.pos_deploying.add(pos_err);
         }
+        let tilt = flown.floor_accel_m_s2;
+        if t_s >= self.deploying_s.0 {
+            if let Some((sum, n)) = self.tilt_sums.get_mut(slot) {
+                sum[0] += tilt[0];
+                sum[1] += tilt[1];
+                *n += 1;
+            }
+        }
         if cmd.is_finite() {
             self.tension_cmd.add(line.outer_tension_n - cmd);
         }
@@ -571,6 +621,8 @@ impl Judge for DeploymentJudge {
         tr.tension_profile_n.push(want.tension_n);
         tr.thrust_n.push(thrust);
         tr.radius_m.push(radius);
+        tr.tilt_est_x_mrad.push(accel_to_mrad(tilt[0]));
+        tr.tilt_est_y_mrad.push(accel_to_mrad(tilt[1]));
         (pos_err, heading_err)
     }
 

@@ -169,6 +169,7 @@ pub(crate) fn draw_all(
                     .collect(),
             ),
         ),
+        ("formation_tilt.png", tilt(main)),
     ];
     if let Some(other) = other {
         figures.push(("formation_comparison.png", comparison(main, other)));
@@ -215,5 +216,49 @@ fn comparison(main: &FormationFlight, other: &FormationFlight) -> Figure {
                 pair(&err(&ta), &err(&tb)),
             ),
         ],
+    )
+}
+
+/// Each simulator's estimate of the floor's slope against the plant's, per floor axis.
+fn tilt(flight: &FormationFlight) -> Figure {
+    let f = &flight.figures;
+    let axis = |k: usize, name: &str| {
+        let mut lines = Vec::new();
+        for (j, t) in flight.traces.iter().enumerate() {
+            let v = if k == 0 {
+                &t.tilt_est_x_mrad
+            } else {
+                &t.tilt_est_y_mrad
+            };
+            lines.push(Line::time_series(
+                format!("simulator {} estimate", t.id),
+                colours::series(j),
+                &t.t_s,
+                v,
+                1.0,
+            ));
+        }
+        if let Some(t) = flight.traces.first() {
+            let truth = vec![f.floor_tilt_true_mrad[k]; t.t_s.len()];
+            lines.push(
+                Line::time_series("plant (truth)", colours::series(3), &t.t_s, &truth, 1.0)
+                    .dots(8, 1),
+            );
+        }
+        (
+            format!(
+                "floor slope along {name}: estimated {:.3}, true {:.3} mrad",
+                f.floor_tilt_est_mrad[k], f.floor_tilt_true_mrad[k]
+            ),
+            "mrad",
+            lines,
+        )
+    };
+    panels(
+        &format!(
+            "Deployment {}: the floor's slope, on-board estimate against the plant's",
+            f.deployment
+        ),
+        vec![axis(0, "x"), axis(1, "y")],
     )
 }
