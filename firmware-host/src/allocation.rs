@@ -272,8 +272,8 @@ impl Allocator {
             on_time[i] = Duration::from_nanos(on_ns);
             delivered_duty[i] = on_ns as f64 / self.cycle_ns as f64;
             if on_ns > 0 {
-                let thrusting_ns = (on_ns as f64 - self.pulse_loss_ns[i])
-                    .clamp(0.0, self.cycle_ns as f64);
+                let thrusting_ns =
+                    (on_ns as f64 - self.pulse_loss_ns[i]).clamp(0.0, self.cycle_ns as f64);
                 effective_duty[i] = thrusting_ns / self.cycle_ns as f64;
             }
         }

@@ -97,17 +97,8 @@ impl AxisFilter {
         let (d2, d3) = (dt * dt, dt * dt * dt);
         let (d4, d5) = (d2 * d2, d3 * d2);
         // White acceleration noise on the velocity, white jerk on the floor's acceleration.
-        let q_accel = Matrix3::new(
-            d3 / 3.0,
-            d2 / 2.0,
-            0.0,
-            d2 / 2.0,
-            dt,
-            0.0,
-            0.0,
-            0.0,
-            0.0,
-        ) * accel_psd;
+        let q_accel =
+            Matrix3::new(d3 / 3.0, d2 / 2.0, 0.0, d2 / 2.0, dt, 0.0, 0.0, 0.0, 0.0) * accel_psd;
         let q_floor = Matrix3::new(
             d5 / 20.0,
             d4 / 8.0,
@@ -183,6 +174,8 @@ pub struct Estimator {
     initial_velocity_var: f64,
     initial_floor_var: f64,
     initial_bias_var: f64,
+    /// The velocity the position filter starts from on its first fix, m/s.
+    start_velocity_m_s: [f64; 2],
 }
 
 impl Estimator {
@@ -204,6 +197,7 @@ impl Estimator {
             initial_velocity_var: gains.initial_velocity_sigma_m_s.powi(2),
             initial_floor_var: gains.initial_floor_accel_sigma_m_s2.powi(2),
             initial_bias_var: gains.initial_gyro_bias_sigma_rad_s.powi(2),
+            start_velocity_m_s: [0.0; 2],
         }
     }
 
@@ -226,6 +220,15 @@ impl Estimator {
         }
         for segment in self.accel.iter_mut() {
             segment.accel_m_s2 = [0.0; 2];
+        }
+    }
+
+    /// Start the position filter's velocity from `v` (floor frame, m/s) instead of rest on
+    /// the first fix: a formation whose profile starts turning says how its bodies move
+    /// (with the initial velocity uncertainty still about it). Non-finite values are ignored.
+    pub fn set_start_velocity(&mut self, v_m_s: [f64; 2]) {
+        if v_m_s.iter().all(|v| v.is_finite()) {
+            self.start_velocity_m_s = v_m_s;
         }
     }
 
@@ -369,8 +372,8 @@ impl Estimator {
     }
 
     fn start(&mut self, fix: &PoseFix) {
-        let axis = |p: f64| AxisFilter {
-            state: Vector3::new(p, 0.0, 0.0),
+        let axis = |p: f64, v: f64| AxisFilter {
+            state: Vector3::new(p, v, 0.0),
             covariance: Matrix3::from_diagonal(&Vector3::new(
                 fix.sigma_pos_m.powi(2),
                 self.initial_velocity_var,
@@ -379,7 +382,10 @@ impl Estimator {
         };
         self.position = Some(PositionState {
             time: fix.capture_time,
-            axes: [axis(fix.x_m), axis(fix.y_m)],
+            axes: [
+                axis(fix.x_m, self.start_velocity_m_s[0]),
+                axis(fix.y_m, self.start_velocity_m_s[1]),
+            ],
         });
         let mut history = Ring::new((Timestamp::ZERO, 0.0));
         history.push((fix.capture_time, fix.heading_rad));

@@ -587,8 +587,14 @@ mod tests {
         let slot = slot(std::f64::consts::FRAC_PI_2, w);
         let behind = std::f64::consts::FRAC_PI_2 - 0.05;
         let (s, c) = behind.sin_cos();
-        let d = tangential_demand(&laws(), &slot, [2.5 + c, 1.5 + s], [-w * s, w * c], [0.0; 2])
-            .expect("defined");
+        let d = tangential_demand(
+            &laws(),
+            &slot,
+            [2.5 + c, 1.5 + s],
+            [-w * s, w * c],
+            [0.0; 2],
+        )
+        .expect("defined");
         assert!((d.theta_rad - 0.05).abs() < 1e-12, "{d:?}");
         assert!(d.theta_rate_rad_s.abs() < 1e-12);
         assert!((d.tangential_n - 30.0 * 0.05).abs() < 1e-12);
@@ -606,8 +612,14 @@ mod tests {
         // Ahead of the slot: pushed back, clockwise.
         let ahead = std::f64::consts::FRAC_PI_2 + 0.05;
         let (s, c) = ahead.sin_cos();
-        let d = tangential_demand(&laws(), &slot, [2.5 + c, 1.5 + s], [-w * s, w * c], [0.0; 2])
-            .expect("defined");
+        let d = tangential_demand(
+            &laws(),
+            &slot,
+            [2.5 + c, 1.5 + s],
+            [-w * s, w * c],
+            [0.0; 2],
+        )
+        .expect("defined");
         assert!(d.theta_rad < 0.0 && d.tangential_n < 0.0, "{d:?}");
     }
 
@@ -615,7 +627,8 @@ mod tests {
     fn radial_offset_gets_no_thrust_and_slow_spin_gets_rate_feedback() {
         let slot = slot(0.0, 0.3);
         // Same angle, 0.2 m further out, at rest: theta = 0, theta' = w_slot - 0.
-        let d = tangential_demand(&laws(), &slot, [3.7, 1.5], [0.0, 0.0], [0.0; 2]).expect("defined");
+        let d =
+            tangential_demand(&laws(), &slot, [3.7, 1.5], [0.0, 0.0], [0.0; 2]).expect("defined");
         assert!(d.theta_rad.abs() < 1e-12);
         assert!((d.theta_rate_rad_s - 0.3).abs() < 1e-12);
         // 80 * 0.3 = 24 N, clamped.
@@ -627,16 +640,28 @@ mod tests {
     fn feed_forward_is_doubled_along_the_ccw_tangent_and_undefined_at_the_centre() {
         let mut on_slot = slot(0.0, 0.3);
         on_slot.ff_tangential_n = 0.11;
-        let d = tangential_demand(&laws(), &on_slot, on_slot.position_m, on_slot.velocity_m_s, [0.0; 2])
-            .expect("defined");
+        let d = tangential_demand(
+            &laws(),
+            &on_slot,
+            on_slot.position_m,
+            on_slot.velocity_m_s,
+            [0.0; 2],
+        )
+        .expect("defined");
         assert!(d.theta_rad.abs() < 1e-12 && d.theta_rate_rad_s.abs() < 1e-12);
         assert!((d.tangential_n - 2.0 * 0.11).abs() < 1e-12, "{d:?}");
         assert!(d.force_floor_n[0].abs() < 1e-12);
         assert!((d.force_floor_n[1] - 0.22).abs() < 1e-12);
         // Spin-down feed-forward pushes clockwise.
         on_slot.ff_tangential_n = -0.05;
-        let d = tangential_demand(&laws(), &on_slot, on_slot.position_m, on_slot.velocity_m_s, [0.0; 2])
-            .expect("defined");
+        let d = tangential_demand(
+            &laws(),
+            &on_slot,
+            on_slot.position_m,
+            on_slot.velocity_m_s,
+            [0.0; 2],
+        )
+        .expect("defined");
         assert!((d.force_floor_n[1] + 0.1).abs() < 1e-12);
         assert!(tangential_demand(&laws(), &on_slot, [2.5, 1.5], [0.0, 0.0], [0.0; 2]).is_none());
     }

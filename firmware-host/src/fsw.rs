@@ -347,6 +347,9 @@ impl FlightSoftware {
             ReferenceTrajectory::hold(start.position_m[0], start.position_m[1], start.heading_rad);
         let reel_timeout_ns = SafetyLimits::from_rig(rig, gains).reel_timeout_ns();
         let mut fsw = Self::new(rig, gains, simulator_id, reference)?;
+        // The bodies move as the profile starts (a slow spin): the first cycles do not push
+        // against a velocity estimate of rest.
+        fsw.estimator.set_start_velocity(start.velocity_m_s);
         fsw.formation = Some(FormationMode::new(
             profile,
             laws,

@@ -121,3 +121,67 @@ fn a_start_pose_error_within_the_bound_flies_with_its_lines_laid_at_the_actual_s
         other => panic!("expected a refusal, got {other:?}"),
     }
 }
+
+/// Fly the whole of floor-deploy-2 (seed 21) with the plant's floor slope set to `tilt_mrad`
+/// in memory only: the flight software's rig carries no slope (`runner::flight_rig`), so what
+/// it flies against is its estimate.
+fn fly_on_slope(tilt_mrad: [f64; 2]) -> sim_backend::runner::summary::FormationFigures {
+    let mut loaded = floor_deploy_2();
+    loaded.rig.plant.floor_tilt_mrad = tilt_mrad;
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = run_scenario(&loaded, dir.path(), &mut |_| {}).expect("formation runs");
+    assert!(dir.path().join("formation_tilt.png").is_file());
+    let f = out.summary.formation.clone().expect("formation figures");
+    assert_eq!(f.floor_tilt_true_mrad, tilt_mrad);
+    assert_eq!(f.slack_events, 0, "{f:?}");
+    f
+}
+
+#[test]
+fn the_floor_slope_is_estimated_on_board_and_fed_forward() {
+    // The shipped floor (0.15, -0.10 mrad): the slope was most of the 12 mm and 0.010 rad.
+    let f = fly_on_slope([0.15, -0.10]);
+    assert!(f.pos_err_rms_m <= 0.005, "{f:?}");
+    assert!(f.theta_err_rms_rad <= 0.004, "{f:?}");
+    // 0.0227 before the slope was fed forward; holding the bodies against it costs its
+    // impulse (docs/formation.md, "Floor tilt").
+    assert!(f.air_used_fraction <= 0.0232, "{f:?}");
+    let err = f.floor_tilt_est_err_fraction.expect("a slope");
+    assert!(
+        err <= 0.2,
+        "estimate {:?} against the plant's (0.15, -0.10)",
+        f.floor_tilt_est_mrad
+    );
+    // Two slopes no file holds.
+    for tilt in [[0.30, 0.20], [-0.25, 0.10]] {
+        let f = fly_on_slope(tilt);
+        let err = f.floor_tilt_est_err_fraction.expect("a slope");
+        assert!(
+            err <= 0.2,
+            "estimate {:?} against {tilt:?}",
+            f.floor_tilt_est_mrad
+        );
+        assert!(f.pos_err_rms_m <= 0.005, "{f:?}");
+    }
+}
+
+#[test]
+fn on_a_level_floor_the_lines_tension_errors_are_not_taken_for_slope() {
+    // Each body's state also sees its neighbour's line's tension error, which turns with the
+    // formation; the three estimates' mean, what the slope is, stays near zero.
+    let f = fly_on_slope([0.0, 0.0]);
+    let [x, y] = f.floor_tilt_est_mrad;
+    assert!(
+        x.hypot(y) < 0.01,
+        "level floor read as {:?} mrad",
+        f.floor_tilt_est_mrad
+    );
+    for per in &f.floor_tilt_est_per_sim_mrad {
+        assert!(
+            per[0].hypot(per[1]) < 0.08,
+            "{:?}",
+            f.floor_tilt_est_per_sim_mrad
+        );
+    }
+    assert!(f.floor_tilt_est_err_fraction.is_none());
+}

@@ -19,8 +19,13 @@ pub(crate) fn setup(loaded: &LoadedScenario) -> Result<Setup<ReferenceJudge>, Ru
     let mut crew = Vec::with_capacity(scenario.simulators.len());
     for sim in &scenario.simulators {
         let reference = ReferenceTrajectory::from_config(&sim.reference, &sim.initial);
-        let fsw = FlightSoftware::new(&super::flight_rig(&loaded.rig), &loaded.gains, sim.id, reference)
-            .map_err(|source| RunError::Flight { id: sim.id, source })?;
+        let fsw = FlightSoftware::new(
+            &super::flight_rig(&loaded.rig),
+            &loaded.gains,
+            sim.id,
+            reference,
+        )
+        .map_err(|source| RunError::Flight { id: sim.id, source })?;
         crew.push((sim.id, fsw, None));
     }
     Ok(Setup {
