@@ -21,9 +21,19 @@ use std::sync::{Arc, Mutex};
 
 const CYCLE_NS: u64 = 60_000_000;
 
+/// The shipped rig with valves that open and close alike: the bodies here move as the test
+/// says, not as the valves' delays would give.
+fn lossless_rig() -> testbed_config::Rig {
+    let mut rig = common::rig();
+    for t in &mut rig.thrusters {
+        t.close_delay_ms = t.open_delay_ms;
+    }
+    rig
+}
+
 fn software(ff_n: f64) -> FlightSoftware {
     FlightSoftware::formation(
-        &common::rig(),
+        &lossless_rig(),
         &common::gains(),
         1,
         common::circle(30.0, ff_n),
@@ -126,8 +136,16 @@ fn the_feed_forward_alone_pushes_a_simulator_on_its_slot() {
     let tangent = ccw_tangent(angle);
     let along = floor[0] * tangent[0] + floor[1] * tangent[1];
     let fb = 80.0 * f.theta_rate_rad_s + 30.0 * f.theta_rad;
-    assert!((along - (0.22 + fb)).abs() < 1e-6, "{along} N");
-    assert!((along - 0.22).abs() < 0.1, "{along} N, about twice 0.11 N");
+    // The floor-acceleration state's feed-forward: whatever of the circle's pull the lines'
+    // modelled 0.8 N did not account for, cancelled along the tangent too.
+    let ff =
+        firmware_host::formation::floor_feed_forward_n(&t.estimate, common::rig().body.mass_kg);
+    let ff_along = ff[0] * tangent[0] + ff[1] * tangent[1];
+    assert!((along - (0.22 + fb + ff_along)).abs() < 1e-6, "{along} N");
+    assert!(
+        (along - ff_along - 0.22).abs() < 0.1,
+        "{along} N less the floor's {ff_along} N, about twice 0.11 N"
+    );
 }
 
 #[test]

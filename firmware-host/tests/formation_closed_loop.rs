@@ -28,7 +28,12 @@ struct Body {
 
 #[test]
 fn a_simulator_behind_its_slot_catches_up_and_holds_it() {
-    let rig = common::rig();
+    // The plant below gives the body the force the valve schedule commands: valves that
+    // open and close alike, so the software's model of their delays agrees with it.
+    let mut rig = common::rig();
+    for t in &mut rig.thrusters {
+        t.close_delay_ms = t.open_delay_ms;
+    }
     let mass = rig.body.mass_kg;
     let inertia = rig.body.inertia_kg_m2;
     let mut fsw = FlightSoftware::formation(&rig, &common::gains(), 1, common::circle(90.0, 0.0))
