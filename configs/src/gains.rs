@@ -98,6 +98,9 @@ pub struct EstimatorGains {
     pub floor_accel_walk_m_s2_per_sqrt_s: f64,
     /// One-sigma floor acceleration uncertainty when the position filter starts, m/s^2.
     pub initial_floor_accel_sigma_m_s2: f64,
+    /// How long after the first fix the floor acceleration is held at zero, s (the start's
+    /// transients are not taken for slope).
+    pub floor_accel_hold_s: f64,
 }
 
 impl Gains {
@@ -146,6 +149,7 @@ impl Gains {
             "estimator.initial_floor_accel_sigma_m_s2",
             e.initial_floor_accel_sigma_m_s2,
         );
+        c.non_negative("estimator.floor_accel_hold_s", e.floor_accel_hold_s);
         if let Some(r) = &self.reel {
             r.check(c);
         }

@@ -67,8 +67,15 @@ pub struct Allocator {
     cycle_ns: u64,
     resolution_ns: u64,
     min_on_ns: u64,
-    /// Per valve, open delay less close delay, ns: what a pulse loses to the valve.
-    pulse_loss_ns: [f64; THRUSTER_COUNT],
+    /// Per valve, its open and close delays, ns: a pulse thrusts from its opening plus the
+    /// open delay until its closing plus the close delay.
+    delays_ns: [(f64, f64); THRUSTER_COUNT],
+    /// Per valve, whether the last cycle left it open at its end (a pulse over the whole
+    /// cycle): a pulse at the start of the next one continues it without a new open delay.
+    open_at_end: [bool; THRUSTER_COUNT],
+    /// Whether the impulse the valves' delays take from each pulse is carried into the next
+    /// cycles of its kind, as the rounding is (see [`Allocator::carry_valve_losses`]).
+    carry_valve_losses: bool,
     carried_impulse: [Vector3<f64>; 2],
 }
 
@@ -111,9 +118,15 @@ impl Allocator {
         let resolution_ns = u64::from(rig.timing.pwm_resolution_ms) * 1_000_000;
         let min_on_ns = u64::from(rig.valves.min_on_time_ms) * 1_000_000;
         let mut allocator = Self::from_parts(effectiveness, cycle_ns, resolution_ns, min_on_ns)?;
-        for (loss, t) in allocator.pulse_loss_ns.iter_mut().zip(&rig.thrusters) {
-            let ns = (t.open_delay_ms - t.close_delay_ms) * 1e6;
-            *loss = if ns.is_finite() { ns } else { 0.0 };
+        for (d, t) in allocator.delays_ns.iter_mut().zip(&rig.thrusters) {
+            let ns = |ms: f64| {
+                if ms.is_finite() {
+                    ms.max(0.0) * 1e6
+                } else {
+                    0.0
+                }
+            };
+            *d = (ns(t.open_delay_ms), ns(t.close_delay_ms));
         }
         Ok(allocator)
     }
@@ -177,7 +190,9 @@ impl Allocator {
             cycle_ns,
             resolution_ns,
             min_on_ns,
-            pulse_loss_ns: [0.0; THRUSTER_COUNT],
+            delays_ns: [(0.0, 0.0); THRUSTER_COUNT],
+            open_at_end: [false; THRUSTER_COUNT],
+            carry_valve_losses: false,
             carried_impulse: [Vector3::zeros(); 2],
         })
     }
@@ -271,27 +286,63 @@ impl Allocator {
             let on_ns = if on_ns < self.min_on_ns { 0 } else { on_ns };
             on_time[i] = Duration::from_nanos(on_ns);
             delivered_duty[i] = on_ns as f64 / self.cycle_ns as f64;
-            if on_ns > 0 {
-                let thrusting_ns =
-                    (on_ns as f64 - self.pulse_loss_ns[i]).clamp(0.0, self.cycle_ns as f64);
-                effective_duty[i] = thrusting_ns / self.cycle_ns as f64;
-            }
+            effective_duty[i] = self.thrusting_ns(i, on_ns) / self.cycle_ns as f64;
+            self.open_at_end[i] = on_ns >= self.cycle_ns;
         }
         let delivered = self.effectiveness * delivered_duty;
+        let effective = self.effectiveness * effective_duty;
         let achievable = self.effectiveness * solved_duty;
-        self.carried_impulse[kind.index()] =
-            (achievable - delivered).component_mul(&axes) * cycle_s;
+        let given = if self.carry_valve_losses {
+            &effective
+        } else {
+            &delivered
+        };
+        self.carried_impulse[kind.index()] = (achievable - given).component_mul(&axes) * cycle_s;
         Allocation {
             on_time,
             requested: to_wrench(&requested),
             delivered: to_wrench(&delivered),
             saturated,
-            effective: to_wrench(&(self.effectiveness * effective_duty)),
+            effective: to_wrench(&effective),
         }
+    }
+
+    /// Carry what the valves' delays take from each pulse (its open delay less its close
+    /// delay) into the next cycles of its kind, as the rounding to the PWM grid and the
+    /// minimum on-time are: over a few cycles the body then gets the impulse it was asked for,
+    /// not 2 ms short of every pulse. A formation's feed-forward of the floor's slope is a
+    /// small steady force flown in minimum pulses, which the delays cut by a quarter
+    /// (docs/formation.md, "Floor tilt").
+    pub fn carry_valve_losses(&mut self, on: bool) {
+        self.carry_valve_losses = on;
+    }
+
+    /// How long valve `i` thrusts in this cycle for an on-time of `on_ns` from the cycle's
+    /// start, ns. A fresh pulse starts thrusting its open delay late; one that continues
+    /// last cycle's (the valve stayed open over the boundary, as the plant's valves do) does
+    /// not. A pulse that closes inside the cycle thrusts on for its close delay; one held to
+    /// the cycle's end gets that tail in the cycle it closes in.
+    fn thrusting_ns(&self, i: usize, on_ns: u64) -> f64 {
+        let (open, close) = self.delays_ns[i];
+        let cycle = self.cycle_ns as f64;
+        let continues = self.open_at_end[i];
+        if on_ns == 0 {
+            return if continues { close.min(cycle) } else { 0.0 };
+        }
+        let start = if continues { 0.0 } else { open };
+        let end = if on_ns >= self.cycle_ns {
+            cycle
+        } else {
+            on_ns as f64 + close
+        };
+        // A pulse shorter than its delays' difference gives none; the tail past the cycle's
+        // end is the next cycle's time but this pulse's thrust, so it is counted here.
+        (end - start).max(0.0)
     }
 
     /// Forget the carried impulse (after a stop, so old demands are not flown later).
     pub fn reset_carry(&mut self) {
+        self.open_at_end = [false; THRUSTER_COUNT];
         self.carried_impulse = [Vector3::zeros(); 2];
     }
 

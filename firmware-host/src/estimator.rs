@@ -76,6 +76,15 @@ pub enum FixRejection {
     BadSigma,
 }
 
+/// Seconds as nanoseconds; negative or non-finite is zero.
+fn secs_to_ns(s: f64) -> u64 {
+    if s.is_finite() && s > 0.0 {
+        (s * 1e9).round() as u64
+    } else {
+        0
+    }
+}
+
 /// Filter on one floor axis: [position, velocity, unmodelled acceleration]. The
 /// acceleration the body was told of is known input; the third state is what acts besides
 /// (the floor's slope), a random walk.
@@ -176,6 +185,10 @@ pub struct Estimator {
     initial_bias_var: f64,
     /// The velocity the position filter starts from on its first fix, m/s.
     start_velocity_m_s: [f64; 2],
+    /// How long after the first fix the floor state is held at zero, ns.
+    floor_hold_ns: u64,
+    /// When the floor state is let go (the first fix's time plus the hold), once started.
+    floor_released_at: Option<Timestamp>,
 }
 
 impl Estimator {
@@ -198,7 +211,18 @@ impl Estimator {
             initial_floor_var: gains.initial_floor_accel_sigma_m_s2.powi(2),
             initial_bias_var: gains.initial_gyro_bias_sigma_rad_s.powi(2),
             start_velocity_m_s: [0.0; 2],
+            floor_hold_ns: secs_to_ns(gains.floor_accel_hold_s),
+            floor_released_at: None,
         }
+    }
+
+    /// Drop the floor-acceleration state: it stays at zero with no uncertainty, and the filter
+    /// is the constant-velocity one. For the single-simulator modes, whose position integral
+    /// removes a floor-fixed force and which feed no estimate of it forward.
+    pub fn without_floor_state(mut self) -> Self {
+        self.floor_psd = 0.0;
+        self.initial_floor_var = 0.0;
+        self
     }
 
     /// Restart the integrated parts for a re-arm: the velocity's uncertainty goes back to
@@ -334,7 +358,24 @@ impl Estimator {
             return Err(FixRejection::Outlier);
         }
 
+        // Until the floor state is let go it stays at zero with its initial uncertainty: the
+        // fixes correct position and velocity only.
+        let held = self
+            .floor_released_at
+            .is_some_and(|at| fix.capture_time.0 < at.0);
+        let initial_floor_var = self.initial_floor_var;
+        let hold = |f: &mut AxisFilter| {
+            for k in 0..2 {
+                f.covariance[(k, 2)] = 0.0;
+                f.covariance[(2, k)] = 0.0;
+            }
+            f.covariance[(2, 2)] = initial_floor_var;
+            f.state[2] = 0.0;
+        };
         for (axis, filter) in predicted.axes.iter_mut().enumerate() {
+            if held {
+                hold(filter);
+            }
             let p = filter.covariance;
             let s = p[(0, 0)] + pos_var;
             let gain = Vector3::new(p[(0, 0)], p[(1, 0)], p[(2, 0)]) / s;
@@ -351,6 +392,9 @@ impl Estimator {
                 1.0,
             );
             filter.covariance = i_kh * p;
+            if held {
+                hold(filter);
+            }
         }
         self.position = Some(predicted);
 
@@ -380,6 +424,9 @@ impl Estimator {
                 self.initial_floor_var,
             )),
         };
+        self.floor_released_at = Some(Timestamp(
+            fix.capture_time.0.saturating_add(self.floor_hold_ns),
+        ));
         self.position = Some(PositionState {
             time: fix.capture_time,
             axes: [

@@ -285,7 +285,9 @@ impl FlightSoftware {
             cycle_ns: u64::from(rig.timing.control_cycle_ms) * 1_000_000,
             mass_kg: rig.body.mass_kg,
             reference: reference.clone(),
-            estimator: Estimator::new(&gains.estimator),
+            // The floor's acceleration is a formation's state (`formation` below): a
+            // single simulator's position integral removes a floor-fixed force.
+            estimator: Estimator::new(&gains.estimator).without_floor_state(),
             position: PositionController::new(&gains.position, rig.body.mass_kg),
             attitude: AttitudeController::new(&gains.attitude, rig.body.inertia_kg_m2),
             allocator,
@@ -349,7 +351,11 @@ impl FlightSoftware {
         let mut fsw = Self::new(rig, gains, simulator_id, reference)?;
         // The bodies move as the profile starts (a slow spin): the first cycles do not push
         // against a velocity estimate of rest.
+        fsw.estimator = Estimator::new(&gains.estimator);
         fsw.estimator.set_start_velocity(start.velocity_m_s);
+        // The slope's feed-forward is a small steady force flown in short pulses: the valves'
+        // delays would take a quarter of it (docs/formation.md, "Floor tilt").
+        fsw.allocator.carry_valve_losses(true);
         fsw.formation = Some(FormationMode::new(
             profile,
             laws,
@@ -1147,9 +1153,15 @@ impl FlightSoftware {
         target: &Target,
         reel_setpoint: Option<&ReelSetpoint>,
     ) {
-        // What the valves give after their delays, so that the floor-acceleration state
-        // sees the slope and not the pulses' shortfall (25 % of an 8 ms pulse).
-        let given = &thrust.effective;
+        // In formation mode, what the valves give after their delays, so that the
+        // floor-acceleration state sees the slope and not the pulses' shortfall (25 % of an
+        // 8 ms pulse). The single-simulator modes have no such state and keep the on-times'
+        // wrench, which their integral and relay experiments were tuned with.
+        let given = if self.formation.is_some() {
+            &thrust.effective
+        } else {
+            &thrust.delivered
+        };
         let heading = estimate.map_or(0.0, |e| e.heading_rad);
         let [mut fx, mut fy] = body_to_floor([given.fx_n, given.fy_n], heading);
         if let (Some(f), Some(_), Some(c)) = (&self.formation, estimate, &target.formation) {

@@ -278,3 +278,82 @@ fn a_layout_that_cannot_turn_is_refused() {
     rig.thrusters.pop();
     assert!(Allocator::new(&rig).is_err());
 }
+
+#[test]
+fn with_the_valves_losses_carried_the_thrust_after_their_delays_is_what_was_asked() {
+    // The shipped valves open 5.5-6.5 ms late and close 3.5-4.5 ms late: an 8 ms pulse
+    // thrusts for about 6 ms. A small steady force (a slope's feed-forward) flies in such
+    // pulses.
+    let demand = Wrench {
+        fx_n: 0.15,
+        fy_n: -0.1,
+        torque_nm: 0.0,
+    };
+    let fly = |carry: bool| {
+        let mut alloc = allocator();
+        alloc.carry_valve_losses(carry);
+        let cycle_s = alloc.cycle().as_secs_f64();
+        let (mut given, mut want) = ([0.0; 2], [0.0; 2]);
+        for cycle in 0..2000u64 {
+            let kind = CycleKind::of_cycle(cycle);
+            let a = alloc.allocate(kind, &demand);
+            if kind == CycleKind::Position {
+                given[0] += a.effective.fx_n * cycle_s;
+                given[1] += a.effective.fy_n * cycle_s;
+                want[0] += demand.fx_n * cycle_s;
+                want[1] += demand.fy_n * cycle_s;
+            }
+        }
+        [given[0] / want[0], given[1] / want[1]]
+    };
+    let short = fly(false);
+    let carried = fly(true);
+    for axis in 0..2 {
+        assert!(
+            short[axis] < 0.85,
+            "axis {axis}: the delays take their share: {short:?}"
+        );
+        assert!(
+            (carried[axis] - 1.0).abs() < 0.02,
+            "axis {axis}: carried, the body gets what was asked: {carried:?}"
+        );
+    }
+}
+
+#[test]
+fn a_valve_held_open_over_the_cycle_boundary_loses_its_open_delay_once() {
+    let rig = common::rig();
+    let delays_s = |i: usize| {
+        (
+            rig.thrusters[i].open_delay_ms * 1e-3,
+            rig.thrusters[i].close_delay_ms * 1e-3,
+        )
+    };
+    let ((open0, close0), (open1, close1)) = (delays_s(0), delays_s(1));
+    let thrust = rig.thrusters[0].thrust_n;
+    let mut alloc = allocator();
+    let cycle_s = alloc.cycle().as_secs_f64();
+    // T1 and T2 together push +x with their full thrust: both open for the whole cycle.
+    let full = Wrench {
+        fx_n: 2.0 * thrust,
+        fy_n: 0.0,
+        torque_nm: 0.0,
+    };
+    let first = alloc.allocate(CycleKind::Position, &full);
+    assert_eq!(first.on_time[0], alloc.cycle(), "{first:?}");
+    assert_eq!(first.on_time[1], alloc.cycle(), "{first:?}");
+    // Fresh pulses over the whole cycle: thrust from each valve's open delay on.
+    let want = thrust * ((cycle_s - open0) + (cycle_s - open1)) / cycle_s;
+    assert!((first.effective.fx_n - want).abs() < 1e-9, "{first:?}");
+    // Held open into the next cycle: the whole of it.
+    let second = alloc.allocate(CycleKind::Position, &full);
+    assert!(
+        (second.effective.fx_n - 2.0 * thrust).abs() < 1e-9,
+        "{second:?}"
+    );
+    // Closed at the start of the one after: each valve's close delay of thrust.
+    let third = alloc.allocate(CycleKind::Position, &Wrench::default());
+    assert!(third.on_time.iter().all(|t| t.is_zero()));
+    let tail = thrust * (close0 + close1) / cycle_s;
+    assert!((third.effective.fx_n - tail).abs() < 1e-9, "{third:?}");
+}

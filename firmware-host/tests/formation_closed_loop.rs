@@ -10,7 +10,7 @@ use common::{CENTRE_M, RADIUS_M, SPIN_RAD_S, slot_one};
 use firmware_host::control::body_to_floor;
 use firmware_host::{FlightSoftware, Mode};
 use rig_api::planar::wrap_angle;
-use rig_api::{GyroSample, PoseFix, ReelMode, ReelState, Timestamp};
+use rig_api::{GyroSample, PoseFix, ReelState, Timestamp};
 
 const CYCLE_NS: u64 = 60_000_000;
 /// Plant integration steps per control cycle.
@@ -24,6 +24,18 @@ struct Body {
     v: [f64; 2],
     heading: f64,
     rate: f64,
+}
+
+/// The ideal tether's pull toward the centre, N: the equilibrium load plus a spring-damper on
+/// the radius.
+fn tether_pull_n(body: &Body, mass: f64) -> f64 {
+    let r = [body.p[0] - CENTRE_M[0], body.p[1] - CENTRE_M[1]];
+    let dist = r[0].hypot(r[1]);
+    let radial_speed = (body.v[0] * r[0] + body.v[1] * r[1]) / dist;
+    (mass * SPIN_RAD_S * SPIN_RAD_S * RADIUS_M
+        + TETHER_STIFFNESS_N_PER_M * (dist - RADIUS_M)
+        + TETHER_DAMPING_N_S_PER_M * radial_speed)
+        .max(0.0)
 }
 
 #[test]
@@ -69,21 +81,18 @@ fn a_simulator_behind_its_slot_catches_up_and_holds_it() {
             sigma_pos_m: 0.001,
             sigma_heading_rad: 0.005,
         });
-        // The reel, as the software sees it: a loop that holds the tension it was told and
-        // the profile's length (the ideal tether carries the load), measured every cycle so
-        // the reel timeout stays quiet.
+        // The reel, as the software sees it: the profile's length (the ideal tether carries
+        // the load) and the tension that pulls the body, measured every cycle so the reel
+        // timeout stays quiet. The software takes the measured tension for the lines' pull
+        // (sqrt(3) of it toward the centre, Eq. 40), so the measurement is the pull this
+        // plant gives, not the tension it was told.
         let sample = fsw
             .profile()
             .expect("formation")
             .sample_at(now.as_secs_f64());
-        let told_n = fsw
-            .telemetry()
-            .reel_setpoint
-            .filter(|sp| sp.mode == ReelMode::Tension)
-            .map_or(sample.tension_n, |sp| sp.tension_n);
         fsw.on_reel_state(ReelState {
             time: now,
-            outer_tension_n: told_n,
+            outer_tension_n: tether_pull_n(&body, mass) / 3f64.sqrt(),
             inner_tension_n: 0.5,
             length_m: sample.tether_length_m,
             rate_m_s: sample.tether_rate_m_s,
@@ -99,12 +108,7 @@ fn a_simulator_behind_its_slot_catches_up_and_holds_it() {
             let r = [body.p[0] - CENTRE_M[0], body.p[1] - CENTRE_M[1]];
             let dist = r[0].hypot(r[1]);
             let unit = [r[0] / dist, r[1] / dist];
-            let radial_speed = body.v[0] * unit[0] + body.v[1] * unit[1];
-            // Pull toward the centre: the equilibrium load plus a spring-damper on the radius.
-            let pull = (mass * SPIN_RAD_S * SPIN_RAD_S * RADIUS_M
-                + TETHER_STIFFNESS_N_PER_M * (dist - RADIUS_M)
-                + TETHER_DAMPING_N_S_PER_M * radial_speed)
-                .max(0.0);
+            let pull = tether_pull_n(&body, mass);
             for k in 0..2 {
                 body.v[k] += (force[k] - pull * unit[k]) / mass * dt;
                 body.p[k] += body.v[k] * dt;

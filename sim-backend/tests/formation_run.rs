@@ -143,12 +143,13 @@ fn the_floor_slope_is_estimated_on_board_and_fed_forward() {
     let f = fly_on_slope([0.15, -0.10]);
     assert!(f.pos_err_rms_m <= 0.005, "{f:?}");
     assert!(f.theta_err_rms_rad <= 0.004, "{f:?}");
-    // 0.0227 before the slope was fed forward; holding the bodies against it costs its
-    // impulse (docs/formation.md, "Floor tilt").
-    assert!(f.air_used_fraction <= 0.0232, "{f:?}");
+    // No more air than without the estimate: 0.02269 of the tank on the same seed
+    // (docs/formation.md, "Floor tilt").
+    assert!(f.air_used_fraction <= 0.02269, "{f:?}");
     let err = f.floor_tilt_est_err_fraction.expect("a slope");
+    // The bound is 20 %; it reads about 11 %.
     assert!(
-        err <= 0.2,
+        err <= 0.15,
         "estimate {:?} against the plant's (0.15, -0.10)",
         f.floor_tilt_est_mrad
     );
@@ -157,7 +158,7 @@ fn the_floor_slope_is_estimated_on_board_and_fed_forward() {
         let f = fly_on_slope(tilt);
         let err = f.floor_tilt_est_err_fraction.expect("a slope");
         assert!(
-            err <= 0.2,
+            err <= 0.15,
             "estimate {:?} against {tilt:?}",
             f.floor_tilt_est_mrad
         );
@@ -178,7 +179,7 @@ fn on_a_level_floor_the_lines_tension_errors_are_not_taken_for_slope() {
     );
     for per in &f.floor_tilt_est_per_sim_mrad {
         assert!(
-            per[0].hypot(per[1]) < 0.08,
+            per[0].hypot(per[1]) < 0.03,
             "{:?}",
             f.floor_tilt_est_per_sim_mrad
         );
