@@ -201,3 +201,31 @@ fn gyro_bias_is_learned_from_camera_heading() {
         e.heading_rad
     );
 }
+
+/// An acceleration nobody told the filter of (the floor's slope, 1.5 mm/s^2 along x) is held
+/// at zero for `floor_accel_hold_s` after the first fix, then learned.
+#[test]
+fn the_floor_state_is_held_for_its_first_seconds_then_reads_the_slope() {
+    let slope = 0.0015;
+    let hold_s = common::gains().estimator.floor_accel_hold_s;
+    assert!(hold_s > 1.0, "the shipped gains hold the state: {hold_s}");
+    let held_cycles = ((hold_s - 0.5) / (CYCLE_NS as f64 * 1e-9)) as u64;
+    let (est, _) = fly(held_cycles, |_| slope, false);
+    let now = Timestamp(held_cycles * CYCLE_NS);
+    let e = est.estimate_at(now).expect("initialised");
+    assert_eq!(e.floor_accel_m_s2, [0.0, 0.0], "held: {e:?}");
+    let cycles = ((hold_s + 60.0) / (CYCLE_NS as f64 * 1e-9)) as u64;
+    let (est, _) = fly(cycles, |_| slope, false);
+    let e = est
+        .estimate_at(Timestamp(cycles * CYCLE_NS))
+        .expect("initialised");
+    assert!(
+        // A slow state (so that what turns with the formation averages out of it): 88 % of
+        // the slope a minute after the hold.
+        e.floor_accel_m_s2[0] > 0.8 * slope
+            && e.floor_accel_m_s2[0] < 1.05 * slope
+            && e.floor_accel_m_s2[1].abs() < 1e-5,
+        "learned: {:?}",
+        e.floor_accel_m_s2
+    );
+}
