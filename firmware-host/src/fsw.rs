@@ -140,6 +140,8 @@ struct Thrust {
     demand: Wrench,
     valves: ValveCommand,
     delivered: Wrench,
+    /// What the body gets of it after the valves' delays (the estimator's model).
+    effective: Wrench,
     saturated: bool,
 }
 
@@ -283,7 +285,9 @@ impl FlightSoftware {
             cycle_ns: u64::from(rig.timing.control_cycle_ms) * 1_000_000,
             mass_kg: rig.body.mass_kg,
             reference: reference.clone(),
-            estimator: Estimator::new(&gains.estimator),
+            // The floor's acceleration is a formation's state (`formation` below): a
+            // single simulator's position integral removes a floor-fixed force.
+            estimator: Estimator::new(&gains.estimator).without_floor_state(),
             position: PositionController::new(&gains.position, rig.body.mass_kg),
             attitude: AttitudeController::new(&gains.attitude, rig.body.inertia_kg_m2),
             allocator,
@@ -345,7 +349,20 @@ impl FlightSoftware {
             ReferenceTrajectory::hold(start.position_m[0], start.position_m[1], start.heading_rad);
         let reel_timeout_ns = SafetyLimits::from_rig(rig, gains).reel_timeout_ns();
         let mut fsw = Self::new(rig, gains, simulator_id, reference)?;
-        fsw.formation = Some(FormationMode::new(profile, laws, tether, reel_timeout_ns));
+        // The bodies move as the profile starts (a slow spin): the first cycles do not push
+        // against a velocity estimate of rest.
+        fsw.estimator = Estimator::new(&gains.estimator);
+        fsw.estimator.set_start_velocity(start.velocity_m_s);
+        // The slope's feed-forward is a small steady force flown in short pulses: the valves'
+        // delays would take a quarter of it (docs/formation.md, "Floor tilt").
+        fsw.allocator.carry_valve_losses(true);
+        fsw.formation = Some(FormationMode::new(
+            profile,
+            laws,
+            tether,
+            reel_timeout_ns,
+            rig.body.mass_kg,
+        ));
         Ok(fsw)
     }
 
@@ -1023,6 +1040,7 @@ impl FlightSoftware {
             demand: Wrench::default(),
             valves: ValveCommand::all_closed(tick.cycle, tick.now),
             delivered: Wrench::default(),
+            effective: Wrench::default(),
             saturated: false,
         };
         let mode = self.safety.mode();
@@ -1036,6 +1054,7 @@ impl FlightSoftware {
                 let allocation = self.allocator.allocate(tick.kind, &thrust.demand);
                 thrust.valves.on_time = allocation.on_time;
                 thrust.delivered = allocation.delivered;
+                thrust.effective = allocation.effective;
                 thrust.saturated = allocation.saturated;
             } else {
                 self.safety
@@ -1046,6 +1065,7 @@ impl FlightSoftware {
         if !self.safety.mode().flies() {
             thrust.valves = ValveCommand::all_closed(tick.cycle, tick.now);
             thrust.delivered = Wrench::default();
+            thrust.effective = Wrench::default();
             self.allocator.reset_carry();
         }
         thrust
@@ -1133,11 +1153,19 @@ impl FlightSoftware {
         target: &Target,
         reel_setpoint: Option<&ReelSetpoint>,
     ) {
-        let delivered = &thrust.delivered;
+        // In formation mode, what the valves give after their delays, so that the
+        // floor-acceleration state sees the slope and not the pulses' shortfall (25 % of an
+        // 8 ms pulse). The single-simulator modes have no such state and keep the on-times'
+        // wrench, which their integral and relay experiments were tuned with.
+        let given = if self.formation.is_some() {
+            &thrust.effective
+        } else {
+            &thrust.delivered
+        };
         let heading = estimate.map_or(0.0, |e| e.heading_rad);
-        let [mut fx, mut fy] = body_to_floor([delivered.fx_n, delivered.fy_n], heading);
-        if let (Some(f), Some(est), Some(c)) = (&self.formation, estimate, &target.formation) {
-            if let Some(pull) = f.tether_force_floor_n(est, &c.sample, reel_setpoint) {
+        let [mut fx, mut fy] = body_to_floor([given.fx_n, given.fy_n], heading);
+        if let (Some(f), Some(_), Some(c)) = (&self.formation, estimate, &target.formation) {
+            if let Some(pull) = f.tether_force_floor_n(&c.sample, reel_setpoint) {
                 fx += pull[0];
                 fy += pull[1];
             }
