@@ -57,6 +57,13 @@ pub struct Deployment {
     /// The spin the spin-up starts from, rad/s, at least 0 and below w_s.
     #[serde(default)]
     pub spin_up_from_rad_s: f64,
+    /// The lowest tension command the plan gives any tether, N (0.01 to 10 on load; the
+    /// profile's commands are checked against the reel's limits when it is armed). The plan
+    /// holds the command at the larger of this and the reel's `tension_min_n` where the spin
+    /// holds less (a spin-up from rest), and asks each body's thrusters for the difference,
+    /// sqrt(3) times it, outward. Absent: the plan's command is the equilibrium tension alone.
+    #[serde(default)]
+    pub min_tension_command_n: Option<f64>,
     /// Spin rate after deployment, w_e, rad/s.
     pub spin_end_rad_s: f64,
     /// Fraction of the deployment time at constant radius rate (Eq. 43), in [0, 1).
@@ -92,6 +99,9 @@ pub struct Deployment {
     /// Gains of the virtual-structure dynamics (Eq. 34-35).
     pub vs_gains: VirtualStructureGains,
 }
+
+/// The range `min_tension_command_n` may take, N.
+pub const MIN_TENSION_COMMAND_N: (f64, f64) = (0.01, 10.0);
 
 fn default_start_pose_tolerance_m() -> f64 {
     0.01
@@ -246,6 +256,16 @@ impl Deployment {
                     "must be at least 0 and below spin_start_rad_s ({} rad/s), got {}",
                     self.spin_start_rad_s, self.spin_up_from_rad_s
                 ),
+            );
+        }
+        if let Some(t) = self.min_tension_command_n {
+            // The reel's own limits (rig.toml [reel.limits], 0.3 .. 4 N shipped) are checked
+            // when the profile is armed; this bounds the number to what a reel can hold at all.
+            c.in_range(
+                &key("min_tension_command_n"),
+                t,
+                MIN_TENSION_COMMAND_N.0,
+                MIN_TENSION_COMMAND_N.1,
             );
         }
         let times = self.schedule.named();

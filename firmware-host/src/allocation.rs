@@ -78,10 +78,13 @@ fn to_wrench(v: &Vector3<f64>) -> Wrench {
     }
 }
 
-/// The axes a cycle kind may act on: force on position cycles, torque on attitude cycles.
-fn active_axes(kind: CycleKind) -> Vector3<f64> {
+/// The axes a cycle kind may act on: force on position cycles, torque on attitude cycles,
+/// and force on attitude cycles too when `force_every_cycle` (a steady force such as a
+/// formation's radial feed-forward, flown on both kinds).
+fn active_axes(kind: CycleKind, force_every_cycle: bool) -> Vector3<f64> {
     match kind {
         CycleKind::Position => Vector3::new(1.0, 1.0, 0.0),
+        CycleKind::Attitude if force_every_cycle => Vector3::new(1.0, 1.0, 1.0),
         CycleKind::Attitude => Vector3::new(0.0, 0.0, 1.0),
     }
 }
@@ -242,7 +245,18 @@ impl Allocator {
 
     /// Allocate one cycle's demand (only the axes of `kind` are used).
     pub fn allocate(&mut self, kind: CycleKind, demand: &Wrench) -> Allocation {
-        let axes = active_axes(kind);
+        self.allocate_on(kind, demand, false)
+    }
+
+    /// Allocate one cycle's demand; with `force_every_cycle` an attitude cycle flies the
+    /// demand's force as well as its torque (a position cycle never flies torque).
+    pub fn allocate_on(
+        &mut self,
+        kind: CycleKind,
+        demand: &Wrench,
+        force_every_cycle: bool,
+    ) -> Allocation {
+        let axes = active_axes(kind, force_every_cycle);
         let cycle_s = self.cycle_ns as f64 * 1e-9;
         let requested =
             to_vector(demand).component_mul(&axes) + self.carried_impulse[kind.index()] / cycle_s;

@@ -3,8 +3,12 @@
 //!
 //! - position cycles, Eq. 37: a PD on the angle theta between the simulator and its slot, seen
 //!   from the structure's centre, plus the profile's feed-forward, along the tangent; radial
-//!   position is left to the tether, so no radial thrust is asked for;
+//!   position is left to the tether, so no radial feedback is asked for;
 //! - attitude cycles, Eq. 38: a PD on the heading and rate of the profile;
+//! - both cycle kinds: the profile's radial feed-forward outward (`ff_radial_n`, nonzero only
+//!   while the tension command is held above what the spin holds, as in a spin-up from rest),
+//!   the same on every cycle, so the lines' pull is met by a steady push rather than by a
+//!   pulse every other cycle (see [`radial_push_floor_n`]);
 //! - every cycle, Eq. 39: the tension set-point of the reel, clamped to the reel's limits and
 //!   rate-limited.
 //!
@@ -116,6 +120,29 @@ pub fn tangential_demand(
         theta_rate_rad_s: e.theta_rate_rad_s,
         tangential_n,
         force_floor_n: [tangential_n * e.tangent[0], tangential_n * e.tangent[1]],
+    })
+}
+
+/// The profile's outward radial feed-forward at `position_m`, floor frame, N: `ff_radial_n`
+/// along the line from the profile's centre through the simulator. Zero when the profile
+/// asks for none, and `None` on the centre, where no radial line is defined.
+///
+/// It is flown on both cycle kinds alike: the lines' pull (sqrt(3) times the held tension,
+/// inward) is there all the time, and on the floor's stiff lines (48 kN/m, 6 um of stretch
+/// at 0.3 N) a push on position cycles only, twice as large, swung each body by more than
+/// the line's stretch every 120 ms.
+pub fn radial_push_floor_n(sample: &ProfileSample, position_m: [f64; 2]) -> Option<[f64; 2]> {
+    if sample.ff_radial_n == 0.0 {
+        return Some([0.0; 2]);
+    }
+    let r = [
+        position_m[0] - sample.centre_m[0],
+        position_m[1] - sample.centre_m[1],
+    ];
+    let dist = r[0].hypot(r[1]);
+    (dist > 0.0).then(|| {
+        let k = sample.ff_radial_n / dist;
+        [k * r[0], k * r[1]]
     })
 }
 
@@ -263,6 +290,9 @@ pub(crate) struct FormationCycle {
     /// Eq. 37 (position cycles) or Eq. 38 (attitude cycles) in the body frame; `None`
     /// without an estimate.
     pub demand: Option<Wrench>,
+    /// The demand carries a force on attitude cycles too (the profile's radial
+    /// feed-forward): the allocator must not mask it.
+    pub force_every_cycle: bool,
     /// For telemetry.
     pub seen: FormationTelemetry,
 }
@@ -420,6 +450,7 @@ impl FormationMode {
             return FormationCycle {
                 sample,
                 demand: None,
+                force_every_cycle: false,
                 seen,
             };
         };
@@ -437,31 +468,60 @@ impl FormationMode {
         let (torque, heading_error) =
             heading_torque(&self.laws, &sample, est.heading_rad, est.rate_rad_s);
         seen.heading_error_rad = heading_error;
+        // On the centre no tangent or radial line exists: no thrust rather than a guessed
+        // direction.
+        let radial = radial_push_floor_n(&sample, [est.x_m, est.y_m]).unwrap_or([0.0; 2]);
+        let force_every_cycle = radial != [0.0; 2];
         let demand = match kind {
             CycleKind::Position => {
-                // On the centre no tangent exists: no thrust rather than a guessed direction.
-                let floor = tangential.map_or([0.0; 2], |d| d.force_floor_n);
+                let tangent = tangential.map_or([0.0; 2], |d| d.force_floor_n);
+                let floor = [tangent[0] + radial[0], tangent[1] + radial[1]];
                 let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
                 Wrench::force(fx_n, fy_n)
             }
-            CycleKind::Attitude => Wrench::torque(torque),
+            CycleKind::Attitude => {
+                let [fx_n, fy_n] = floor_to_body(radial, est.heading_rad);
+                Wrench {
+                    fx_n,
+                    fy_n,
+                    torque_nm: torque,
+                }
+            }
         };
         FormationCycle {
             sample,
             demand: Some(demand),
+            force_every_cycle,
             seen,
         }
     }
 
-    /// This cycle's reel set-point in `mode`: hold the laid-out length until the run starts,
-    /// track Eq. 39 while running, brake once braking, held or aborted (a braked reel keeps
-    /// the triangle's sides, so the spinning formation stays taut as one body).
+    /// This cycle's reel set-point in `mode`: until the run starts, hold the laid-out length
+    /// (or, where the profile asks for a radial push, its tension: see below), track Eq. 39
+    /// while running, brake once braking, held or aborted (a braked reel keeps the
+    /// triangle's sides, so the spinning formation stays taut as one body).
+    ///
+    /// A profile whose tension command is above what its spin holds (`ff_radial_n` > 0, a
+    /// formation at rest) holds the command's tension from the first cycle instead of the
+    /// length: nothing holds the bodies apart before the thrusters may push, and a length
+    /// hold on the floor's stiff lines (6 um of stretch at 0.3 N, under one encoder count)
+    /// went slack within 30 ms as the lines pulled the bodies in. In tension mode the drum
+    /// takes the line in instead, and the bodies creep inward (about 0.1 mm before the
+    /// first fix starts the run).
     pub fn reel_setpoint(&mut self, mode: Mode, sample: &ProfileSample, dt_s: f64) -> ReelSetpoint {
         match mode {
             Mode::Boot | Mode::Standby | Mode::Armed => {
                 self.last_tension_n = None;
                 self.tension_step_n = 0.0;
-                reel_hold(ReelMode::LengthHold)
+                if sample.ff_radial_n > 0.0 && sample.tension_n.is_finite() {
+                    ReelSetpoint {
+                        mode: ReelMode::Tension,
+                        tension_n: self.tether.clamp(sample.tension_n),
+                        speed_m_s: 0.0,
+                    }
+                } else {
+                    reel_hold(ReelMode::LengthHold)
+                }
             }
             Mode::Running => {
                 let measured = self.usable_reel.map(|r| (r.length_m, r.rate_m_s));

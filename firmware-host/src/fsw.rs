@@ -1033,7 +1033,14 @@ impl FlightSoftware {
                 self.demand(tick.kind, est, target)
             };
             if thrust.demand.is_finite() {
-                let allocation = self.allocator.allocate(tick.kind, &thrust.demand);
+                let force_every_cycle = mode != Mode::Braking
+                    && target
+                        .formation
+                        .as_ref()
+                        .is_some_and(|f| f.force_every_cycle);
+                let allocation =
+                    self.allocator
+                        .allocate_on(tick.kind, &thrust.demand, force_every_cycle);
                 thrust.valves.on_time = allocation.on_time;
                 thrust.delivered = allocation.delivered;
                 thrust.saturated = allocation.saturated;

@@ -44,6 +44,10 @@ pub struct Formation {
     pub spin_up_from_rad_s: f64,
     /// The spin the spin-up ends at, w_s, rad/s.
     pub spin_start_rad_s: f64,
+    /// The lowest tension command, N: the larger of the scenario's `min_tension_command_n`
+    /// and the reel's minimum; 0 without `min_tension_command_n` (the command is then the
+    /// equilibrium tension alone, as before).
+    pub tension_floor_n: f64,
 }
 
 impl Formation {
@@ -121,6 +125,9 @@ impl Formation {
             spin_up_s: d.spin_up_s,
             spin_up_from_rad_s: d.spin_up_from_rad_s,
             spin_start_rad_s: d.spin_start_rad_s,
+            tension_floor_n: d.min_tension_command_n.map_or(0.0, |t| {
+                t.max(rig.reel.as_ref().map_or(0.0, |r| r.limits.tension_min_n))
+            }),
         })
     }
 
@@ -137,6 +144,28 @@ impl Formation {
             ))
         } else {
             self.command.sample(t_s)
+        }
+    }
+
+    /// The tension command for an equilibrium tension `equilibrium_n`, and the outward
+    /// thrust per body that balances the excess: `(max(floor, f_eq), sqrt(3) (command -
+    /// f_eq))`, N. Each body's two lines pull at 30 degrees from its radial line, so a command
+    /// above what the spin holds pulls it in by sqrt(3) times the excess.
+    ///
+    /// ```
+    /// # use guidance::plan::Formation;
+    /// // At rest (f_eq = 0) with a 0.5 N floor: 0.5 N, and 0.866 N of push outward.
+    /// let (t, push) = Formation::held_tension(0.5, 0.0);
+    /// assert_eq!(t, 0.5);
+    /// assert!((push - 0.5 * 3f64.sqrt()).abs() < 1e-12);
+    /// // Spinning fast enough: the equilibrium, no push.
+    /// assert_eq!(Formation::held_tension(0.5, 1.6), (1.6, 0.0));
+    /// ```
+    pub fn held_tension(floor_n: f64, equilibrium_n: f64) -> (f64, f64) {
+        if equilibrium_n >= floor_n {
+            (equilibrium_n, 0.0)
+        } else {
+            (floor_n, 3f64.sqrt() * (floor_n - equilibrium_n))
         }
     }
 
@@ -162,6 +191,9 @@ pub struct TracePoint {
     pub tension_n: f64,
     /// Feed-forward tangential thrust per simulator, N.
     pub ff_per_body_n: f64,
+    /// Feed-forward radial (outward) thrust per simulator, N: 0 unless the tension command
+    /// is held above the equilibrium.
+    pub ff_radial_per_body_n: f64,
 }
 
 /// The numbers of `plan.json`.
@@ -265,11 +297,12 @@ pub fn plan(loaded: &LoadedScenario, kind: Option<DeploymentKind>) -> Result<Pla
         let t = i as f64 * step_s;
         let rates = vs.rates(&state, &formation.target(t)?);
         let radius = state.scale * vs.r0_m;
-        let tension = formation
+        let equilibrium = formation
             .geometry
             .tension(&vs.body, &state, rates.scale_accel);
+        let (tension, ff_radial) = Formation::held_tension(formation.tension_floor_n, equilibrium);
         let ff = rates.torque_nm / (3.0 * radius);
-        if !(tension.is_finite() && ff.is_finite()) {
+        if !(tension.is_finite() && ff.is_finite() && ff_radial.is_finite()) {
             return Err(GuidanceError::NotFinite {
                 t_s: t,
                 what: "tension or thrust",
@@ -282,6 +315,7 @@ pub fn plan(loaded: &LoadedScenario, kind: Option<DeploymentKind>) -> Result<Pla
             momentum_nms: vs.body.structure_inertia(radius) * state.spin_rad_s,
             tension_n: tension,
             ff_per_body_n: ff,
+            ff_radial_per_body_n: ff_radial,
         });
         for (slot, out) in rows.iter_mut().enumerate() {
             let m = formation.geometry.desired(&state, slot);
@@ -296,6 +330,7 @@ pub fn plan(loaded: &LoadedScenario, kind: Option<DeploymentKind>) -> Result<Pla
                 tether_rate_m_s: m.tether_rate_m_s,
                 tension_n: tension,
                 ff_tangential_n: ff,
+                ff_radial_n: ff_radial,
             });
         }
         for k in 0..substeps {

@@ -3,10 +3,10 @@
 //! A CSV file with a commented header (see the crate README for the full description):
 //!
 //! ```text
-//! # formation-profile 1
+//! # formation-profile 2
 //! # simulator_id = 1
 //! # ...
-//! t_s,x_m,y_m,vx_m_s,vy_m_s,heading_rad,rate_rad_s,centre_x_m,centre_y_m,tether_length_m,tether_rate_m_s,tension_n,ff_tangential_n
+//! t_s,x_m,y_m,vx_m_s,vy_m_s,heading_rad,rate_rad_s,centre_x_m,centre_y_m,tether_length_m,tether_rate_m_s,tension_n,ff_tangential_n,ff_radial_n
 //! 0,1.5,2.25,...
 //! ```
 
@@ -15,12 +15,12 @@ use std::path::{Path, PathBuf};
 use testbed_config::Rig;
 
 /// First line of every profile file; the number is the format version.
-pub const MAGIC: &str = "# formation-profile 1";
+pub const MAGIC: &str = "# formation-profile 2";
 
 /// The column header line, in order.
-pub const COLUMNS: &str = "t_s,x_m,y_m,vx_m_s,vy_m_s,heading_rad,rate_rad_s,centre_x_m,centre_y_m,tether_length_m,tether_rate_m_s,tension_n,ff_tangential_n";
+pub const COLUMNS: &str = "t_s,x_m,y_m,vx_m_s,vy_m_s,heading_rad,rate_rad_s,centre_x_m,centre_y_m,tether_length_m,tether_rate_m_s,tension_n,ff_tangential_n,ff_radial_n";
 
-const COLUMN_COUNT: usize = 13;
+const COLUMN_COUNT: usize = 14;
 
 /// Relative tolerance on rig numbers copied through the header (they are written exactly).
 const RIG_MATCH_REL: f64 = 1e-9;
@@ -49,6 +49,10 @@ pub struct ProfileSample {
     /// Feed-forward tangential thrust, N, positive counter-clockwise about the centre (the
     /// sense of positive spin).
     pub ff_tangential_n: f64,
+    /// Feed-forward radial thrust, N, positive outward from the centre, asked for on every
+    /// cycle: sqrt(3) times how much the tension command exceeds the equilibrium tension
+    /// (a command held at the reel's minimum while the spin is too slow to need it), else 0.
+    pub ff_radial_n: f64,
 }
 
 impl ProfileSample {
@@ -67,6 +71,7 @@ impl ProfileSample {
             self.tether_rate_m_s,
             self.tension_n,
             self.ff_tangential_n,
+            self.ff_radial_n,
         ]
     }
 
@@ -82,6 +87,7 @@ impl ProfileSample {
             tether_rate_m_s: v[10],
             tension_n: v[11],
             ff_tangential_n: v[12],
+            ff_radial_n: v[13],
         }
     }
 

@@ -120,6 +120,11 @@ pub struct FormationFigures {
     pub slack_events: u32,
     /// Slack events the reels' own tension loops detected.
     pub reel_slack_events: u32,
+    /// Smallest true tension of any tether at either end (the reel's outer tension, the far
+    /// end element's) at the end of any plant step, N, over the whole run from its first
+    /// step; null without tethers. Compare with the reel's `tension_min_n`.
+    #[serde(rename = "min_tension_N")]
+    pub min_tension_n: Option<f64>,
     /// Smallest distance from a footprint (its rotating corners) to a floor edge, m.
     pub min_floor_margin_m: f64,
     /// Largest fraction of a tank one simulator used.

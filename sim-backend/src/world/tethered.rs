@@ -98,6 +98,9 @@ pub struct TetheredFormation {
     failure: Option<TetherError>,
     slack: [bool; 3],
     slack_events: [u32; 3],
+    /// Smallest true tension at either end of each tether, N, at the end of every plant
+    /// step so far (infinite before the first).
+    min_tension_n: [f64; 3],
     /// Longest joint step of the reels and the lines, s (the reel twin's step).
     substep_s: f64,
 }
@@ -230,6 +233,7 @@ impl TetheredFormation {
             failure: None,
             slack: [false; 3],
             slack_events: [0; 3],
+            min_tension_n: [f64::INFINITY; 3],
             substep_s,
         }
     }
@@ -352,7 +356,9 @@ impl TetheredFormation {
         for (j, reel) in self.reels.iter_mut().enumerate() {
             if let Some(t) = self.tethers.tether(j) {
                 let outer = reel.outer_tension_n();
-                let slack = outer <= 0.0 || t.far_tension_n() <= 0.0;
+                let far = t.far_tension_n();
+                self.min_tension_n[j] = self.min_tension_n[j].min(outer).min(far);
+                let slack = outer <= 0.0 || far <= 0.0;
                 if slack && !self.slack[j] {
                     self.slack_events[j] += 1;
                     tracing::warn!(tether = j, t_s = end_s, "tether went slack");
@@ -415,6 +421,16 @@ impl TetheredFormation {
     /// Times tether j's end elements went from taut to slack.
     pub fn slack_events(&self, tether: usize) -> u32 {
         self.slack_events.get(tether).copied().unwrap_or(0)
+    }
+
+    /// The smallest true tension tether j had at either end (the reel's outer tension, the
+    /// far end element's), N, over the plant steps so far; `None` before the first or for no
+    /// such tether. Checked where slack is: at the end of every plant step.
+    pub fn min_tension_n(&self, tether: usize) -> Option<f64> {
+        self.min_tension_n
+            .get(tether)
+            .copied()
+            .filter(|t| t.is_finite())
     }
 
     /// Energy in the three lines, J.

@@ -26,6 +26,7 @@ use firmware_host::FlightSoftware;
 use guidance::GuidanceError;
 use guidance::profile::{Profile, ProfileSample};
 use rig_api::planar::{footprint_reach_m, wrap_angle};
+use rig_api::{ReelMode, ReelSetpoint};
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use testbed_config::LoadedScenario;
@@ -116,6 +117,14 @@ pub enum FormationError {
     /// The lines could not be tied on.
     #[error(transparent)]
     Tie(#[from] TieError),
+    /// A reel of a formation that starts at rest could not be given its start tension.
+    #[error("tether {tether}'s reel refused its start tension: {reason}")]
+    StartTension {
+        /// The tether.
+        tether: usize,
+        /// The reel's reason.
+        reason: String,
+    },
 }
 
 /// What one flight of a deployment kind produced, for the plots.
@@ -277,6 +286,7 @@ pub(crate) fn prepare_deployment(
         starts.push(start);
     }
     let mut lengths = [0.0; 3];
+    let mut laid_tensions_n = [0.0; 3];
     for (j, start) in starts.iter().enumerate() {
         // Tether j runs from slot j's out attachment to slot j+1's in attachment. Laid at
         // the distance the bodies actually start at: the plan's length, corrected by how much
@@ -301,6 +311,7 @@ pub(crate) fn prepare_deployment(
         // At the tension the reel will first hold: the profile's, never below the reel's
         // minimum set-point.
         let laid_tension_n = start.tension_n.max(reel_rig.limits.tension_min_n);
+        laid_tensions_n[j] = laid_tension_n;
         lengths[j] = unstretched_length_m(span_m, laid_tension_n, ea);
     }
     world
@@ -314,6 +325,29 @@ pub(crate) fn prepare_deployment(
             hosting,
         )
         .map_err(FormationError::Tie)?;
+    // A formation at rest (its profile pushes the bodies out from the first sample: the spin
+    // holds none of the lines' tension) starts with its reels' tension loops holding the laid
+    // tension, as the flight software's first cycle commands them (FormationMode::
+    // reel_setpoint). A braked reel held the laid length until that cycle, 60 ms in, and the
+    // lines, pulling the free bodies in, went slack in 27 ms. In real-time HIL the reels are
+    // the simulators' programs' to command.
+    let at_rest = starts.iter().any(|s| s.ff_radial_n > 0.0);
+    if at_rest && matches!(hosting, ReelHosting::InProcess) {
+        if let Some(f) = world.formation_mut() {
+            for (j, tension_n) in laid_tensions_n.iter().enumerate() {
+                let setpoint = ReelSetpoint {
+                    mode: ReelMode::Tension,
+                    tension_n: *tension_n,
+                    speed_m_s: 0.0,
+                };
+                f.command_reel(j, &setpoint)
+                    .map_err(|e| FormationError::StartTension {
+                        tether: j,
+                        reason: e.to_string(),
+                    })?;
+            }
+        }
+    }
     Ok(PreparedDeployment {
         world,
         slots,
@@ -451,6 +485,8 @@ impl DeploymentJudge {
                 .and_then(|f| f.reel_counters(j))
                 .map(|c| u64::from(c.slack_events))
         });
+        let min_tension_n =
+            formation.and_then(|f| (0..3).filter_map(|j| f.min_tension_n(j)).reduce(f64::min));
         let unconverged_tether_steps = per_tether(&|j| {
             formation
                 .and_then(|f| f.tether_readout(j))
@@ -473,6 +509,7 @@ impl DeploymentJudge {
             peak_cycle_thrust_n: self.peak_cycle_thrust_n,
             slack_events: u32::try_from(slack_events).unwrap_or(u32::MAX),
             reel_slack_events: u32::try_from(reel_slack_events).unwrap_or(u32::MAX),
+            min_tension_n,
             min_floor_margin_m: self.min_margin_m,
             air_used_fraction: simulators
                 .iter()
