@@ -193,3 +193,43 @@ fn a_negative_reel_stop_gain_is_refused() {
     let p = load_gains(&path).expect_err("refused").problems();
     assert_eq!(p[0].key, "reel.stop.speed_gain_n_s_per_m");
 }
+
+#[test]
+fn a_held_tension_command_out_of_range_is_refused() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let text = std::fs::read_to_string(configs_dir().join("scenarios/floor-spinup.toml"))
+        .expect("read")
+        .replace(
+            "\"../rig.toml\"",
+            &format!("{:?}", configs_dir().join("rig.toml")),
+        )
+        .replace(
+            "\"../gains.toml\"",
+            &format!("{:?}", configs_dir().join("gains.toml")),
+        );
+    assert!(text.contains("min_tension_command_n = 0.7"));
+    let path = dir.path().join("s.toml");
+    for bad in ["-0.5", "0.0", "12.0", "nan"] {
+        std::fs::write(
+            &path,
+            text.replace(
+                "min_tension_command_n = 0.7",
+                &format!("min_tension_command_n = {bad}"),
+            ),
+        )
+        .expect("write");
+        let e = load_scenario(&path).expect_err("refused");
+        let keys: Vec<_> = e.problems().into_iter().map(|p| p.key).collect();
+        assert_eq!(keys, ["deployment.min_tension_command_n"], "{bad}: {e}");
+    }
+    std::fs::write(
+        &path,
+        text.replace(
+            "min_tension_command_n = 0.7",
+            "min_tension_command_n = 0.7\nmin_tension_command_lbf = 0.16",
+        ),
+    )
+    .expect("write");
+    let m = message(&load_scenario(&path).expect_err("an unknown key is refused"));
+    assert!(m.contains("min_tension_command_lbf"), "{m}");
+}

@@ -755,4 +755,95 @@ mod tests {
             1.1
         );
     }
+
+    #[test]
+    fn the_radial_push_points_outward_from_the_centre_and_is_zero_when_not_asked() {
+        let mut s = slot(0.0, 0.0);
+        assert_eq!(radial_push_floor_n(&s, [3.0, 1.5]), Some([0.0, 0.0]));
+        s.ff_radial_n = 1.2;
+        // Above the centre (2.5, 1.5): straight up, the full push.
+        let up = radial_push_floor_n(&s, [2.5, 2.1]).expect("defined");
+        assert!(up[0].abs() < 1e-12 && (up[1] - 1.2).abs() < 1e-12, "{up:?}");
+        // Down-left at 45 degrees: along (-1, -1) / sqrt(2), whatever the distance.
+        let dl = radial_push_floor_n(&s, [2.0, 1.0]).expect("defined");
+        let k = 1.2 / 2f64.sqrt();
+        assert!(
+            (dl[0] + k).abs() < 1e-12 && (dl[1] + k).abs() < 1e-12,
+            "{dl:?}"
+        );
+        assert_eq!(radial_push_floor_n(&s, [2.5, 1.5]), None);
+    }
+
+    fn mode_on(ff_radial_n: f64) -> (FormationMode, ProfileSample) {
+        let mut s = slot(0.0, 0.0);
+        s.ff_radial_n = ff_radial_n;
+        s.tension_n = 0.7;
+        let profile = Profile {
+            header: guidance::profile::ProfileHeader {
+                simulator_id: 1,
+                slot: 1,
+                next_simulator_id: 2,
+                deployment: "II".to_string(),
+                scenario: "test".to_string(),
+                step_ms: 60,
+                samples: 1,
+                rig: guidance::profile::PlannedRig {
+                    control_cycle_ms: 60,
+                    body_mass_kg: 42.0,
+                    body_inertia_kg_m2: 2.3,
+                    floor_length_x_m: 5.0,
+                    floor_width_y_m: 3.0,
+                    body_half_size_m: 0.3,
+                },
+            },
+            samples: vec![s],
+        };
+        (
+            FormationMode::new(profile, laws(), tether(), 1_000_000_000),
+            s,
+        )
+    }
+
+    #[test]
+    fn a_profile_that_pushes_out_flies_the_push_on_both_cycle_kinds() {
+        let (mode, s) = mode_on(1.2);
+        let est = Estimate {
+            x_m: s.position_m[0],
+            y_m: s.position_m[1],
+            heading_rad: std::f64::consts::FRAC_PI_2,
+            ..Estimate::default()
+        };
+        for kind in [CycleKind::Position, CycleKind::Attitude] {
+            let c = mode.cycle(kind, 0.0, Some(&est));
+            assert!(c.force_every_cycle, "{kind:?}");
+            let w = c.demand.expect("a demand");
+            // Slot at +x of the centre, heading +y: outward is the body's -y.
+            assert!(
+                w.fx_n.abs() < 1e-9 && (w.fy_n + 1.2).abs() < 1e-9,
+                "{kind:?} {w:?}"
+            );
+        }
+        let (still, _) = mode_on(0.0);
+        let c = still.cycle(CycleKind::Attitude, 0.0, Some(&est));
+        assert!(!c.force_every_cycle);
+        let w = c.demand.expect("a demand");
+        assert_eq!((w.fx_n, w.fy_n), (0.0, 0.0));
+    }
+
+    #[test]
+    fn before_the_run_the_reel_holds_tension_where_the_profile_pushes_out_else_length() {
+        let (mut mode, s) = mode_on(1.2);
+        for m in [Mode::Boot, Mode::Standby, Mode::Armed] {
+            let sp = mode.reel_setpoint(m, &s, 0.06);
+            assert_eq!((sp.mode, sp.tension_n), (ReelMode::Tension, 0.7), "{m:?}");
+        }
+        let (mut spinning, s) = mode_on(0.0);
+        let sp = spinning.reel_setpoint(Mode::Armed, &s, 0.06);
+        assert_eq!(sp.mode, ReelMode::LengthHold);
+        // A held or aborted run still brakes.
+        assert_eq!(
+            mode.reel_setpoint(Mode::SafeHold, &s, 0.06).mode,
+            ReelMode::Brake
+        );
+    }
 }

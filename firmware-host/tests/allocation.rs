@@ -278,3 +278,39 @@ fn a_layout_that_cannot_turn_is_refused() {
     rig.thrusters.pop();
     assert!(Allocator::new(&rig).is_err());
 }
+
+#[test]
+fn an_attitude_cycle_flies_force_only_when_asked_to_every_cycle() {
+    // A steady push (a formation's radial feed-forward) with a torque on an attitude cycle.
+    let demand = Wrench {
+        fx_n: 1.2,
+        fy_n: 0.0,
+        torque_nm: 0.1,
+    };
+    let mut masked = allocator();
+    let a = masked.allocate(CycleKind::Attitude, &demand);
+    assert_eq!((a.requested.fx_n, a.requested.fy_n), (0.0, 0.0), "{a:?}");
+    assert!(a.delivered.fx_n.abs() < 1e-9, "{a:?}");
+
+    let mut every = allocator();
+    let a = every.allocate_on(CycleKind::Attitude, &demand, true);
+    assert_eq!(a.requested.fx_n, 1.2, "{a:?}");
+    // Within the 1 ms PWM grid of the 60 ms cycle (2.22 N / 60 per step), and what the grid
+    // lost, on every axis, is carried to the next attitude cycle.
+    assert!((a.delivered.fx_n - 1.2).abs() < 0.04, "{a:?}");
+    assert!(a.delivered.fy_n.abs() < 0.04, "{a:?}");
+    assert!(a.delivered.torque_nm > 0.0, "{a:?}");
+    let carried = every.carried_impulse(CycleKind::Attitude);
+    let cycle_s = 0.06;
+    assert!(
+        (a.delivered.fx_n + carried.fx_n / cycle_s - 1.2).abs() < 1e-9,
+        "{carried:?}"
+    );
+    assert!(
+        (a.delivered.torque_nm + carried.torque_nm / cycle_s - 0.1).abs() < 1e-9,
+        "{carried:?}"
+    );
+    // A position cycle never flies torque, asked or not.
+    let p = every.allocate_on(CycleKind::Position, &demand, true);
+    assert_eq!(p.requested.torque_nm, 0.0, "{p:?}");
+}

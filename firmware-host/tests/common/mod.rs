@@ -69,6 +69,7 @@ pub fn circle_profile(duration_s: f64, ff_n: f64) -> String {
                 tether_rate_m_s: 0.0,
                 tension_n: test_tension_n(),
                 ff_tangential_n: ff_n,
+                ff_radial_n: 0.0,
             }
         })
         .collect();
