@@ -157,11 +157,17 @@ fn a_bad_profile_is_refused_with_a_reason() {
 
     // A short row.
     let r = row(&good, 3);
-    let e = refused(&with_row(&good, 3, &r[..12].join(",")), 1);
+    let e = refused(&with_row(&good, 3, &r[..13].join(",")), 1);
     assert!(
-        e.to_string().contains("expected 13 columns, found 12"),
+        e.to_string().contains("expected 14 columns, found 13"),
         "{e}"
     );
+    // A version-1 file (13 columns, no `ff_radial_n`) is refused by its first line.
+    let e = refused(
+        &good.replacen("# formation-profile 2", "# formation-profile 1", 1),
+        1,
+    );
+    assert!(matches!(e, ProfileError::Header { line: 1, .. }), "{e}");
 
     // A negative tension command.
     let mut r = row(&good, 9);
@@ -206,7 +212,7 @@ fn a_bad_profile_is_refused_with_a_reason() {
     let e = refused(&good.replace("# step_ms = 60\n", ""), 1);
     assert!(e.to_string().contains("missing `step_ms`"), "{e}");
     let e = refused(
-        &good.replacen("# formation-profile 1", "# formation-profile 9", 1),
+        &good.replacen("# formation-profile 2", "# formation-profile 9", 1),
         1,
     );
     assert!(matches!(e, ProfileError::Header { line: 1, .. }), "{e}");
