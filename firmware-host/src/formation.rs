@@ -3,8 +3,12 @@
 //!
 //! - position cycles, Eq. 37: a PD on the angle theta between the simulator and its slot, seen
 //!   from the structure's centre, plus the profile's feed-forward, along the tangent; radial
-//!   position is left to the tether, so no radial thrust is asked for;
+//!   position is left to the tether, so no radial feedback is asked for;
 //! - attitude cycles, Eq. 38: a PD on the heading and rate of the profile;
+//! - both cycle kinds: the profile's radial feed-forward outward (`ff_radial_n`, nonzero only
+//!   while the tension command is held above what the spin holds, as in a spin-up from rest),
+//!   the same on every cycle, so the lines' pull is met by a steady push rather than by a
+//!   pulse every other cycle (see [`radial_push_floor_n`]);
 //! - every cycle, Eq. 39: the tension set-point of the reel, clamped to the reel's limits and
 //!   rate-limited.
 //!
@@ -135,6 +139,29 @@ pub fn floor_feed_forward_n(estimate: &Estimate, mass_kg: f64) -> [f64; 2] {
         -CYCLES_PER_KIND * mass_kg * a[0],
         -CYCLES_PER_KIND * mass_kg * a[1],
     ]
+}
+
+/// The profile's outward radial feed-forward at `position_m`, floor frame, N: `ff_radial_n`
+/// along the line from the profile's centre through the simulator. Zero when the profile
+/// asks for none, and `None` on the centre, where no radial line is defined.
+///
+/// It is flown on both cycle kinds alike, as the lines' pull (sqrt(3) times the held
+/// tension, inward) is there all the time: a push on position cycles only, twice as large,
+/// also flew without slack but spent 8 % more air with more tension error
+/// (docs/formation.md, "Spin-up from rest").
+pub fn radial_push_floor_n(sample: &ProfileSample, position_m: [f64; 2]) -> Option<[f64; 2]> {
+    if sample.ff_radial_n == 0.0 {
+        return Some([0.0; 2]);
+    }
+    let r = [
+        position_m[0] - sample.centre_m[0],
+        position_m[1] - sample.centre_m[1],
+    ];
+    let dist = r[0].hypot(r[1]);
+    (dist > 0.0).then(|| {
+        let k = sample.ff_radial_n / dist;
+        [k * r[0], k * r[1]]
+    })
 }
 
 /// Eq. 38 on the floor: `-K_e e - K_w (w - w_d)`, e the heading error wrapped to (-pi, pi],
@@ -281,6 +308,9 @@ pub(crate) struct FormationCycle {
     /// Eq. 37 (position cycles) or Eq. 38 (attitude cycles) in the body frame; `None`
     /// without an estimate.
     pub demand: Option<Wrench>,
+    /// The demand carries a force on attitude cycles too (the profile's radial
+    /// feed-forward): the allocator must not mask it.
+    pub force_every_cycle: bool,
     /// For telemetry.
     pub seen: FormationTelemetry,
 }
@@ -442,6 +472,7 @@ impl FormationMode {
             return FormationCycle {
                 sample,
                 demand: None,
+                force_every_cycle: false,
                 seen,
             };
         };
@@ -460,31 +491,60 @@ impl FormationMode {
         let (torque, heading_error) =
             heading_torque(&self.laws, &sample, est.heading_rad, est.rate_rad_s);
         seen.heading_error_rad = heading_error;
+        // On the centre no tangent or radial line exists: no thrust rather than a guessed
+        // direction.
+        let radial = radial_push_floor_n(&sample, [est.x_m, est.y_m]).unwrap_or([0.0; 2]);
+        let force_every_cycle = radial != [0.0; 2];
         let demand = match kind {
             CycleKind::Position => {
-                // On the centre no tangent exists: no thrust rather than a guessed direction.
-                let floor = tangential.map_or([0.0; 2], |d| d.force_floor_n);
+                let tangent = tangential.map_or([0.0; 2], |d| d.force_floor_n);
+                let floor = [tangent[0] + radial[0], tangent[1] + radial[1]];
                 let [fx_n, fy_n] = floor_to_body(floor, est.heading_rad);
                 Wrench::force(fx_n, fy_n)
             }
-            CycleKind::Attitude => Wrench::torque(torque),
+            CycleKind::Attitude => {
+                let [fx_n, fy_n] = floor_to_body(radial, est.heading_rad);
+                Wrench {
+                    fx_n,
+                    fy_n,
+                    torque_nm: torque,
+                }
+            }
         };
         FormationCycle {
             sample,
             demand: Some(demand),
+            force_every_cycle,
             seen,
         }
     }
 
-    /// This cycle's reel set-point in `mode`: hold the laid-out length until the run starts,
-    /// track Eq. 39 while running, brake once braking, held or aborted (a braked reel keeps
-    /// the triangle's sides, so the spinning formation stays taut as one body).
+    /// This cycle's reel set-point in `mode`: until the run starts, hold the laid-out length
+    /// (or, where the profile asks for a radial push, its tension: see below), track Eq. 39
+    /// while running, brake once braking, held or aborted (a braked reel keeps the
+    /// triangle's sides, so the spinning formation stays taut as one body).
+    ///
+    /// A profile whose tension command is above what its spin holds (`ff_radial_n` > 0, a
+    /// formation at rest) holds the command's tension from the first cycle instead of the
+    /// length: nothing holds the bodies apart before the thrusters may push, and a length
+    /// hold on the floor's stiff lines (6 um of stretch at 0.3 N, under one encoder count)
+    /// went slack within 30 ms as the lines pulled the bodies in. In tension mode the drum
+    /// takes the line in instead, and the bodies creep inward (about 0.1 mm before the
+    /// first fix starts the run).
     pub fn reel_setpoint(&mut self, mode: Mode, sample: &ProfileSample, dt_s: f64) -> ReelSetpoint {
         match mode {
             Mode::Boot | Mode::Standby | Mode::Armed => {
                 self.last_tension_n = None;
                 self.tension_step_n = 0.0;
-                reel_hold(ReelMode::LengthHold)
+                if sample.ff_radial_n > 0.0 && sample.tension_n.is_finite() {
+                    ReelSetpoint {
+                        mode: ReelMode::Tension,
+                        tension_n: self.tether.clamp(sample.tension_n),
+                        speed_m_s: 0.0,
+                    }
+                } else {
+                    reel_hold(ReelMode::LengthHold)
+                }
             }
             Mode::Running => {
                 let measured = self.usable_reel.map(|r| (r.length_m, r.rate_m_s));
@@ -747,6 +807,97 @@ mod tests {
         assert_eq!(
             tether().setpoint(&s, Some((f64::INFINITY, 0.0)), Some(1.1), 0.06),
             1.1
+        );
+    }
+
+    #[test]
+    fn the_radial_push_points_outward_from_the_centre_and_is_zero_when_not_asked() {
+        let mut s = slot(0.0, 0.0);
+        assert_eq!(radial_push_floor_n(&s, [3.0, 1.5]), Some([0.0, 0.0]));
+        s.ff_radial_n = 1.2;
+        // Above the centre (2.5, 1.5): straight up, the full push.
+        let up = radial_push_floor_n(&s, [2.5, 2.1]).expect("defined");
+        assert!(up[0].abs() < 1e-12 && (up[1] - 1.2).abs() < 1e-12, "{up:?}");
+        // Down-left at 45 degrees: along (-1, -1) / sqrt(2), whatever the distance.
+        let dl = radial_push_floor_n(&s, [2.0, 1.0]).expect("defined");
+        let k = 1.2 / 2f64.sqrt();
+        assert!(
+            (dl[0] + k).abs() < 1e-12 && (dl[1] + k).abs() < 1e-12,
+            "{dl:?}"
+        );
+        assert_eq!(radial_push_floor_n(&s, [2.5, 1.5]), None);
+    }
+
+    fn mode_on(ff_radial_n: f64) -> (FormationMode, ProfileSample) {
+        let mut s = slot(0.0, 0.0);
+        s.ff_radial_n = ff_radial_n;
+        s.tension_n = 0.7;
+        let profile = Profile {
+            header: guidance::profile::ProfileHeader {
+                simulator_id: 1,
+                slot: 1,
+                next_simulator_id: 2,
+                deployment: "II".to_string(),
+                scenario: "test".to_string(),
+                step_ms: 60,
+                samples: 1,
+                rig: guidance::profile::PlannedRig {
+                    control_cycle_ms: 60,
+                    body_mass_kg: 42.0,
+                    body_inertia_kg_m2: 2.3,
+                    floor_length_x_m: 5.0,
+                    floor_width_y_m: 3.0,
+                    body_half_size_m: 0.3,
+                },
+            },
+            samples: vec![s],
+        };
+        (
+            FormationMode::new(profile, laws(), tether(), 1_000_000_000, 42.0),
+            s,
+        )
+    }
+
+    #[test]
+    fn a_profile_that_pushes_out_flies_the_push_on_both_cycle_kinds() {
+        let (mode, s) = mode_on(1.2);
+        let est = Estimate {
+            x_m: s.position_m[0],
+            y_m: s.position_m[1],
+            heading_rad: std::f64::consts::FRAC_PI_2,
+            ..Estimate::default()
+        };
+        for kind in [CycleKind::Position, CycleKind::Attitude] {
+            let c = mode.cycle(kind, 0.0, Some(&est));
+            assert!(c.force_every_cycle, "{kind:?}");
+            let w = c.demand.expect("a demand");
+            // Slot at +x of the centre, heading +y: outward is the body's -y.
+            assert!(
+                w.fx_n.abs() < 1e-9 && (w.fy_n + 1.2).abs() < 1e-9,
+                "{kind:?} {w:?}"
+            );
+        }
+        let (still, _) = mode_on(0.0);
+        let c = still.cycle(CycleKind::Attitude, 0.0, Some(&est));
+        assert!(!c.force_every_cycle);
+        let w = c.demand.expect("a demand");
+        assert_eq!((w.fx_n, w.fy_n), (0.0, 0.0));
+    }
+
+    #[test]
+    fn before_the_run_the_reel_holds_tension_where_the_profile_pushes_out_else_length() {
+        let (mut mode, s) = mode_on(1.2);
+        for m in [Mode::Boot, Mode::Standby, Mode::Armed] {
+            let sp = mode.reel_setpoint(m, &s, 0.06);
+            assert_eq!((sp.mode, sp.tension_n), (ReelMode::Tension, 0.7), "{m:?}");
+        }
+        let (mut spinning, s) = mode_on(0.0);
+        let sp = spinning.reel_setpoint(Mode::Armed, &s, 0.06);
+        assert_eq!(sp.mode, ReelMode::LengthHold);
+        // A held or aborted run still brakes.
+        assert_eq!(
+            mode.reel_setpoint(Mode::SafeHold, &s, 0.06).mode,
+            ReelMode::Brake
         );
     }
 }
