@@ -246,13 +246,17 @@ enum Command {
     /// scenario the profiles were planned from unless --scenario is given. Each body starts
     /// off its slot as its first Running estimate was off its reference (carried back to
     /// the profile's start); the rest (the spin, the lines, the reels, the noise) is the
-    /// scenario's, as the programs' profiles say. The simulation flies as long as the
-    /// shortest log, at the scenario's seed, then at each --spread-seeds seed.
+    /// scenario's, as the programs' profiles say. The estimator's floor-acceleration hold is
+    /// lengthened so the simulation releases it when the flight did (a HIL flight's first
+    /// fix comes about 0.5 s later than the simulation's). The simulation flies as long as
+    /// the shortest log, at the scenario's seed, then at each --spread-seeds seed.
     ///
     /// Compared, as each program saw it (a floor run has no truth), at every Running cycle:
     /// the estimates' position, theta (against the profile, Eq. 37), heading, the reel's
     /// measured tension, the delivered thrust (mean over 20 cycles), its impulse and net
-    /// impulse (floor frame) since the start, and the tracking error against the profile.
+    /// impulse (floor frame) since the start, the tracking error against the profile, the
+    /// on-board floor-acceleration estimate, and the position while the floor acceleration
+    /// is still held at zero.
     /// Each difference's RMS, max and mean, pooled over the simulators, is set beside the
     /// spread (the largest of the same figures over every pair of the spread seeds' runs)
     /// and flagged where it is above it.
@@ -260,7 +264,8 @@ enum Command {
     /// Writes into --out: compare.md, compare.csv, compare.json (the table, the initial
     /// state, every spread pair), summary.json (the simulation's figures, as `run` writes
     /// them), compare_trajectory.png, compare_theta.png, compare_tension.png,
-    /// compare_thrust.png, simulation/ (its log.mcap and plots) and spread/seed-<N>/.
+    /// compare_thrust.png, compare_floor_accel.png, simulation/ (its log.mcap and plots) and
+    /// spread/seed-<N>/.
     Compare {
         /// The flight logs: a HIL run directory, directories of logs, or .mcap files.
         #[arg(required = true)]

@@ -2,8 +2,9 @@
 //! the plant the scenario describes, every difference between the flight's on-board view and
 //! its lockstep simulation lies within the spread of the lockstep runs at seeds 21-24; with
 //! the served thrusts 10 % weak (`hil --plant-thrust-scale 0.9`, which the scenario, the
-//! rig file and the flight software do not know), the thrust and position figures are
-//! outside it.
+//! rig file and the flight software do not know), the thrust and impulse figures are
+//! outside it (position is not: the floor-slope estimate's feed-forward and the loops make
+//! up for the weak thrusters; docs/compare.md).
 //!
 //! Real time, three `fly` processes and serve on two cores: the real-time nextest group,
 //! with every test thread (.config/nextest.toml). Needs `firmware-host` built next to this
@@ -75,6 +76,7 @@ fn compare(run: &Path) -> Value {
         "compare_theta.png",
         "compare_tension.png",
         "compare_thrust.png",
+        "compare_floor_accel.png",
     ] {
         assert!(out.join(f).is_file(), "compare wrote no {f}");
     }
@@ -118,13 +120,26 @@ fn floor_deploy_2_in_real_time_with_the_scenario_s_plant_lies_within_the_seeds_s
     );
     for r in c["rows"].as_array().expect("rows") {
         let samples = r["experiment"]["samples"].as_u64().unwrap_or(0);
-        assert!(samples > 1000, "compared on {samples} samples: {r}");
-        // Within the spread, with a quarter's margin: a single flight against the largest
-        // of six pairs of seeds, and a real-time run has small biases of its own (its late
-        // valve edges). Measured: RMS at most 0.81 (net impulse 0.58 to 1.00 over three
-        // flights), max at most 0.99 (1.03 on a 110 s flight).
-        assert!(f(&r["rms_ratio"]) <= 1.25, "RMS outside the spread: {r}");
-        assert!(f(&r["max_ratio"]) <= 1.25, "max outside the spread: {r}");
+        // The held window is the first 10 s of Running (about 500 cycles of three bodies).
+        let least = if r["quantity"] == "position_held" { 300 } else { 1000 };
+        assert!(samples > least, "compared on {samples} samples: {r}");
+        // Within the spread, with a margin: a single flight against the largest of six
+        // pairs of seeds, and a real-time run has small biases of its own (its late valve
+        // edges). Measured with the floor-slope estimate over three flights (the hold
+        // aligned to the flight's release): the largest RMS ratio 1.04, 1.13 and 1.05 (the
+        // held window's position, the impulse, the net impulse), the largest max ratio 1.28,
+        // 0.98 and 1.07 (the tension: one sample, and 1.35 seen before).
+        assert!(f(&r["rms_ratio"]) <= 1.3, "RMS outside the spread: {r}");
+        assert!(f(&r["max_ratio"]) <= 1.5, "max outside the spread: {r}");
+    }
+    // The simulation releases its floor acceleration when the flight did (within a cycle
+    // of 0.06 s; without the alignment it released 0.42-0.48 s earlier).
+    for t in c["timing"].as_array().expect("timing") {
+        let (e, s) = (
+            f(&t["experiment_floor_released_s"]),
+            f(&t["simulation_floor_released_s"]),
+        );
+        assert!((e - s).abs() <= 0.061, "floor acceleration released apart: {t}");
     }
 }
 
@@ -135,28 +150,29 @@ fn floor_deploy_2_in_real_time_with_thrusts_10_percent_weak_is_outside_the_seeds
     assert_eq!(f(&s["realtime"]["plant_thrust_scale"]), 0.9);
     let c = compare(dir.path());
     // The thrust the programs commanded: more than the simulation's throughout, well
-    // outside what another seed makes of it (three flights measured 8.8 to 10.7 times the
-    // seeds' spread of the mean; the scenario's plant 3.0 and 3.9), and the momentum they
-    // meant to give (net impulse) apart by more than any two seeds' (RMS 2.3 to 2.9 times
-    // the spread's; the scenario's plant 0.58 and 0.67).
+    // outside what another seed makes of it (three flights with the floor-slope estimate
+    // measured 6.5, 8.0 and 7.8 times the seeds' spread of the mean; the scenario's plant
+    // 0.1, 0.4 and 1.5), the impulse (RMS 1.6, 1.8 and 2.3 times the spread's; the
+    // scenario's plant 0.8, 1.1 and 0.7) and the momentum they meant to give (net
+    // impulse: RMS 1.9, 1.8 and 1.7, max 1.5, 1.6 and 1.4 times; the scenario's plant RMS
+    // 0.9, 0.6 and 1.05, max at most 0.84).
     let thrust = row(&c, "thrust");
     assert!(
         f(&thrust["experiment"]["mean"]) > 0.0,
         "weak thrusters need more: {thrust}"
     );
-    assert!(f(&thrust["mean_ratio"]) >= 5.0, "thrust: {thrust}");
+    assert!(f(&thrust["mean_ratio"]) >= 4.5, "thrust: {thrust}");
+    let impulse = row(&c, "impulse");
+    assert!(f(&impulse["rms_ratio"]) >= 1.3, "impulse: {impulse}");
     let net = row(&c, "net_impulse");
-    assert!(f(&net["rms_ratio"]) >= 1.8, "net impulse: {net}");
+    assert!(f(&net["rms_ratio"]) >= 1.4, "net impulse: {net}");
     assert!(net["max_outside"] == true, "net impulse: {net}");
-    // Position: the bodies lag their profile more than in the simulation, on average more
-    // than between seeds (3.4 to 5.3 times measured; the scenario's plant 0.64 and 0.96).
-    // The distance between the experiment's and the simulation's estimates is not
-    // asserted: the loops make up for the weak thrusters, and it stays near the seeds'
-    // spread (RMS 0.89 to 1.10 of it; docs/compare.md).
-    let err = row(&c, "position_error");
-    assert!(
-        f(&err["experiment"]["mean"]) > 0.0,
-        "weak thrusters track worse: {err}"
-    );
-    assert!(f(&err["mean_ratio"]) >= 2.0, "position error: {err}");
+    // Position is not asserted: with the floor-slope estimate the loops and the
+    // feed-forward make up for the weak thrusters. The tracking error's mean is within the
+    // spread (0.77, 0.48, 0.97 of it), so is the estimates' distance (RMS 0.85, 0.96,
+    // 0.94), and the distance while the floor acceleration is still held is only a little
+    // above it (RMS 1.26, 1.14, 1.22; the scenario's plant 1.04, 1.00, 0.74), too close to
+    // tell the two apart (docs/compare.md). The floor-acceleration estimate does not show
+    // it either (RMS 0.61, 0.80, 0.60): the weak thrusters' lost force turns with the
+    // body, and only a tenth of the tilt's feed-forward is steady in the floor frame.
 }

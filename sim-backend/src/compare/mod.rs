@@ -222,8 +222,47 @@ pub struct InitialState {
     pub heading_deg: f64,
 }
 
+/// When a body's program started Running and when it released its floor acceleration
+/// (the first Running cycle where it is not held at zero), on-board time, s (None: never).
+#[derive(Clone, Debug, Serialize)]
+pub struct Timing {
+    /// Simulator id.
+    pub simulator: u8,
+    /// The experiment's first Running cycle, s.
+    pub experiment_running_s: Option<f64>,
+    /// The experiment's first cycle with the floor acceleration released, s.
+    pub experiment_floor_released_s: Option<f64>,
+    /// The simulation's first Running cycle, s.
+    pub simulation_running_s: Option<f64>,
+    /// The simulation's first cycle with the floor acceleration released, s.
+    pub simulation_floor_released_s: Option<f64>,
+}
+
+fn timing(experiment: &[Track], simulation: &[Track]) -> Vec<Timing> {
+    let first = |t: Option<&Track>, released: bool| {
+        t.and_then(|t| {
+            (0..t.t_s.len())
+                .find(|&k| t.running[k] && (!released || !t.floor_held[k]))
+                .map(|k| t.t_s[k])
+        })
+    };
+    experiment
+        .iter()
+        .map(|e| {
+            let s = simulation.iter().find(|s| s.id == e.id);
+            Timing {
+                simulator: e.id,
+                experiment_running_s: first(Some(e), false),
+                experiment_floor_released_s: first(Some(e), true),
+                simulation_running_s: first(s, false),
+                simulation_floor_released_s: first(s, true),
+            }
+        })
+        .collect()
+}
+
 /// The quantities compared.
-pub const QUANTITIES: [(&str, &str); 8] = [
+pub const QUANTITIES: [(&str, &str); 10] = [
     ("position", "m"),
     ("theta", "rad"),
     ("heading", "rad"),
@@ -232,6 +271,8 @@ pub const QUANTITIES: [(&str, &str); 8] = [
     ("impulse", "N s"),
     ("net_impulse", "N s"),
     ("position_error", "m"),
+    ("floor_accel", "m/s^2"),
+    ("position_held", "m"),
 ];
 
 /// RMS and largest magnitude of one quantity's differences.
@@ -297,8 +338,15 @@ pub struct Comparison {
     pub spread_seeds: Vec<u64>,
     /// How long the simulations flew: the experiment's shortest log, s.
     pub duration_s: f64,
+    /// The estimator's `floor_accel_hold_s` the simulations flew: the gains' hold, lengthened
+    /// by how much later the experiment's programs started (their first fix), so the floor
+    /// acceleration is released at the experiment's time, s.
+    pub floor_accel_hold_s: f64,
     /// The bodies' initial state taken from the logs.
     pub initial_state: Vec<InitialState>,
+    /// When each body's program started Running and released its floor acceleration, in
+    /// the experiment and in the simulation.
+    pub timing: Vec<Timing>,
     /// The table.
     pub rows: Vec<Row>,
     /// Every pair of spread runs.
@@ -341,6 +389,14 @@ pub(crate) struct Track {
     pub net_impulse_n_s: Vec<[f64; 2]>,
     /// Distance of the estimate from the reference, m.
     pub pos_err_m: Vec<f64>,
+    /// The estimate's floor acceleration (the program's reading of an unmodelled steady
+    /// force, floor frame), m/s^2 (NaN: not Running or not logged).
+    pub floor_accel_m_s2: Vec<[f64; 2]>,
+    /// Its magnitude, m/s^2 (for the plot).
+    pub floor_accel_mag_m_s2: Vec<f64>,
+    /// Whether the floor acceleration is still held at zero (the estimator's
+    /// `floor_accel_hold_s` after its first fix), Running cycles only.
+    pub floor_held: Vec<bool>,
     pub running: Vec<bool>,
 }
 
@@ -399,6 +455,10 @@ impl Track {
             t.net_impulse_n_s.push(net);
             t.pos_err_m
                 .push(flying((s.x_m - s.ref_x_m).hypot(s.y_m - s.ref_y_m)));
+            let a = s.floor_accel_m_s2.map(flying);
+            t.floor_accel_m_s2.push(a);
+            t.floor_accel_mag_m_s2.push(a[0].hypot(a[1]));
+            t.floor_held.push(s.running && a == [0.0; 2]);
             t.running.push(s.running);
         }
         t
@@ -495,6 +555,20 @@ pub(crate) fn differences(a: &[Track], b: &[Track]) -> Vec<DiffStats> {
             let nb = [na[0] + f * (nb[0] - na[0]), na[1] + f * (nb[1] - na[1])];
             acc[6].add((net[0] - nb[0]).hypot(net[1] - nb[1]));
             acc[7].add(ta.pos_err_m[k] - lerp(&tb.pos_err_m, br));
+            let (fa, fb) = (
+                ta.floor_accel_m_s2[k],
+                [0, 1].map(|c| {
+                    let (x, y) = (tb.floor_accel_m_s2[i][c], tb.floor_accel_m_s2[j][c]);
+                    x + f * (y - x)
+                }),
+            );
+            acc[8].add((fa[0] - fb[0]).hypot(fa[1] - fb[1]));
+            // The estimates' distance apart while both programs still hold their floor
+            // acceleration at zero: the trajectory before the feed-forward can make up for
+            // an unknown force.
+            if ta.floor_held[k] && tb.floor_held[i] && tb.floor_held[j] {
+                acc[9].add(dx.hypot(dy));
+            }
         }
     }
     acc.iter().map(Acc::stats).collect()
@@ -703,6 +777,44 @@ fn from_logged_state(
     l
 }
 
+/// The experiment's programs start Running on their first fix (about 0.54 s into a HIL
+/// flight), the simulation's on its first (a cycle or so in), and each holds its floor
+/// acceleration for `floor_accel_hold_s` from then on: left alone, the simulation's
+/// feed-forward would start about half a second before the experiment's. A probe flight of
+/// the simulation's first second measures when its programs start; the hold is lengthened by
+/// the difference (the mean over the bodies of the experiment's release time minus the
+/// simulation's), so both release it at the same on-board time. Returns the hold flown, s.
+fn align_floor_hold(
+    flying: &mut LoadedScenario,
+    experiment: &[Track],
+    centre_m: [f64; 2],
+    out: &Path,
+) -> Result<f64, CompareError> {
+    let hold_s = flying.gains.estimator.floor_accel_hold_s;
+    let released: Vec<f64> = timing(experiment, experiment)
+        .iter()
+        .filter_map(|t| t.experiment_floor_released_s)
+        .collect();
+    if released.is_empty() {
+        return Ok(hold_s);
+    }
+    let mut probe = flying.clone();
+    probe.scenario.duration_s = flying.scenario.duration_s.min(1.0);
+    let dir = out.join("simulation");
+    let (_, flown) = fly_seed(&probe, flying.scenario.seed, &dir, &mut |_| {})?;
+    let started: Vec<f64> = timing(&tracks(&flown, centre_m), &[])
+        .iter()
+        .filter_map(|t| t.experiment_running_s)
+        .collect();
+    if started.is_empty() {
+        return Ok(hold_s);
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let aligned_s = (mean(&released) - mean(&started)).max(hold_s);
+    flying.gains.estimator.floor_accel_hold_s = aligned_s;
+    Ok(aligned_s)
+}
+
 /// Fly `loaded` at `seed` in lockstep into `dir` (summary.json, log.mcap, the formation's
 /// plots) and read back each simulator's cycle records.
 fn fly_seed(
@@ -812,9 +924,14 @@ pub fn compare(
         .filter_map(|l| l.flown.samples.last().map(|s| s.time_s))
         .fold(f64::INFINITY, f64::min);
     let duration_s = ((shortest_s / cycle_s).ceil() * cycle_s).min(loaded.scenario.duration_s);
-    let flying = from_logged_state(&loaded, &initial, duration_s);
+    let mut flying = from_logged_state(&loaded, &initial, duration_s);
     let out = &options.out;
     std::fs::create_dir_all(out).map_err(output(out))?;
+    let experiment: Vec<Track> = logs
+        .iter()
+        .map(|l| Track::of(l.simulator, &l.flown.samples, centre_m))
+        .collect();
+    let floor_hold_s = align_floor_hold(&mut flying, &experiment, centre_m, out)?;
 
     let sim_seed = loaded.scenario.seed;
     let mut seeds = vec![sim_seed];
@@ -843,10 +960,6 @@ pub fn compare(
     let (Some(summary), Some((_, sim))) = (summary, runs.first()) else {
         return Err(CompareError::Seeds(format!("{:?}", options.spread_seeds)));
     };
-    let experiment: Vec<Track> = logs
-        .iter()
-        .map(|l| Track::of(l.simulator, &l.flown.samples, centre_m))
-        .collect();
     let exp_diff = differences(&experiment, sim);
     let spread_runs: Vec<&(u64, Vec<Track>)> = runs
         .iter()
@@ -868,7 +981,9 @@ pub fn compare(
         simulation_seed: sim_seed,
         spread_seeds: options.spread_seeds.clone(),
         duration_s,
+        floor_accel_hold_s: floor_hold_s,
         initial_state: initial,
+        timing: timing(&experiment, sim),
         rows: rows(&exp_diff, &pairs),
         spread_pairs: pairs,
     };
@@ -1026,6 +1141,7 @@ mod tests {
                     ref_heading_rad: 0.2 * t,
                     tension_n: Some(1.0),
                     delivered_force_n: [thrust_n, 0.0],
+                    floor_accel_m_s2: [0.0; 2],
                     running: true,
                 }
             })
@@ -1048,6 +1164,10 @@ mod tests {
         let span_s = 0.06 * 99.0;
         assert!((d[5].max - 0.03 * span_s).abs() < 1e-6, "{:?}", d[5]);
         assert_eq!(d[3].rms, 0.0);
+        // Both hold their floor acceleration at zero throughout: no floor difference, and
+        // the held window's position is the whole flight's.
+        assert_eq!(d[8].rms, 0.0);
+        assert!((d[9].rms - 0.01).abs() < 1e-9, "{:?}", d[9]);
     }
 
     #[test]

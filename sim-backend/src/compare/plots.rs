@@ -12,6 +12,7 @@ fn pick<'a>(t: &'a Track, what: &str) -> &'a [f64] {
     match what {
         "theta" => &t.theta_rad,
         "tension" => &t.tension_n,
+        "floor_accel" => &t.floor_accel_mag_m_s2,
         _ => &t.thrust_n,
     }
 }
@@ -88,7 +89,7 @@ fn trajectory(loaded: &LoadedScenario, experiment: &[Track], simulation: &[Track
     Figure::new((1250, 800)).panel(chart)
 }
 
-/// Draw the four plots; returns the files written.
+/// Draw the five plots; returns the files written.
 pub(super) fn draw_all(
     out: &Path,
     loaded: &LoadedScenario,
@@ -129,6 +130,17 @@ pub(super) fn draw_all(
                 "N",
                 "thrust",
                 1.0,
+                experiment,
+                simulation,
+            ),
+        ),
+        (
+            "compare_floor_accel.png",
+            panels(
+                "the on-board floor-acceleration estimate's magnitude (the program's reading of an unmodelled force): experiment (solid) against simulation (dashed)",
+                "mm/s^2",
+                "floor_accel",
+                1e3,
                 experiment,
                 simulation,
             ),

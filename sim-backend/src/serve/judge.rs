@@ -97,6 +97,9 @@ pub struct OnboardSample {
     pub tension_n: Option<f64>,
     /// The force the cycle's valve schedule delivers, body frame (fx, fy), N.
     pub delivered_force_n: [f64; 2],
+    /// The estimate's floor acceleration (the position filter's unmodelled-force state,
+    /// floor frame), m/s^2; NaN where the record has none.
+    pub floor_accel_m_s2: [f64; 2],
     /// Whether the cycle flew (mode Running).
     pub running: bool,
 }
@@ -121,6 +124,10 @@ impl FlownLog {
             delivered_force_n: [
                 v["delivered"]["fx_n"].as_f64().unwrap_or(0.0),
                 v["delivered"]["fy_n"].as_f64().unwrap_or(0.0),
+            ],
+            floor_accel_m_s2: [
+                num(&v["estimate"]["floor_accel_m_s2"][0]),
+                num(&v["estimate"]["floor_accel_m_s2"][1]),
             ],
             running: v["mode"].as_str() == Some("Running"),
         });
