@@ -121,7 +121,11 @@ fn floor_deploy_2_in_real_time_with_the_scenario_s_plant_lies_within_the_seeds_s
     for r in c["rows"].as_array().expect("rows") {
         let samples = r["experiment"]["samples"].as_u64().unwrap_or(0);
         // The held window is the first 10 s of Running (about 500 cycles of three bodies).
-        let least = if r["quantity"] == "position_held" { 300 } else { 1000 };
+        let least = if r["quantity"] == "position_held" {
+            300
+        } else {
+            1000
+        };
         assert!(samples > least, "compared on {samples} samples: {r}");
         // Within the spread, with a margin: a single flight against the largest of six
         // pairs of seeds, and a real-time run has small biases of its own (its late valve
@@ -139,7 +143,10 @@ fn floor_deploy_2_in_real_time_with_the_scenario_s_plant_lies_within_the_seeds_s
             f(&t["experiment_floor_released_s"]),
             f(&t["simulation_floor_released_s"]),
         );
-        assert!((e - s).abs() <= 0.061, "floor acceleration released apart: {t}");
+        assert!(
+            (e - s).abs() <= 0.061,
+            "floor acceleration released apart: {t}"
+        );
     }
 }
 

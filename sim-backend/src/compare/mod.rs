@@ -1128,6 +1128,12 @@ mod tests {
     use super::*;
 
     fn track(id: u8, offset_m: f64, thrust_n: f64) -> Track {
+        track_released(id, offset_m, thrust_n, usize::MAX)
+    }
+
+    /// A track whose floor acceleration is held at zero before cycle `release`, 1 mm/s^2
+    /// along x from then on.
+    fn track_released(id: u8, offset_m: f64, thrust_n: f64, release: usize) -> Track {
         let samples: Vec<OnboardSample> = (0..100)
             .map(|k| {
                 let t = k as f64 * 0.06;
@@ -1141,7 +1147,7 @@ mod tests {
                     ref_heading_rad: 0.2 * t,
                     tension_n: Some(1.0),
                     delivered_force_n: [thrust_n, 0.0],
-                    floor_accel_m_s2: [0.0; 2],
+                    floor_accel_m_s2: if k < release { [0.0; 2] } else { [1e-3, 0.0] },
                     running: true,
                 }
             })
@@ -1168,6 +1174,23 @@ mod tests {
         // the held window's position is the whole flight's.
         assert_eq!(d[8].rms, 0.0);
         assert!((d[9].rms - 0.01).abs() < 1e-9, "{:?}", d[9]);
+    }
+
+    #[test]
+    fn the_held_position_counts_only_while_both_hold_and_the_floor_estimates_differ_after() {
+        let a = vec![track(1, 0.0, 0.3)];
+        let b = vec![track_released(1, 0.01, 0.3, 50)];
+        let d = differences(&a, &b);
+        // Held in both for cycles 0-49 only.
+        assert_eq!(d[9].samples, 50, "{:?}", d[9]);
+        assert!((d[9].rms - 0.01).abs() < 1e-9, "{:?}", d[9]);
+        // 1 mm/s^2 apart over the last 50 of 100 cycles.
+        assert!((d[8].max - 1e-3).abs() < 1e-12, "{:?}", d[8]);
+        assert!((d[8].rms - 1e-3 * 0.5f64.sqrt()).abs() < 1e-9, "{:?}", d[8]);
+        let t = timing(&b, &a);
+        assert_eq!(t[0].experiment_running_s, Some(0.0));
+        assert!((t[0].experiment_floor_released_s.unwrap_or(f64::NAN) - 3.0).abs() < 1e-9);
+        assert_eq!(t[0].simulation_floor_released_s, None);
     }
 
     #[test]
