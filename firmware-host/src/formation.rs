@@ -536,7 +536,7 @@ impl FormationMode {
             Mode::Boot | Mode::Standby | Mode::Armed => {
                 self.last_tension_n = None;
                 self.tension_step_n = 0.0;
-                if sample.ff_radial_n > 0.0 && sample.tension_n.is_finite() {
+                if sample.pushes_out() && sample.tension_n.is_finite() {
                     ReelSetpoint {
                         mode: ReelMode::Tension,
                         tension_n: self.tether.clamp(sample.tension_n),

@@ -56,6 +56,12 @@ pub struct ProfileSample {
 }
 
 impl ProfileSample {
+    /// Whether the sample pushes the body outward: its tension command is above what the
+    /// spin holds, so the lines' pull is the thrusters' to balance (a formation at rest).
+    pub fn pushes_out(&self) -> bool {
+        self.ff_radial_n > 0.0
+    }
+
     fn values(&self) -> [f64; COLUMN_COUNT] {
         [
             self.t_s,

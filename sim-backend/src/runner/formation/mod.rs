@@ -334,7 +334,7 @@ pub(crate) fn prepare_deployment(
     // reel_setpoint). A braked reel held the laid length until that cycle, 60 ms in, and the
     // lines, pulling the free bodies in, went slack in 27 ms. In real-time HIL the reels are
     // the simulators' programs' to command.
-    let at_rest = starts.iter().any(|s| s.ff_radial_n > 0.0);
+    let at_rest = starts.iter().any(ProfileSample::pushes_out);
     if at_rest && matches!(hosting, ReelHosting::InProcess) {
         if let Some(f) = world.formation_mut() {
             for (j, tension_n) in laid_tensions_n.iter().enumerate() {
